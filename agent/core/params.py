@@ -1,0 +1,150 @@
+"""Typed, frozen parameters of the robot brains, each default citing its source.
+
+Sources: [P] Li & Yang 2024 (the paper), [R] ``shared/reference/algorithms.md`` (section cited),
+[A] our assumption, stated where it is made.
+
+Every parameter has a unique name across all groups, so a scenario file's ``[params]`` table can
+override any of them by that name (``Params.with_overrides``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+
+@dataclass(frozen=True)
+class FieldParams:
+    """Shunting equation (eq. 8) on a grid patch; one neuron per 1 m cell."""
+
+    A: float = 15.0  # passive decay [P §4]
+    B: float = 1.0  # upper bound of activity [P §4]
+    D: float = 1.0  # lower bound of activity is -D [P §4]
+    mu: float = 1.0  # lateral weight gain, eq. 9 [P §4]
+    E: float = 40.0  # external input magnitude, eqs. 11 and 14 [P §4]
+    sigma: float = -0.8  # inhibitory lateral threshold, eq. 8 [P §4]; inert with A, E above [R §2.2]
+    beta: float = 0.5  # v_kl = beta * w_kl, eq. 10 [R §7, A: the paper gives no value]
+    r0: float = math.sqrt(2.0)  # receptive radius: the 8-neighbourhood [P §4]
+    step_h: float = 0.05  # neural time per exponential sub-step [R §2.2: exact for frozen inputs, h=0.05 fine]
+    substeps_per_tick: int = 2  # sub-steps per control tick: neural time 1.0 per robot second at dt=0.1 [R §2.2 tau=1]
+    warmup_substeps: int = 120  # at start and when a field's sources jump: >= patch diameter [R §2.2]
+    patch_radius_cells: int = 20  # the local patch is (2r+1)^2 cells around the robot: 41x41 [issue core]
+
+    def __post_init__(self) -> None:
+        if self.A <= 0 or self.B <= 0 or self.D <= 0 or self.mu <= 0 or self.E <= 0:
+            raise ValueError("A, B, D, mu and E must be positive")
+        if self.step_h <= 0 or self.substeps_per_tick < 1 or self.warmup_substeps < 0:
+            raise ValueError("step_h must be > 0, substeps_per_tick >= 1, warmup_substeps >= 0")
+        if self.patch_radius_cells < 2:
+            raise ValueError("patch_radius_cells must be >= 2")
+
+
+@dataclass(frozen=True)
+class ForceParams:
+    """Virtual forces (eqs. 12-17), self-adaptive weights (eq. 18, Alg. 2), speed map (eq. 19)."""
+
+    C_A: float = 5.0  # attractive force gain, eq. 13 [R §7, A: calibrated to Table 1 speeds]
+    C_R: float = 5.0  # repulsive force gain, eq. 16 [R §7, A]
+    R_d_m: float = 5.0  # desired distance between neighbours [P §4]
+    alpha_A0: float = 0.5  # initial attraction weight; alpha_R = 1 - alpha_A [P Alg. 2]
+    U_per_s: float = 0.05  # adaptation stride per second of robot time, eq. 18 [R §7: 0.05 per 1 s step]
+    kappa_m: float = 1.0  # metres per activity unit in eq. 18's sum [R §5 item 20]
+    V_max_mps: float = 1.4  # maximum speed [P §4]
+
+
+@dataclass(frozen=True)
+class SomParams:
+    """SOM of eqs. 4-6 with the two guards of [R §3.2]."""
+
+    som_gamma: float = 0.5  # learning rate [R §7, A]
+    som_G0_m: float = 10.0  # initial neighbourhood width [R §7, A]
+    som_alpha: float = 0.05  # decay of G per epoch [R §7, A]
+    som_r_m: float = 10.0  # neighbourhood radius (2 R_d) [R §7, A]
+    som_eps_m: float = 1e-3  # convergence threshold on weight change [R §7, A]
+    som_t_max: int = 300  # epoch cap [R §7, A]
+    pilot_choice: str = "random"  # "random" (seeded, the paper) or "first_locked" [P §3.2, R §3.4 item 8]
+
+    def __post_init__(self) -> None:
+        if self.pilot_choice not in ("random", "first_locked"):
+            raise ValueError("pilot_choice must be 'random' or 'first_locked'")
+
+
+@dataclass(frozen=True)
+class FiraParams:
+    """FIRA baseline (eqs. 20-21 read as in [R §1.3]); coefficients unchanged: do not tune the baseline."""
+
+    fira_C_f: float = 1.0
+    fira_D_f: float = 10.0
+    fira_C_o: float = 1.0
+    fira_D_o: float = 2.0
+    fira_C_s: float = 4.0
+    fira_R_s_m: float = 3.0
+    fira_C_a: float = 0.3
+    fira_R_a_m: float = 10.0
+    fira_C_c: float = 0.3
+    fira_R_c_m: float = 15.0
+    fira_C_w: float = 0.05
+    fira_sigma_w_rad: float = 0.3
+    fira_budget_M: float = 2.0
+    fira_P_t_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class SensingParams:
+    """What a robot can sense and hear [A: the paper assumes full knowledge; we make it local]."""
+
+    sensing_radius_m: float = 8.0  # obstacle cells within this range are sensed each tick [A]
+    comm_radius_m: float = 20.0  # robots within this range hear each other's beacons [A]
+    capture_radius_m: float = 1.5  # d_f: a target is foraged by a robot within it; SOM snap [R §7]
+    robot_collision_m: float = 0.5  # two robots closer than this collide [issue core]
+
+
+@dataclass(frozen=True)
+class GossipParams:
+    """Gossip-based distributed SOM and pilot election [A: issue gossip]."""
+
+    silence_ticks: int = 3  # a neighbour silent this many ticks is removed from my adjacency
+    repair_after_ticks: int = 2  # a digest mismatch lasting this long triggers a full-view push
+    pilot_silence_ticks: int = 6  # no fresh pilot beacon for this many ticks: the pilot is suspect
+
+
+@dataclass(frozen=True)
+class Params:
+    field: FieldParams = field(default_factory=FieldParams)
+    force: ForceParams = field(default_factory=ForceParams)
+    som: SomParams = field(default_factory=SomParams)
+    fira: FiraParams = field(default_factory=FiraParams)
+    sensing: SensingParams = field(default_factory=SensingParams)
+    gossip: GossipParams = field(default_factory=GossipParams)
+
+    @staticmethod
+    def names() -> dict[str, tuple[str, type]]:
+        """Every overridable parameter name -> (group attribute, type)."""
+        out: dict[str, tuple[str, type]] = {}
+        for group in dataclasses.fields(Params):
+            cls = group.default_factory  # type: ignore[misc]
+            for f in dataclasses.fields(cls):
+                out[f.name] = (group.name, type(getattr(cls(), f.name)))
+        return out
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> "Params":
+        """A copy with ``{name: value}`` applied. Raises KeyError for an unknown name and
+        TypeError for a value of the wrong type (ints are accepted for floats)."""
+        known = self.names()
+        per_group: dict[str, dict[str, Any]] = {}
+        for name, value in overrides.items():
+            if name not in known:
+                raise KeyError(name)
+            group, typ = known[name]
+            if typ is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            if not isinstance(value, typ) or (typ is int and isinstance(value, bool)):
+                raise TypeError(f"{name}: expected {typ.__name__}, got {type(value).__name__}")
+            per_group.setdefault(group, {})[name] = value
+        changes = {g: dataclasses.replace(getattr(self, g), **kv) for g, kv in per_group.items()}
+        return dataclasses.replace(self, **changes)
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)

@@ -1,0 +1,77 @@
+"""What a robot brain is given each tick and what it answers: the pure core's boundary.
+
+A brain never knows where these came from (a robot process, the in-process runner, a test).
+Positions are metres in the world frame; cell (i, j) is the 1 m square centred on (i, j), so the
+cell of a position is ``round(x), round(y)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TargetInfo:
+    """A target the robot knows of (targets are known to robots [P §2])."""
+
+    target_id: int
+    x_m: float
+    y_m: float
+    open: bool  # False once foraged
+
+
+@dataclass(frozen=True)
+class NeighbourPose:
+    """Another robot's pose as heard on the pose keys (its beacon of this tick)."""
+
+    robot_id: int
+    x_m: float
+    y_m: float
+    heading_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class Role:
+    """The robot's place in the current grouping (from the SOM, eqs. 4-6).
+
+    ``pilot_xy_m`` is the freshest pose of the group's pilot the robot has (None when unknown);
+    ``holding`` is True when the group's target is already foraged: the group holds still.
+    """
+
+    epoch: int
+    group: int  # index of the group = the target id it forages
+    pilot_id: int
+    target_id: int
+    target_xy_m: tuple[float, float]
+    holding: bool = False
+    pilot_xy_m: Optional[tuple[float, float]] = None
+
+
+@dataclass(frozen=True)
+class Observation:
+    """Everything a brain may use at tick ``tick``.
+
+    ``obstacle_cells``: int array (k, 2) of the obstacle cells within the sensing radius now;
+    every other cell within that radius is sensed free. ``neighbours``: the beacons of this tick
+    from robots in communication range, sorted by robot id.
+    """
+
+    tick: int
+    x_m: float
+    y_m: float
+    heading_rad: float
+    obstacle_cells: np.ndarray
+    targets: tuple[TargetInfo, ...]
+    neighbours: tuple[NeighbourPose, ...]
+    role: Optional[Role] = None  # None for brains without sub-groups (FIRA)
+
+
+@dataclass(frozen=True)
+class Command:
+    """Eqs. 1-2: move at ``speed_mps`` (0 <= speed <= V_max) along ``heading_rad`` for one tick."""
+
+    heading_rad: float
+    speed_mps: float
