@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from dataclasses import field as dc_field
 from typing import Any, Mapping
 
 
@@ -52,6 +53,10 @@ class ForceParams:
     U_per_s: float = 0.05  # adaptation stride per second of robot time, eq. 18 [R §7: 0.05 per 1 s step]
     kappa_m: float = 1.0  # metres per activity unit in eq. 18's sum [R §5 item 20]
     V_max_mps: float = 1.4  # maximum speed [P §4]
+    robot_guard: bool = True  # [A, not in the paper] refuse a move that ends within
+    # robot_collision_m + V_max*dt of a neighbour and closer than now: with U_per_s = 0.05 a
+    # forager arriving from > 10 m with alpha_A near 1 otherwise drives into its pilot (measured
+    # minimum distance 0.02-0.2 m); see agent/core/brain.py
 
 
 @dataclass(frozen=True)
@@ -96,7 +101,8 @@ class SensingParams:
     """What a robot can sense and hear [A: the paper assumes full knowledge; we make it local]."""
 
     sensing_radius_m: float = 8.0  # obstacle cells within this range are sensed each tick [A]
-    comm_radius_m: float = 20.0  # robots within this range hear each other's beacons [A]
+    comm_radius_m: float = 100.0  # robots within this range hear each other's beacons: the paper's
+    # star topology with no range limit covers its 70x70 arena [R §5 item 4]; scaling runs set less
     capture_radius_m: float = 1.5  # d_f: a target is foraged by a robot within it; SOM snap [R §7]
     robot_collision_m: float = 0.5  # two robots closer than this collide [issue core]
 
@@ -105,19 +111,19 @@ class SensingParams:
 class GossipParams:
     """Gossip-based distributed SOM and pilot election [A: issue gossip]."""
 
-    silence_ticks: int = 3  # a neighbour silent this many ticks is removed from my adjacency
-    repair_after_ticks: int = 2  # a digest mismatch lasting this long triggers a full-view push
-    pilot_silence_ticks: int = 6  # no fresh pilot beacon for this many ticks: the pilot is suspect
+    silence_ticks: int = 3  # a neighbour silent this many ticks leaves my adjacency (link state)
+    repair_after_ticks: int = 8  # a digest mismatch with a neighbour lasting this long (longer than
+    # a flood over diameter 6) makes me push my whole view to it once
 
 
 @dataclass(frozen=True)
 class Params:
-    field: FieldParams = field(default_factory=FieldParams)
-    force: ForceParams = field(default_factory=ForceParams)
-    som: SomParams = field(default_factory=SomParams)
-    fira: FiraParams = field(default_factory=FiraParams)
-    sensing: SensingParams = field(default_factory=SensingParams)
-    gossip: GossipParams = field(default_factory=GossipParams)
+    field: FieldParams = dc_field(default_factory=FieldParams)
+    force: ForceParams = dc_field(default_factory=ForceParams)
+    som: SomParams = dc_field(default_factory=SomParams)
+    fira: FiraParams = dc_field(default_factory=FiraParams)
+    sensing: SensingParams = dc_field(default_factory=SensingParams)
+    gossip: GossipParams = dc_field(default_factory=GossipParams)
 
     @staticmethod
     def names() -> dict[str, tuple[str, type]]:

@@ -1,0 +1,124 @@
+"""Fault injection from the command line: parsing ``--fault`` specs and applying them.
+
+Spec grammar (repeatable flag)::
+
+    kill:r3@5            SIGKILL robot 3 at t = 5 s
+    pause:r3@5+3         SIGSTOP robot 3 for 3 s, then SIGCONT
+    garbage:all@0+60     a separate process publishes malformed/hostile payloads on every key for 60 s
+    kill:pilot@4         the pilot of group 0 at that time (pilot:all = every pilot)
+    pause:pilot@4+3
+    partition:x<35@3+6   robots on either side of x = 35 cannot hear each other for 6 s (also y<...)
+
+Every applied fault is recorded in the tick log as an event ``fault`` with ``fault_kind``,
+``target``, ``at_s`` (and ``robots`` actually hit); metrics derive ``detected_after_s`` and
+``recovered_after_s`` from the log.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from typing import Optional
+
+from simworld.world import half_plane_partition
+
+_SPEC = re.compile(r"^(kill|pause|garbage|partition):([^@]+)@([0-9.]+)(?:\+([0-9.]+))?$")
+
+
+class FaultSpecError(ValueError):
+    pass
+
+
+@dataclass
+class Fault:
+    kind: str  # kill | pause | garbage | partition
+    target: str  # "r3" | "pilot" | "pilot:all" | "all" | "x<35"
+    at_s: float
+    duration_s: Optional[float] = None
+    robots: list[int] = field(default_factory=list)  # resolved when applied
+    started: bool = False
+    ended: bool = False
+
+    @property
+    def spec(self) -> str:
+        d = f"+{self.duration_s:g}" if self.duration_s is not None else ""
+        return f"{self.kind}:{self.target}@{self.at_s:g}{d}"
+
+
+def parse_fault(spec: str) -> Fault:
+    m = _SPEC.match(spec.strip())
+    if not m:
+        raise FaultSpecError(f"--fault {spec!r}: expected KIND:TARGET@T[+D], e.g. kill:r3@5, "
+                             "pause:r3@5+3, garbage:all@0+60, kill:pilot@4, partition:x<35@3+6")
+    kind, target, at, dur = m.group(1), m.group(2), float(m.group(3)), m.group(4)
+    duration = float(dur) if dur is not None else None
+    if kind in ("pause", "garbage", "partition") and duration is None:
+        raise FaultSpecError(f"--fault {spec!r}: {kind} needs a duration: {kind}:{target}@{at:g}+D")
+    if kind in ("kill", "pause") and not (re.fullmatch(r"r\d+", target) or target in ("pilot", "pilot:all")):
+        raise FaultSpecError(f"--fault {spec!r}: target must be rN, pilot or pilot:all")
+    if kind == "garbage" and target != "all":
+        raise FaultSpecError(f"--fault {spec!r}: garbage targets 'all'")
+    if kind == "partition" and not re.fullmatch(r"[xy]<-?[0-9.]+", target):
+        raise FaultSpecError(f"--fault {spec!r}: partition target must be x<N or y<N")
+    return Fault(kind, target, at, duration)
+
+
+def pilots_now(agents: dict, which: str) -> list[int]:
+    """The pilot of group 0 (the lowest group id) now, or every pilot (``pilot:all``), as the
+    live robots themselves claim it."""
+    claims: dict[int, int] = {}
+    for rid, agent in sorted(agents.items()):
+        a = agent.current_assignment()
+        if a is not None and rid in a.group_of and a.pilot_of.get(a.group_of[rid]) == rid:
+            claims.setdefault(a.group_of[rid], rid)
+    if not claims:
+        return []
+    if which == "pilot:all":
+        return sorted(claims.values())
+    return [claims[min(claims)]]
+
+
+class FaultPlan:
+    def __init__(self, faults: list[Fault]):
+        self.faults = faults
+
+    @classmethod
+    def parse(cls, specs: list[str]) -> "FaultPlan":
+        return cls([parse_fault(s) for s in specs])
+
+    def resolve_robots(self, fault: Fault, agents_or_claims) -> list[int]:
+        if fault.target.startswith("r"):
+            return [int(fault.target[1:])]
+        return pilots_now(agents_or_claims, fault.target)
+
+    def apply_inproc(self, session, agents: dict, paused: set[int]) -> set[int]:
+        """Start and end faults due at the session's current time; returns the paused set."""
+        now = session.world.time_s + 1e-9
+        paused = set(paused)
+        for f in self.faults:
+            if not f.started and now >= f.at_s:
+                f.started = True
+                if f.kind in ("kill", "pause"):
+                    f.robots = [r for r in self.resolve_robots(f, agents) if r in agents]
+                    for rid in f.robots:
+                        if f.kind == "kill":
+                            agents.pop(rid)
+                            session.kill(rid, "killed")
+                        else:
+                            paused.add(rid)
+                elif f.kind == "partition":
+                    axis, thr = f.target.split("<")
+                    session.world.hearing_filter = half_plane_partition(axis, float(thr))
+                    session.world._nbr_tick = None
+                # garbage needs a wire: in-process it has no receiver to hit (recorded only)
+                session.note("fault", fault_kind=f.kind, target=f.target, at_s=f.at_s,
+                             duration_s=f.duration_s, robots=f.robots, spec=f.spec)
+            if f.started and not f.ended and f.duration_s is not None and now >= f.at_s + f.duration_s:
+                f.ended = True
+                if f.kind == "pause":
+                    paused -= set(f.robots)
+                elif f.kind == "partition":
+                    session.world.hearing_filter = None
+                    session.world._nbr_tick = None
+                session.note("fault_end", fault_kind=f.kind, target=f.target, robots=f.robots, spec=f.spec)
+        return paused

@@ -1,0 +1,97 @@
+"""``shoal run``: a run directory from a scenario, in either runtime.
+
+A run directory holds ``scenario.toml`` (the scenario as run), ``ticks.log`` (the tick log),
+``metrics.json``, ``trajectories.png`` and ``run.json`` (how the run ended, the command line).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+from coordinator.faults import FaultPlan
+from coordinator.metrics import compute_metrics, load_run
+from simworld.scenario import Scenario
+
+
+def make_run_dir(out: Optional[Path], scenario: Scenario, base: Path = Path("runs")) -> Path:
+    if out is None:
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        out = base / f"{stamp}-{scenario.name}"
+        n = 1
+        while out.exists():
+            n += 1
+            out = base / f"{stamp}-{scenario.name}-{n}"
+    out.mkdir(parents=True, exist_ok=True)
+    if (out / "ticks.log").exists():
+        (out / "ticks.log").unlink()
+    return out
+
+
+def print_progress(status: dict) -> None:
+    line = (f"\r  tick {status['tick']:5d}  t={status['time_s']:7.1f}s  alive {status['alive']:3d}  "
+            f"groups {status['groups']}  epoch {status['epoch'] >> 16 if status['epoch'] >= 0 else '-'}  "
+            f"captures {status['captures']}/{status['targets']}")
+    if "ticks_per_s" in status:
+        line += f"  {status['ticks_per_s']:.0f} ticks/s"
+    sys.stderr.write(line)
+    sys.stderr.flush()
+
+
+def finish_run(run_dir: Path, extra_metrics: Optional[dict] = None, quiet: bool = False) -> dict:
+    """Metrics and figures from the tick log; writes metrics.json and trajectories.png."""
+    from coordinator.figures import plot_trajectories
+    from coordinator.fault_metrics import fault_outcomes
+
+    header, ticks, end = load_run(run_dir)
+    metrics = compute_metrics(header, ticks, end)
+    metrics["faults"] = fault_outcomes(header, ticks)
+    if extra_metrics:
+        metrics.update(extra_metrics)
+    (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    plot_trajectories(header, ticks, run_dir / "trajectories.png")
+    return metrics
+
+
+def summary_line(metrics: dict) -> str:
+    mt = metrics["mission_time_s"]
+    return (f"{metrics['scenario']} [{metrics['method']}/{metrics['runtime']}]: "
+            f"{'all foraged' if metrics['all_foraged'] else 'NOT all foraged'}"
+            f"{f' in {mt:.1f} s' if mt is not None else ''}, mean travel {metrics['mean_travel_m']:.1f} m, "
+            f"collisions obstacle {metrics['obstacle_collisions']} robot {metrics['robot_collisions']}, "
+            f"min separation {metrics['min_robot_separation_m'] or 0:.2f} m, "
+            f"epochs {len(metrics['groups'])}, end: {metrics['end_reason']}")
+
+
+def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "shoal",
+                 out: Optional[Path] = None, faults: Optional[list[str]] = None, clock: str = "lockstep",
+                 quiet: bool = False, argv: Optional[list[str]] = None) -> tuple[Path, dict]:
+    run_dir = make_run_dir(out, scenario)
+    (run_dir / "scenario.toml").write_text(scenario.to_toml())
+    plan = FaultPlan.parse(faults or [])
+    progress = None if quiet else print_progress
+    started = time.time()
+    extra: dict = {}
+    if runtime == "inproc":
+        from coordinator.inproc import run_inproc
+
+        session = run_inproc(scenario, run_dir, method, plan, progress)
+        ended = session.end_reason
+    elif runtime == "processes":
+        from coordinator.processes import run_processes
+
+        ended, extra = run_processes(scenario, run_dir, method, plan, clock, progress)
+    else:
+        raise ValueError(f"unknown runtime {runtime!r}")
+    if progress:
+        sys.stderr.write("\n")
+    wall = time.time() - started
+    (run_dir / "run.json").write_text(json.dumps({
+        "ended": ended, "wall_s": round(wall, 3), "runtime": runtime, "clock": clock,
+        "method": method, "faults": faults or [], "argv": argv or sys.argv}, indent=2) + "\n")
+    metrics = finish_run(run_dir, extra, quiet)
+    return run_dir, metrics

@@ -1,0 +1,107 @@
+"""A run of the world: the world model plus its tick log and its end conditions.
+
+The one definition of the tick order, shared by the in-process runner and the simworld process:
+
+    sensed = session.sense_all()        # tick t: what every live robot senses
+    ... robots beacon, hear each other, decide ...
+    session.advance(commands)           # log tick t (poses, commands, events), apply eqs. 1-2
+    session.finished                    # None, "foraged" or "max_time"
+
+so a lockstep run writes the same log (and the same ``trajectory_sha256``) in every runtime.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping, Optional, Sequence
+
+from agent.core.params import Params
+from simworld.scenario import Scenario
+from simworld.world import Event, Sensed, World
+from wire.ticklog import TickLogWriter, TrajectoryHash
+
+# a command as logged: (heading_rad, speed_mps, epoch, group, is_pilot, pilot_id, followed_epoch)
+LoggedCommand = tuple[float, float, int, int, bool, int, int]
+
+
+class WorldSession:
+    def __init__(self, scenario: Scenario, run_dir: Path, header: Mapping[str, Any],
+                 params: Optional[Params] = None):
+        self.scenario = scenario
+        self.world = World(scenario, params)
+        self.log = TickLogWriter(Path(run_dir) / "ticks.log")
+        self.trajectory = TrajectoryHash()
+        self._pending: list[dict] = []  # events to log with the next tick record
+        self.end_reason: Optional[str] = None
+        obstacles = [[o.phase, "rect", *o.rect] if o.rect else [o.phase, "disc", *o.disc]
+                     for o in scenario.obstacles]
+        self.log.write({
+            "k": "header", "scenario": scenario.name, "seed": scenario.seed,
+            "robots": sorted(self.world.robots), "dt_s": scenario.dt_s,
+            "world": [scenario.width_m, scenario.height_m],
+            "targets": [[t.target_id, t.x_m, t.y_m, t.phase, t.delay_s] for t in scenario.targets],
+            "obstacles": obstacles, "max_time_s": scenario.max_time_s,
+            "params": self.world.params.as_dict(), **header})
+
+    @property
+    def tick(self) -> int:
+        return self.world.tick
+
+    def sense_all(self) -> dict[int, Sensed]:
+        return {rid: self.world.sense(rid) for rid in self.world.live_ids}
+
+    def note(self, kind: str, **data: Any) -> None:
+        """Record a runtime event (fault, epoch, drop, ...) with the current tick's record."""
+        self._pending.append({"kind": kind, "t": self.world.tick, "s": self.world.time_s, **data})
+
+    def kill(self, robot_id: int, why: str) -> None:
+        if self.world.robots[robot_id].alive:
+            self.world.kill(robot_id)
+            self.note("death", robot=robot_id, why=why)
+
+    def advance(self, commands: Mapping[int, LoggedCommand], late: Sequence[int] = ()) -> list[Event]:
+        """Log tick t and apply the commands; returns the events of arriving at tick t+1."""
+        w = self.world
+        poses = w.poses()
+        self.trajectory.add_tick(w.tick, poses)
+        cmds = [[rid, *map(_plain, commands[rid])] for rid in sorted(commands)]
+        self.log.write({"k": "tick", "t": w.tick, "s": w.time_s, "poses": [list(p) for p in poses],
+                        "cmds": cmds, "ev": self._pending, "late": list(late)})
+        self._pending = []
+        events = w.step({rid: (c[0], c[1]) for rid, c in commands.items()})
+        for e in events:
+            self._pending.append({"kind": e.kind, "t": e.tick, "s": e.time_s, **e.data})
+        if w.all_foraged:
+            self.end_reason = "foraged"
+        elif w.tick >= self.scenario.max_ticks:
+            self.end_reason = "max_time"
+        return events
+
+    @property
+    def finished(self) -> Optional[str]:
+        return self.end_reason
+
+    def close(self, reason: Optional[str] = None, **extra: Any) -> str:
+        """Write the final tick's poses and the end record. Idempotent."""
+        if self.log._f.closed:
+            return self.end_reason or reason or "error"
+        reason = reason or self.end_reason or "interrupted"
+        self.end_reason = reason
+        w = self.world
+        poses = w.poses()
+        self.trajectory.add_tick(w.tick, poses)
+        self.log.write({"k": "tick", "t": w.tick, "s": w.time_s, "poses": [list(p) for p in poses],
+                        "cmds": [], "ev": self._pending, "late": []})
+        self._pending = []
+        self.log.write({"k": "end", "reason": reason, "t": w.tick, "s": w.time_s,
+                        "trajectory_sha256": self.trajectory.hexdigest(), **extra})
+        self.log.close()
+        return reason
+
+
+def _plain(v):
+    if isinstance(v, bool):
+        return v
+    if isinstance(v, int):
+        return int(v)
+    return float(v)

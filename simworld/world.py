@@ -1,0 +1,263 @@
+"""The pure world model: ground truth, kinematics (eqs. 1-2), sensing, capture, collisions,
+phases and scheduled obstacles/targets. No clock, no I/O: ``step`` is called once per tick.
+
+Conventions: 1 m cells, cell (i, j) is the square centred on (i, j), grids indexed [x, y];
+positions live in [0, W-1] x [0, H-1].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Mapping, Optional
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from agent.core.params import Params
+from simworld.scenario import Scenario
+
+
+@dataclass
+class RobotState:
+    robot_id: int
+    x_m: float
+    y_m: float
+    heading_rad: float = math.pi / 2
+    alive: bool = True
+    travel_m: float = 0.0
+    arrival_s: Optional[float] = None  # time its group's target was foraged (set by the runner)
+
+
+@dataclass
+class TargetState:
+    target_id: int
+    x_m: float
+    y_m: float
+    phase: int
+    delay_s: float
+    appear_s: Optional[float] = None  # when it became visible to robots
+    foraged_s: Optional[float] = None
+    foraged_tick: Optional[int] = None
+    foraged_by: Optional[int] = None
+
+    @property
+    def open(self) -> bool:
+        return self.appear_s is not None and self.foraged_s is None
+
+
+@dataclass(frozen=True)
+class Sensed:
+    """What a robot's sensors report at a tick (sent to it by simworld)."""
+
+    robot_id: int
+    tick: int
+    time_s: float
+    x_m: float
+    y_m: float
+    heading_rad: float
+    obstacle_cells: np.ndarray  # int (k, 2): obstacle cells within the sensing radius
+    targets: tuple[tuple[int, float, float, bool], ...]  # (id, x, y, open) of visible targets
+    in_range: tuple[int, ...]  # live robots within the communication radius (sorted ids)
+
+
+@dataclass
+class Event:
+    tick: int
+    time_s: float
+    kind: str  # capture | phase | obstacle_collision | robot_collision | death
+    data: dict = field(default_factory=dict)
+
+
+Hearing = Callable[[int, int, "World"], bool]  # (sender, receiver, world) -> can receiver hear sender
+
+
+class World:
+    """Ground truth of one run. ``tick`` counts applied steps; ``time_s = tick * dt_s``."""
+
+    def __init__(self, scenario: Scenario, params: Optional[Params] = None):
+        self.scenario = scenario
+        self.params = params or scenario.params()
+        self.width = scenario.width_m
+        self.height = scenario.height_m
+        self.dt_s = scenario.dt_s
+        self.tick = 0
+        self.phase = 0
+        self.robots = {i: RobotState(i, float(x), float(y)) for i, (x, y) in enumerate(scenario.robots)}
+        self.targets = [TargetState(t.target_id, t.x_m, t.y_m, t.phase, t.delay_s) for t in scenario.targets]
+        self.obstacles = scenario.obstacle_mask(0)
+        self._phase_start_s = {0: 0.0}
+        self.events: list[Event] = []
+        self.obstacle_collisions = 0
+        self.robot_collisions = 0
+        self.min_separation_m = math.inf
+        self._touching: set[tuple[int, int]] = set()
+        self.hearing_filter: Optional[Hearing] = None  # partitions: extra "can hear" predicate
+        self._reveal_targets()
+        self._update_separation(count=False)
+
+    # -- time ---------------------------------------------------------------------------------
+    @property
+    def time_s(self) -> float:
+        return self.tick * self.dt_s
+
+    @property
+    def all_foraged(self) -> bool:
+        return all(t.foraged_s is not None for t in self.targets)
+
+    @property
+    def live_ids(self) -> list[int]:
+        return sorted(i for i, r in self.robots.items() if r.alive)
+
+    # -- sensing ------------------------------------------------------------------------------
+    def sense(self, robot_id: int) -> Sensed:
+        r = self.robots[robot_id]
+        radius = self.params.sensing.sensing_radius_m
+        cx, cy = int(round(r.x_m)), int(round(r.y_m))
+        k = int(math.ceil(radius))
+        x0, x1 = max(cx - k, 0), min(cx + k, self.width - 1)
+        y0, y1 = max(cy - k, 0), min(cy + k, self.height - 1)
+        xs, ys = np.nonzero(self.obstacles[x0 : x1 + 1, y0 : y1 + 1])
+        xs = xs + x0
+        ys = ys + y0
+        near = (xs - r.x_m) ** 2 + (ys - r.y_m) ** 2 <= radius * radius
+        cells = np.stack([xs[near], ys[near]], axis=1).astype(np.int64) if near.any() else np.zeros((0, 2), np.int64)
+        targets = tuple((t.target_id, t.x_m, t.y_m, t.open) for t in self.targets if t.appear_s is not None)
+        return Sensed(robot_id, self.tick, self.time_s, r.x_m, r.y_m, r.heading_rad, cells, targets,
+                      tuple(self.in_range(robot_id)))
+
+    def in_range(self, robot_id: int) -> list[int]:
+        """Live robots whose beacons ``robot_id`` hears: within the communication radius and not
+        cut off by a partition rule (ground truth's range model)."""
+        return self.neighbour_table().get(robot_id, [])
+
+    def neighbour_table(self) -> dict[int, list[int]]:
+        """{robot: sorted ids it hears} for every live robot, computed once per tick."""
+        if getattr(self, "_nbr_tick", None) == self.tick:
+            return self._nbr_cache
+        ids = self.live_ids
+        table: dict[int, list[int]] = {i: [] for i in ids}
+        if len(ids) > 1:
+            pts = np.array([[self.robots[i].x_m, self.robots[i].y_m] for i in ids])
+            tree = cKDTree(pts)
+            for a, b in sorted(tree.query_pairs(self.params.sensing.comm_radius_m)):
+                ia, ib = ids[a], ids[b]
+                if self.hearing_filter is None or self.hearing_filter(ia, ib, self):
+                    table[ia].append(ib)
+                if self.hearing_filter is None or self.hearing_filter(ib, ia, self):
+                    table[ib].append(ia)
+        for v in table.values():
+            v.sort()
+        self._nbr_tick, self._nbr_cache = self.tick, table
+        return table
+
+    # -- dynamics -----------------------------------------------------------------------------
+    def step(self, commands: Mapping[int, tuple[float, float]]) -> list[Event]:
+        """Apply one tick: eqs. 1-2 for every live robot with a command (heading_rad, speed_mps),
+        speed clamped to [0, V_max]; a robot without a command stands still. A move whose end
+        point lies in an obstacle cell or outside the world is blocked (the robot stays) and
+        counted as an obstacle collision. Then captures, phases, separations."""
+        events: list[Event] = []
+        v_max = self.params.force.V_max_mps
+        self.tick += 1
+        for rid in self.live_ids:
+            if rid not in commands:
+                continue
+            heading, speed = commands[rid]
+            if not (math.isfinite(heading) and math.isfinite(speed)):
+                continue
+            speed = min(max(speed, 0.0), v_max)
+            r = self.robots[rid]
+            r.heading_rad = heading
+            nx = r.x_m + speed * self.dt_s * math.cos(heading)  # eq. 1
+            ny = r.y_m + speed * self.dt_s * math.sin(heading)  # eq. 2
+            inside = 0 <= nx <= self.width - 1 and 0 <= ny <= self.height - 1
+            if not inside or self.obstacles[int(round(nx)), int(round(ny))]:
+                self.obstacle_collisions += 1
+                events.append(Event(self.tick, self.time_s, "obstacle_collision",
+                                    {"robot": rid, "x": nx, "y": ny}))
+                continue
+            r.travel_m += math.hypot(nx - r.x_m, ny - r.y_m)
+            r.x_m, r.y_m = nx, ny
+        events += self._captures()
+        events += self._advance_phases()
+        events += self._update_separation(count=True)
+        self.events += events
+        return events
+
+    def kill(self, robot_id: int) -> None:
+        """The robot stops existing for the world (its process died or was dropped)."""
+        r = self.robots[robot_id]
+        if r.alive:
+            r.alive = False
+            ev = Event(self.tick, self.time_s, "death", {"robot": robot_id})
+            self.events.append(ev)
+            self._nbr_tick = None
+
+    def _captures(self) -> list[Event]:
+        out = []
+        d_f = self.params.sensing.capture_radius_m
+        live = self.live_ids
+        for t in self.targets:
+            if not t.open:
+                continue
+            best = None
+            for rid in live:
+                r = self.robots[rid]
+                d = math.hypot(r.x_m - t.x_m, r.y_m - t.y_m)
+                if d <= d_f and (best is None or d < best[0]):
+                    best = (d, rid)
+            if best is not None:
+                t.foraged_s, t.foraged_tick, t.foraged_by = self.time_s, self.tick, best[1]
+                out.append(Event(self.tick, self.time_s, "capture",
+                                 {"target": t.target_id, "robot": best[1]}))
+        return out
+
+    def _advance_phases(self) -> list[Event]:
+        out = []
+        while self.phase + 1 < self.scenario.phases and all(
+                t.foraged_s is not None for t in self.targets if t.phase <= self.phase):
+            self.phase += 1
+            self._phase_start_s[self.phase] = self.time_s
+            self.obstacles = self.scenario.obstacle_mask(self.phase)
+            out.append(Event(self.tick, self.time_s, "phase", {"phase": self.phase}))
+        self._reveal_targets()
+        return out
+
+    def _reveal_targets(self) -> None:
+        for t in self.targets:
+            start = self._phase_start_s.get(t.phase)
+            if t.appear_s is None and start is not None and self.time_s >= start + t.delay_s - 1e-9:
+                t.appear_s = self.time_s
+
+    def _update_separation(self, count: bool) -> list[Event]:
+        out = []
+        ids = self.live_ids
+        if len(ids) < 2:
+            return out
+        pts = np.array([[self.robots[i].x_m, self.robots[i].y_m] for i in ids])
+        tree = cKDTree(pts)
+        dist, _ = tree.query(pts, k=2)
+        self.min_separation_m = min(self.min_separation_m, float(dist[:, 1].min()))
+        touching = {(ids[a], ids[b]) for a, b in tree.query_pairs(self.params.sensing.robot_collision_m)}
+        if count:
+            for pair in sorted(touching - self._touching):
+                self.robot_collisions += 1
+                out.append(Event(self.tick, self.time_s, "robot_collision", {"robots": list(pair)}))
+        self._touching = touching
+        return out
+
+    def poses(self) -> list[tuple[int, float, float, float]]:
+        """(id, x, y, heading) of every live robot, sorted by id."""
+        return [(i, self.robots[i].x_m, self.robots[i].y_m, self.robots[i].heading_rad) for i in self.live_ids]
+
+
+def half_plane_partition(axis: str, threshold_m: float) -> Hearing:
+    """A partition rule: robots on different sides of ``axis < threshold_m`` cannot hear each other."""
+    idx = 0 if axis == "x" else 1
+
+    def can_hear(sender: int, receiver: int, world: World) -> bool:
+        a, b = world.robots[sender], world.robots[receiver]
+        return ((a.x_m, a.y_m)[idx] < threshold_m) == ((b.x_m, b.y_m)[idx] < threshold_m)
+
+    return can_hear

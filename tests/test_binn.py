@@ -1,0 +1,173 @@
+"""Physics of the shunting field (agent/core/binn.py), pinned against algorithms.md §2.2."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from hypothesis.extra import numpy as hnp
+
+from agent.core.binn import ShuntingField, euler_step, external_input, lateral_sums
+from agent.core.forces import attract_command
+from agent.core.params import FieldParams
+
+P = FieldParams()
+
+
+def steady(shape, sources, obstacles=None, n=400, params=P):
+    f = ShuntingField(params, shape)
+    f.step(external_input(shape, sources, obstacles, params.E), n)
+    return f
+
+
+def test_obstacle_steady_state():
+    obst = np.zeros((15, 15), bool)
+    obst[3, 4] = True
+    obst[10:12, 2:9] = True
+    f = steady((15, 15), [], obst)
+    expected = -P.D * P.E / (P.A + P.E)
+    assert expected == pytest.approx(-0.7273, abs=1e-4)
+    np.testing.assert_allclose(f.activity[obst], expected, rtol=0, atol=1e-12)
+    assert np.all(f.activity[~obst] == 0.0)  # no positive source: free neurons stay exactly 0
+
+
+def test_single_source_profile():
+    f = steady((41, 41), [(20, 20)])
+    a = f.activity
+    assert a[20, 20] == pytest.approx(0.729, rel=2e-3)
+    for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        assert a[20 + di, 20 + dj] == pytest.approx(0.057, rel=1e-2)
+    for di, dj in ((1, 1), (-1, 1), (1, -1), (-1, -1)):
+        assert a[20 + di, 20 + dj] == pytest.approx(0.042, rel=1e-2)
+    assert a[22, 20] == pytest.approx(8.8e-3, rel=2e-2)
+    assert a[25, 20] == pytest.approx(4.2e-5, rel=2e-2)
+    assert a[30, 20] == pytest.approx(7.9e-9, rel=2e-2)
+    # symmetric and strictly decreasing away from the source
+    np.testing.assert_allclose(a, a.T, rtol=1e-12, atol=0)
+    row = a[20:, 20]
+    assert np.all(np.diff(row) < 0)
+
+
+def test_float64_far_field_does_not_underflow():
+    f = steady((70, 70), [(35, 35)], n=300)
+    assert f.activity.dtype == np.float64
+    assert 0.0 < f.activity[0, 0] < 1e-30  # would be 0 (or denormal) in float32
+
+
+def test_sigma_term_is_exactly_zero_with_paper_parameters():
+    obst = np.zeros((30, 30), bool)
+    obst[12, 3:25] = True
+    obst[0:5, 0:5] = True
+    f = steady((30, 30), [(22, 12), (3, 20)], obst)
+    assert f.activity.min() > P.sigma  # -0.7273 > -0.8
+    _, inh = lateral_sums(f.activity, P)
+    assert inh.max() == 0.0
+    assert np.all(inh == 0.0)
+    # ablation: with E > 60 the obstacle neurons go below sigma and the term switches on
+    strong = FieldParams(E=80.0)
+    g = steady((30, 30), [(22, 12)], obst, params=strong)
+    _, inh2 = lateral_sums(g.activity, strong)
+    assert inh2.max() > 0.0
+
+
+def test_explicit_euler_stiffness_bound():
+    shape = (20, 20)
+    obst = np.zeros(shape, bool)
+    obst[5, 2:15] = True
+    ext = external_input(shape, [(14, 10)], obst, P.E)
+    z0 = np.zeros(shape)
+    bad = euler_step(z0, ext, P, 0.03)
+    assert bad.max() > P.B and bad.min() < -P.D  # leaves [-D, B] on the very first step
+    for h in (0.01, 0.02):
+        z = z0.copy()
+        for _ in range(300):
+            z = euler_step(z, ext, P, h)
+            assert z.max() <= P.B and z.min() >= -P.D
+    # Euler (h=0.01, converged) and the exponential update share the fixed point
+    f = steady(shape, [(14, 10)], obst, n=300)
+    np.testing.assert_allclose(z, f.activity, rtol=1e-9, atol=1e-14)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    nx=st.integers(1, 12),
+    ny=st.integers(1, 12),
+    data=st.data(),
+    h=st.floats(1e-3, 2.0),
+    n=st.integers(1, 25),
+)
+def test_exponential_update_stays_in_bounds(nx, ny, data, h, n):
+    obst = data.draw(hnp.arrays(bool, (nx, ny)))
+    src = data.draw(st.lists(st.tuples(st.integers(0, nx - 1), st.integers(0, ny - 1)), max_size=4))
+    start = data.draw(hnp.arrays(np.float64, (nx, ny), elements=st.floats(-P.D, P.B)))
+    E = data.draw(st.sampled_from([1.0, 40.0, 200.0]))
+    f = ShuntingField(P, (nx, ny))
+    f.activity[...] = start
+    f.step(external_input((nx, ny), src, obst, E), n, h=h)
+    assert np.all(np.isfinite(f.activity))
+    assert f.activity.max() <= P.B and f.activity.min() >= -P.D
+
+
+def _ascend(a, start, source, limit):
+    cur = start
+    for _ in range(limit):
+        nxt = attract_command(a, cur)
+        if nxt is None:
+            return cur
+        assert a[nxt] > a[cur]
+        cur = nxt
+    return cur
+
+
+@pytest.mark.parametrize("with_wall", [False, True])
+def test_steepest_ascent_reaches_source_from_every_free_cell(with_wall):
+    shape = (25, 25)
+    source = (20, 12)
+    obst = np.zeros(shape, bool)
+    if with_wall:
+        obst[12, 3:22] = True  # a bar between most of the grid and the source
+        obst[16:19, 16] = True
+    f = steady(shape, [source], obst, n=300)
+    a = f.activity
+    free = np.argwhere(~obst)
+    for i, j in free:
+        end = _ascend(a, (int(i), int(j)), source, limit=shape[0] * shape[1])
+        assert end == source, (i, j, end)
+
+
+def test_shift_keeps_overlap_and_zero_fills():
+    f = ShuntingField(P, (6, 5))
+    f.activity[...] = np.arange(30, dtype=float).reshape(6, 5) + 1.0
+    old = f.activity.copy()
+    f.shift(2, -1)
+    np.testing.assert_array_equal(f.activity[:4, 1:], old[2:, :4])
+    assert np.all(f.activity[4:, :] == 0.0) and np.all(f.activity[:, 0] == 0.0)
+    f.shift(-2, 1)
+    np.testing.assert_array_equal(f.activity[2:4, 1:4], old[2:4, 1:4])
+    f.shift(10, 0)
+    assert np.all(f.activity == 0.0)
+
+
+def test_external_input():
+    obst = np.zeros((5, 4), bool)
+    obst[1, 1] = obst[2, 2] = True
+    I = external_input((5, 4), [(2, 2), (4, 3), (9, 9), (-1, 0)], obst, 40.0)
+    assert I.dtype == np.float64
+    assert I[2, 2] == 40.0 and I[4, 3] == 40.0 and I[1, 1] == -40.0
+    assert np.count_nonzero(I) == 3
+    assert np.all(external_input((3, 3), None, None, 40.0) == 0.0)
+
+
+def test_lateral_weights_eq9():
+    a = np.zeros((3, 3))
+    a[0, 0] = 1.0  # diagonal of the centre
+    a[1, 0] = 2.0  # orthogonal of the centre
+    exc, _ = lateral_sums(a, FieldParams(mu=0.5))
+    assert exc[1, 1] == pytest.approx(0.5 / math.sqrt(2) + 0.5 * 2.0)
+    # zero padding: the corner neuron has only 3 neighbours
+    b = np.ones((3, 3))
+    exc_b, _ = lateral_sums(b, P)
+    assert exc_b[0, 0] == pytest.approx(2 + 1 / math.sqrt(2))
+    assert exc_b[1, 1] == pytest.approx(4 + 4 / math.sqrt(2))

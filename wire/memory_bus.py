@@ -1,0 +1,368 @@
+"""In-process bus: many endpoints on one deterministic, seeded network.
+
+``MemoryNetwork(seed)`` is the shared medium; ``net.endpoint("r3")`` returns a
+:class:`MemoryBus` that implements the bus port exactly as the zenoh adapter does (same key
+expressions via ``wire.bus.key_matches``; payloads are bytes, decoded by the owner through
+``wire.codec``). Delivery is synchronous in the publisher's thread unless a delay rule holds
+it; then it is delivered by ``net.step()``.
+
+Fault rules (each returns a :class:`Rule` with ``remove()``):
+
+* ``net.drop(key_expr, p)``: drop each matching delivery with probability p (seeded).
+* ``net.delay(key_expr, steps, jitter_steps=0)``: hold matching deliveries for ``steps``
+  (+ a seeded uniform 0..jitter_steps) calls of ``net.step()``; jitter reorders.
+* ``net.partition(blocked)``: ``blocked(sender_name, receiver_name) -> bool`` cuts deliveries
+  and makes the sender's liveliness tokens vanish for the receiver (as a lease expiry would),
+  until the rule is removed (heal: tokens reappear). ``net.split(a, b)`` cuts two name sets.
+
+Given the seed and the same sequence of calls, every drop, delay and delivery order is the
+same. Liveliness tokens vanish when their endpoint is closed or ``kill()``-ed.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import random
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable
+
+from .bus import (
+    Bus,
+    BusClosed,
+    Inbox,
+    LivelinessCallback,
+    Subscription,
+    Target,
+    Token,
+    check_key,
+    check_key_expr,
+    key_matches,
+)
+
+log = logging.getLogger("shoal.wire.memory")
+
+
+class Rule:
+    def __init__(self, net: "MemoryNetwork", kind: str, **params: Any) -> None:
+        self.net, self.kind, self.params = net, kind, params
+
+    def remove(self) -> None:
+        self.net._remove_rule(self)
+
+    def __repr__(self) -> str:
+        return f"Rule({self.kind}, {self.params})"
+
+
+@dataclass(eq=False)
+class _Sub(Subscription):
+    bus: "MemoryBus"
+    key_expr: str
+    target: Target
+    remote_only: bool
+    seq: int
+    active: bool = True
+
+    def undeclare(self) -> None:
+        self.bus.net._undeclare_sub(self)
+
+
+@dataclass(eq=False)
+class _Token(Token):
+    bus: "MemoryBus"
+    key: str
+    active: bool = True
+
+    def undeclare(self) -> None:
+        self.bus.net._undeclare_token(self)
+
+
+@dataclass(eq=False)
+class _Watcher(Subscription):
+    bus: "MemoryBus"
+    key_expr: str
+    on_change: LivelinessCallback
+    visible: set = field(default_factory=set)
+    active: bool = True
+
+    def undeclare(self) -> None:
+        self.bus.net._undeclare_watcher(self)
+
+
+def _deliver(target: Target, key: str, payload: Any) -> None:
+    try:
+        if isinstance(target, Inbox):
+            target.put(key, payload)
+        else:
+            target(key, payload)
+    except Exception:  # like zenoh: a failing callback is reported, the bus keeps going
+        log.exception("subscriber callback failed on %s", key)
+
+
+class MemoryNetwork:
+    """The shared medium of many :class:`MemoryBus` endpoints; deterministic given ``seed``."""
+
+    def __init__(self, seed: int = 0) -> None:
+        self.rng = random.Random(seed)
+        self._lock = threading.RLock()
+        self._names = itertools.count()
+        self._seq = itertools.count()
+        self._endpoints: dict[str, MemoryBus] = {}
+        self._subs: list[_Sub] = []
+        self._tokens: list[_Token] = []
+        self._watchers: list[_Watcher] = []
+        self._drops: list[Rule] = []
+        self._delays: list[Rule] = []
+        self._partitions: list[Rule] = []
+        self._pending: list[tuple[int, int, _Sub, str, bytes]] = []
+        self.now_step = 0
+        self.stats = {"published": 0, "delivered": 0, "dropped": 0, "partitioned": 0, "delayed": 0}
+
+    # -- endpoints -----------------------------------------------------------------------
+    def endpoint(self, name: str | None = None) -> "MemoryBus":
+        with self._lock:
+            if name is None:
+                name = f"ep{next(self._names)}"
+            if name in self._endpoints and not self._endpoints[name].closed:
+                raise ValueError(f"endpoint {name!r} already open")
+            bus = MemoryBus(self, name)
+            self._endpoints[name] = bus
+            return bus
+
+    def kill(self, name: str) -> None:
+        """Abrupt death of an endpoint: its subscriptions stop, its tokens vanish."""
+        bus = self._endpoints.get(name)
+        if bus is not None:
+            bus.kill()
+
+    # -- rules ---------------------------------------------------------------------------
+    def drop(self, key_expr: str, probability: float) -> Rule:
+        check_key_expr(key_expr)
+        if not 0.0 <= probability <= 1.0:
+            raise ValueError(f"probability must be in [0, 1], got {probability!r}")
+        r = Rule(self, "drop", key_expr=key_expr, probability=probability)
+        with self._lock:
+            self._drops.append(r)
+        return r
+
+    def delay(self, key_expr: str, steps: int, jitter_steps: int = 0) -> Rule:
+        check_key_expr(key_expr)
+        if steps < 0 or jitter_steps < 0:
+            raise ValueError("steps and jitter_steps must be >= 0")
+        r = Rule(self, "delay", key_expr=key_expr, steps=steps, jitter_steps=jitter_steps)
+        with self._lock:
+            self._delays.append(r)
+        return r
+
+    def partition(self, blocked: Callable[[str, str], bool]) -> Rule:
+        r = Rule(self, "partition", blocked=blocked)
+        with self._lock:
+            self._partitions.append(r)
+        self._refresh_liveliness()
+        return r
+
+    def split(self, side_a: Iterable[str], side_b: Iterable[str]) -> Rule:
+        """Partition between two sets of endpoint names (both directions)."""
+        a, b = frozenset(side_a), frozenset(side_b)
+        return self.partition(lambda s, r: (s in a and r in b) or (s in b and r in a))
+
+    def _remove_rule(self, rule: Rule) -> None:
+        with self._lock:
+            for lst in (self._drops, self._delays, self._partitions):
+                if rule in lst:
+                    lst.remove(rule)
+        if rule.kind == "partition":
+            self._refresh_liveliness()
+
+    def _blocked(self, sender: str, receiver: str) -> bool:
+        return any(r.params["blocked"](sender, receiver) for r in self._partitions)
+
+    # -- data path -----------------------------------------------------------------------
+    def _publish(self, sender: "MemoryBus", key: str, payload: bytes) -> None:
+        now: list[tuple[Target, str, bytes]] = []
+        with self._lock:
+            self.stats["published"] += 1
+            for sub in self._subs:
+                if not key_matches(sub.key_expr, key):
+                    continue
+                if sub.remote_only and sub.bus is sender:
+                    continue
+                if self._blocked(sender.name, sub.bus.name):
+                    self.stats["partitioned"] += 1
+                    continue
+                if any(key_matches(r.params["key_expr"], key) and self.rng.random() < r.params["probability"]
+                       for r in self._drops):
+                    self.stats["dropped"] += 1
+                    continue
+                d = 0
+                for r in self._delays:
+                    if key_matches(r.params["key_expr"], key):
+                        d += r.params["steps"]
+                        if r.params["jitter_steps"]:
+                            d += self.rng.randint(0, r.params["jitter_steps"])
+                if d > 0:
+                    self.stats["delayed"] += 1
+                    self._pending.append((self.now_step + d, next(self._seq), sub, key, payload))
+                else:
+                    self.stats["delivered"] += 1
+                    now.append((sub.target, key, payload))
+        for target, k, p in now:
+            _deliver(target, k, p)
+
+    def step(self, n: int = 1) -> int:
+        """Advance the network clock by n steps, delivering what falls due; returns the count."""
+        delivered = 0
+        for _ in range(n):
+            with self._lock:
+                self.now_step += 1
+                due = sorted(x for x in self._pending if x[0] <= self.now_step)
+                self._pending = [x for x in self._pending if x[0] > self.now_step]
+                batch = [(sub.target, k, p) for _, _, sub, k, p in due if sub.active]
+                self.stats["delivered"] += len(batch)
+            for target, k, p in batch:
+                _deliver(target, k, p)
+            delivered += len(batch)
+        return delivered
+
+    def flush(self) -> int:
+        """Deliver everything pending, in due order."""
+        delivered = 0
+        while True:
+            with self._lock:
+                if not self._pending:
+                    return delivered
+            delivered += self.step()
+
+    @property
+    def pending(self) -> int:
+        return len(self._pending)
+
+    # -- declarations --------------------------------------------------------------------
+    def _subscribe(self, bus: "MemoryBus", key_expr: str, target: Target, remote_only: bool) -> _Sub:
+        check_key_expr(key_expr)
+        if not (isinstance(target, Inbox) or callable(target)):
+            raise TypeError("target must be an Inbox or a callable(key, payload)")
+        with self._lock:
+            bus._check_open()
+            sub = _Sub(bus, key_expr, target, remote_only, next(self._seq))
+            self._subs.append(sub)
+            return sub
+
+    def _undeclare_sub(self, sub: _Sub) -> None:
+        with self._lock:
+            if sub.active:
+                sub.active = False
+                self._subs.remove(sub)
+
+    def _declare_token(self, bus: "MemoryBus", key: str) -> _Token:
+        check_key(key)
+        with self._lock:
+            bus._check_open()
+            tok = _Token(bus, key)
+            self._tokens.append(tok)
+        self._refresh_liveliness()
+        return tok
+
+    def _undeclare_token(self, tok: _Token) -> None:
+        with self._lock:
+            if not tok.active:
+                return
+            tok.active = False
+            self._tokens.remove(tok)
+        self._refresh_liveliness()
+
+    def _watch(self, bus: "MemoryBus", key_expr: str, on_change: LivelinessCallback, history: bool) -> _Watcher:
+        check_key_expr(key_expr)
+        with self._lock:
+            bus._check_open()
+            w = _Watcher(bus, key_expr, on_change)
+            if not history:
+                w.visible = self._visible_to(w)
+            self._watchers.append(w)
+        self._refresh_liveliness()
+        return w
+
+    def _undeclare_watcher(self, w: _Watcher) -> None:
+        with self._lock:
+            if w.active:
+                w.active = False
+                self._watchers.remove(w)
+
+    def _visible_to(self, w: _Watcher) -> set:
+        return {t.key for t in self._tokens
+                if key_matches(w.key_expr, t.key) and not self._blocked(t.bus.name, w.bus.name)}
+
+    def _refresh_liveliness(self) -> None:
+        events: list[tuple[LivelinessCallback, str, bool]] = []
+        with self._lock:
+            for w in self._watchers:
+                vis = self._visible_to(w)
+                for k in sorted(vis - w.visible):
+                    events.append((w.on_change, k, True))
+                for k in sorted(w.visible - vis):
+                    events.append((w.on_change, k, False))
+                w.visible = vis
+        for cb, k, alive in events:
+            try:
+                cb(k, alive)
+            except Exception:
+                log.exception("liveliness callback failed on %s", k)
+
+    def _drop_endpoint(self, bus: "MemoryBus") -> None:
+        with self._lock:
+            for s in [s for s in self._subs if s.bus is bus]:
+                s.active = False
+                self._subs.remove(s)
+            for w in [w for w in self._watchers if w.bus is bus]:
+                w.active = False
+                self._watchers.remove(w)
+            for t in [t for t in self._tokens if t.bus is bus]:
+                t.active = False
+                self._tokens.remove(t)
+        self._refresh_liveliness()
+
+
+class MemoryBus(Bus):
+    """One endpoint of a :class:`MemoryNetwork`. Create with ``net.endpoint(name)``."""
+
+    def __init__(self, net: MemoryNetwork, name: str) -> None:
+        self.net, self.name = net, name
+        self.closed = False
+        self.killed = False
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise BusClosed(f"endpoint {self.name!r} is closed")
+
+    def publish(self, key: str, payload: bytes) -> None:
+        check_key(key)
+        if not isinstance(payload, (bytes, bytearray, memoryview)):
+            raise TypeError(f"payload must be bytes, got {type(payload).__name__}")
+        if self.killed:
+            return  # a dead process says nothing
+        self._check_open()
+        self.net._publish(self, key, bytes(payload))
+
+    def subscribe(self, key_expr: str, target: Target, *, remote_only: bool = False) -> Subscription:
+        return self.net._subscribe(self, key_expr, target, remote_only)
+
+    def declare_token(self, key: str) -> Token:
+        return self.net._declare_token(self, key)
+
+    def watch_liveliness(self, key_expr: str, on_change: LivelinessCallback, *, history: bool = True) -> Subscription:
+        return self.net._watch(self, key_expr, on_change, history)
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self.net._drop_endpoint(self)
+
+    def kill(self) -> None:
+        """Simulate the process dying: like close, but later publishes are silently lost."""
+        self.killed = True
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"MemoryBus({self.name!r}{', closed' if self.closed else ''})"

@@ -1,0 +1,77 @@
+"""The tick log: an append-only, framed record of a run that survives a crash of its writer.
+
+File ``ticks.log`` in the run directory: a sequence of frames, each ``u32 little-endian length``
+followed by that many bytes of a msgpack map. The writer flushes after every frame, so a crash
+loses at most the frame being written; the reader stops at a truncated last frame.
+
+Records (key ``k``):
+
+- ``header``: ``scenario, seed, method, runtime, clock, robots (ids), dt_s, world (w, h),
+  targets [[id, x, y, phase, delay_s]], obstacles [[phase, kind, values...]]``
+- ``tick``: ``t`` (tick), ``s`` (time_s), ``poses`` [[id, x, y, heading]] of every live robot at
+  tick ``t`` before it moves, ``cmds`` [[id, heading, speed, epoch, group, is_pilot, pilot_id,
+  followed_epoch]] decided at tick ``t``, ``ev`` the events that happened on arriving at tick ``t``
+  (captures, phases, collisions, deaths, faults, epochs), ``late`` commands missed at tick ``t``
+- ``end``: ``reason`` (foraged | max_time | interrupted | error), ``t``, ``s`` and free extras.
+
+Every runtime writes poses the same way, so ``trajectory_sha256`` (sha256 over every robot's pose
+at every tick, packed ``<iiddd`` as tick, id, x, y, heading) is comparable across runtimes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+from pathlib import Path
+from typing import Any, Iterator
+
+import msgpack
+
+_LEN = struct.Struct("<I")
+_POSE = struct.Struct("<iiddd")
+
+
+class TickLogWriter:
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self._f = open(self.path, "ab", buffering=0)
+
+    def write(self, record: dict[str, Any]) -> None:
+        body = msgpack.packb(record, use_bin_type=True)
+        self._f.write(_LEN.pack(len(body)) + body)  # one write per frame, unbuffered
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.close()
+
+    def __enter__(self) -> "TickLogWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def read_ticklog(path: Path) -> Iterator[dict[str, Any]]:
+    """Every complete record in order; a truncated final frame is ignored."""
+    data = Path(path).read_bytes()
+    pos = 0
+    while pos + 4 <= len(data):
+        (n,) = _LEN.unpack_from(data, pos)
+        if pos + 4 + n > len(data):
+            return
+        yield msgpack.unpackb(data[pos + 4 : pos + 4 + n], raw=False, strict_map_key=False)
+        pos += 4 + n
+
+
+class TrajectoryHash:
+    """Incremental sha256 over poses, the one definition of ``trajectory_sha256``."""
+
+    def __init__(self) -> None:
+        self._h = hashlib.sha256()
+
+    def add_tick(self, tick: int, poses) -> None:
+        for rid, x, y, heading in sorted(poses, key=lambda p: p[0]):
+            self._h.update(_POSE.pack(int(tick), int(rid), float(x), float(y), float(heading)))
+
+    def hexdigest(self) -> str:
+        return self._h.hexdigest()

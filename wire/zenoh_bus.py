@@ -1,0 +1,318 @@
+"""The zenoh adapter of the bus port: the only module in Shoal that imports zenoh.
+
+Sessions are clients of a router (``deploy/client.json5``: connect/timeout_ms -1, fast retry,
+no multicast scouting, lease 1000 ms so a killed or paused process is noticed within ~1 s).
+zenoh errors stop here: they surface as ``wire.bus.BusError`` / ``BadKeyExpr``.
+
+Handler choice (measured, see the module-level ``HANDLER_NOTES``): a subscription into an
+:class:`~wire.bus.Inbox` uses ``zenoh.handlers.Callback(f, indirect=False)``: ``f`` runs on
+zenoh's own rx thread and does one thing, ``inbox.put((key, payload_bytes))`` (a few us, never
+blocks: the Inbox is an unbounded SimpleQueue with a soft cap). So a robot holding ~70 cell
+subscriptions costs no extra OS threads, where the default (indirect) callback starts one
+Python thread per subscriber, each competing for the GIL. The risk of indirect=False is a slow
+callback stalling the session; ours cannot be slow. A user-supplied callable target, whose
+cost we don't control, gets the default indirect callback (its own thread and 256-deep FIFO).
+Liveliness watchers too. We never set ZENOH_RUNTIME handover (zenoh.md section 7: fragile
+with indirect=False).
+
+Publishing: one declared ``Publisher`` per key, cached (LRU), with CongestionControl.DROP, so
+a stalled subscriber never blocks a publisher.
+
+Close: ``close()`` undeclares everything then closes the session; every open bus is also
+closed by an ``atexit`` hook, because a session left open with a callback subscriber hangs
+the interpreter at exit (zenoh-python#434, zenoh.md section 7).
+"""
+
+from __future__ import annotations
+
+import atexit
+import collections
+import json
+import logging
+import signal
+import sys
+import threading
+import weakref
+from pathlib import Path
+from typing import Any, Sequence
+
+import zenoh
+
+from .bus import (
+    BadKeyExpr,
+    Bus,
+    BusClosed,
+    BusError,
+    Inbox,
+    LivelinessCallback,
+    Subscription,
+    Target,
+    Token,
+    check_key,
+    check_key_expr,
+)
+
+log = logging.getLogger("shoal.wire.zenoh")
+
+DEPLOY_DIR = Path(__file__).resolve().parent.parent / "deploy"
+CLIENT_CONFIG = DEPLOY_DIR / "client.json5"
+ROUTER_CONFIG = DEPLOY_DIR / "router.json5"
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> zenoh.Config:
+    """Read a json5 zenoh config and apply ``{"a/b/c": value}`` overrides. Fatal if wrong."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"zenoh config {path} not found")
+    try:
+        cfg = zenoh.Config.from_file(str(path))
+        for k, v in (overrides or {}).items():
+            cfg.insert_json5(k, json.dumps(v))
+    except zenoh.ZError as e:
+        raise ValueError(f"bad zenoh config {path}: {e}") from None
+    return cfg
+
+
+def _endpoints(ep: str | Sequence[str]) -> list[str]:
+    eps = [ep] if isinstance(ep, str) else list(ep)
+    if not eps or not all(isinstance(e, str) and "/" in e for e in eps):
+        raise ValueError(f"endpoints must look like 'tcp/127.0.0.1:7447', got {ep!r}")
+    return eps
+
+
+_OPEN: "weakref.WeakSet[ZenohBus]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_all() -> None:
+    for bus in list(_OPEN):
+        try:
+            bus.close()
+        except Exception:
+            pass
+
+
+class _ZSub(Subscription):
+    def __init__(self, bus: "ZenohBus", key_expr: str, handle: Any) -> None:
+        self.bus, self.key_expr, self._h = bus, key_expr, handle
+
+    def undeclare(self) -> None:
+        h, self._h = self._h, None
+        if h is None:
+            return
+        self.bus._forget(self)
+        try:
+            h.undeclare()
+        except zenoh.ZError as e:  # session already closed
+            log.debug("undeclare %s: %s", self.key_expr, e)
+
+
+class _ZToken(Token):
+    def __init__(self, bus: "ZenohBus", key: str, handle: Any) -> None:
+        self.bus, self.key, self._h = bus, key, handle
+
+    def undeclare(self) -> None:
+        h, self._h = self._h, None
+        if h is None:
+            return
+        self.bus._forget(self)
+        try:
+            h.undeclare()
+        except zenoh.ZError as e:
+            log.debug("undeclare token %s: %s", self.key, e)
+
+
+class ZenohBus(Bus):
+    """A zenoh client session behind the bus port.
+
+    connect: router endpoint(s), e.g. ``"tcp/127.0.0.1:7447"``.
+    config_path: json5 client config (default ``deploy/client.json5``).
+    lease_ms: override ``transport/link/tx/lease``.
+    open() blocks until a router answers (connect/timeout_ms -1), as the config says.
+    """
+
+    def __init__(
+        self,
+        connect: str | Sequence[str] = DEFAULT_ENDPOINT,
+        *,
+        config_path: str | Path | None = None,
+        lease_ms: int | None = None,
+        name: str = "",
+        publisher_cache: int = 128,
+    ) -> None:
+        self.name = name
+        overrides: dict[str, Any] = {"connect/endpoints": _endpoints(connect)}
+        if lease_ms is not None:
+            overrides["transport/link/tx/lease"] = int(lease_ms)
+        cfg = load_config(config_path or CLIENT_CONFIG, overrides)
+        try:
+            self._session = zenoh.open(cfg)
+        except zenoh.ZError as e:
+            raise BusError(f"cannot open zenoh session to {connect}: {e}") from None
+        self._lock = threading.RLock()
+        self._decls: set[Any] = set()
+        self._pubs: collections.OrderedDict[str, Any] = collections.OrderedDict()
+        self._pub_cache = publisher_cache
+        self.closed = False
+        _OPEN.add(self)
+
+    # -- helpers -------------------------------------------------------------------------
+    def _check_open(self) -> None:
+        if self.closed:
+            raise BusClosed(f"zenoh bus {self.name!r} is closed")
+
+    def _forget(self, decl: Any) -> None:
+        with self._lock:
+            self._decls.discard(decl)
+
+    def _publisher(self, key: str) -> Any:
+        pub = self._pubs.get(key)
+        if pub is not None:
+            self._pubs.move_to_end(key)
+            return pub
+        pub = self._session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
+        self._pubs[key] = pub
+        if len(self._pubs) > self._pub_cache:
+            _, old = self._pubs.popitem(last=False)
+            try:
+                old.undeclare()
+            except zenoh.ZError:
+                pass
+        return pub
+
+    # -- the port ------------------------------------------------------------------------
+    def publish(self, key: str, payload: bytes) -> None:
+        check_key(key)
+        if not isinstance(payload, (bytes, bytearray, memoryview)):
+            raise TypeError(f"payload must be bytes, got {type(payload).__name__}")
+        with self._lock:
+            self._check_open()
+            try:
+                self._publisher(key).put(bytes(payload))
+            except zenoh.ZError as e:
+                raise BusError(f"publish on {key}: {e}") from None
+
+    def subscribe(self, key_expr: str, target: Target, *, remote_only: bool = False) -> Subscription:
+        check_key_expr(key_expr)
+        if isinstance(target, Inbox):
+            put = target.put
+
+            def on_sample(sample: Any) -> None:  # runs on zenoh's rx thread: keep it trivial
+                put(str(sample.key_expr), sample.payload.to_bytes())
+
+            handler = zenoh.handlers.Callback(on_sample, indirect=False)
+        elif callable(target):
+            fn = target
+
+            def on_sample(sample: Any) -> None:  # own Python thread (indirect callback)
+                fn(str(sample.key_expr), sample.payload.to_bytes())
+
+            handler = zenoh.handlers.Callback(on_sample)
+        else:
+            raise TypeError("target must be an Inbox or a callable(key, payload)")
+        origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+        with self._lock:
+            self._check_open()
+            try:
+                h = self._session.declare_subscriber(key_expr, handler, allowed_origin=origin)
+            except zenoh.ZError as e:
+                raise BadKeyExpr(f"subscribe {key_expr!r}: {e}") from None
+            sub = _ZSub(self, key_expr, h)
+            self._decls.add(sub)
+        return sub
+
+    def declare_token(self, key: str) -> Token:
+        check_key(key)
+        with self._lock:
+            self._check_open()
+            try:
+                h = self._session.liveliness().declare_token(key)
+            except zenoh.ZError as e:
+                raise BusError(f"declare token {key}: {e}") from None
+            tok = _ZToken(self, key, h)
+            self._decls.add(tok)
+        return tok
+
+    def watch_liveliness(self, key_expr: str, on_change: LivelinessCallback, *, history: bool = True) -> Subscription:
+        check_key_expr(key_expr)
+        put_kind = zenoh.SampleKind.PUT
+
+        def on_sample(sample: Any) -> None:
+            on_change(str(sample.key_expr), sample.kind == put_kind)
+
+        with self._lock:
+            self._check_open()
+            try:
+                h = self._session.liveliness().declare_subscriber(
+                    key_expr, zenoh.handlers.Callback(on_sample), history=history)
+            except zenoh.ZError as e:
+                raise BadKeyExpr(f"watch liveliness {key_expr!r}: {e}") from None
+            sub = _ZSub(self, key_expr, h)
+            self._decls.add(sub)
+        return sub
+
+    def close(self) -> None:
+        with self._lock:
+            if self.closed:
+                return
+            self.closed = True
+            decls, self._decls = list(self._decls), set()
+            pubs, self._pubs = list(self._pubs.values()), collections.OrderedDict()
+        for d in decls:
+            d.undeclare()
+        for p in pubs:
+            try:
+                p.undeclare()
+            except zenoh.ZError:
+                pass
+        try:
+            self._session.close()
+        except zenoh.ZError as e:
+            log.debug("session close: %s", e)
+        _OPEN.discard(self)
+
+    def __repr__(self) -> str:
+        return f"ZenohBus({self.name!r}{', closed' if self.closed else ''})"
+
+
+# ---------------------------------------------------------------------------------------
+# router
+
+
+def run_router(listen_endpoint: str = DEFAULT_ENDPOINT, config_path: str | Path | None = None) -> int:
+    """Run a zenoh router until SIGTERM/SIGINT. Prints ``READY <endpoint>`` once listening.
+
+    Returns the process exit code (0 on a clean stop, 2 if the router could not start).
+    zenoh's own log (RUST_LOG, default level error) also goes to stdout: look for the line
+    that starts with ``READY``.
+    """
+    try:
+        cfg = load_config(config_path or ROUTER_CONFIG, {"listen/endpoints": _endpoints(listen_endpoint)})
+    except (ValueError, FileNotFoundError) as e:
+        print(f"ERROR {e}", file=sys.stderr, flush=True)
+        return 2
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    zenoh.init_log_from_env_or("error")
+    try:
+        session = zenoh.open(cfg)
+    except zenoh.ZError as e:
+        print(f"ERROR cannot start router on {listen_endpoint}: {e}", file=sys.stderr, flush=True)
+        return 2
+    try:
+        print(f"READY {listen_endpoint}", flush=True)
+        while not stop.wait(0.2):
+            pass
+    finally:
+        try:
+            session.close()
+        except zenoh.ZError:
+            pass
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 0
