@@ -245,3 +245,45 @@ def test_fanout_requirement_50_robots_200m(radius_m):
     assert keys.expected_fanout_ratio(radius_m, 0.05 * radius_m, grid.cell_size_m) <= 1.5
     # and the 3x3-block-of-R layout really is ~2.9x
     assert keys.expected_fanout_ratio(radius_m, 0.0, radius_m) > 1.5
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.floats(-200, 200), st.floats(-200, 200), st.floats(-5, 5), st.floats(-5, 5),
+    st.floats(0.0, 20.0), st.floats(0.3, 10.0),
+    st.floats(0.0, 1.0), st.floats(0.0, 1.0), st.floats(0.0, 2 * math.pi),
+)
+def test_cells_covering_path_covers_the_swept_disc(x0, y0, dx, dy, r, c, t, u, theta):
+    g = CellGrid(c)
+    cells = set(g.cells_covering_path(x0, y0, x0 + dx, y0 + dy, r))
+    bx, by = x0 + t * dx, y0 + t * dy  # a point on the segment, then one within r of it
+    rho = r * math.sqrt(u)
+    px, py = bx + rho * math.cos(theta), by + rho * math.sin(theta)
+    assume(math.hypot(px - bx, py - by) <= r)
+    assert g.cell_of(px, py) in cells
+    assert set(g.cells_covering(x0, y0, r)) <= cells
+    assert set(g.cells_covering(x0 + dx, y0 + dy, r)) <= cells
+
+
+def test_cells_covering_path_of_a_point_is_the_disc():
+    g = CellGrid(2.0)
+    assert g.cells_covering_path(3.3, 4.4, 3.3, 4.4, 5.0) == g.cells_covering(3.3, 4.4, 5.0)
+
+
+def test_fanout_requirement_with_swept_disc():
+    """A robot covering its own motion over a tick (d = 0.14 R: 1.4 m/s, 1 s, R = 10 m)."""
+    radius_m, d = 10.0, 1.4
+    grid = CellGrid.for_comm_radius(radius_m)
+    rng = np.random.default_rng(7)
+    received = truly = 0
+    for _ in range(40):
+        pos = rng.uniform(0.0, 200.0, (50, 2))
+        head = rng.uniform(0, 2 * np.pi, 50)
+        cell = [grid.cell_of(float(px), float(py)) for px, py in pos]
+        for i, (px, py) in enumerate(pos):
+            qx, qy = px + d * math.cos(head[i]), py + d * math.sin(head[i])
+            sub = set(grid.cells_covering_path(float(px), float(py), qx, qy, radius_m))
+            dist = np.hypot(pos[:, 0] - px, pos[:, 1] - py)
+            truly += int((dist <= radius_m).sum()) - 1
+            received += sum(1 for j in range(50) if j != i and cell[j] in sub)
+    assert received / truly <= 1.5
