@@ -36,7 +36,7 @@ def fault_outcomes(header: dict, ticks: list[dict]) -> list[dict]:
         dur = f.get("duration_s")
         row = {"kind": f["fault_kind"], "target": f["target"], "at_s": at, "duration_s": dur,
                "robots": sorted(hit), "detected_after_s": None, "recovered_after_s": None}
-        before = [r for r in ticks if r["s"] <= at + 1e-9]
+        before = [r for r in ticks if r["s"] < at - 1e-9]  # hit robots are gone from the fault tick
         after = [r for r in ticks if r["s"] > at + 1e-9]
         base_epoch = max((c[3] for r in before[-1:] for c in r["cmds"]), default=-1)
         group_members: set[int] = set()

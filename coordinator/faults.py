@@ -20,7 +20,6 @@ import re
 from dataclasses import dataclass, field
 from typing import Optional
 
-from simworld.world import half_plane_partition
 
 _SPEC = re.compile(r"^(kill|pause|garbage|partition):([^@]+)@([0-9.]+)(?:\+([0-9.]+))?$")
 
@@ -107,9 +106,7 @@ class FaultPlan:
                         else:
                             paused.add(rid)
                 elif f.kind == "partition":
-                    axis, thr = f.target.split("<")
-                    session.world.hearing_filter = half_plane_partition(axis, float(thr))
-                    session.world._nbr_tick = None
+                    session.set_partition(f.target)
                 # garbage needs a wire: in-process it has no receiver to hit (recorded only)
                 session.note("fault", fault_kind=f.kind, target=f.target, at_s=f.at_s,
                              duration_s=f.duration_s, robots=f.robots, spec=f.spec)
@@ -118,7 +115,6 @@ class FaultPlan:
                 if f.kind == "pause":
                     paused -= set(f.robots)
                 elif f.kind == "partition":
-                    session.world.hearing_filter = None
-                    session.world._nbr_tick = None
+                    session.set_partition(None)
                 session.note("fault_end", fault_kind=f.kind, target=f.target, robots=f.robots, spec=f.spec)
         return paused

@@ -59,6 +59,21 @@ class WorldSession:
             self.world.kill(robot_id)
             self.note("death", robot=robot_id, why=why)
 
+    def revive(self, robot_id: int, why: str) -> None:
+        if not self.world.robots[robot_id].alive:
+            self.world.revive(robot_id)
+            self.note("revive", robot=robot_id, why=why)
+
+    def set_partition(self, rule: Optional[str]) -> None:
+        """``"x<35"`` / ``"y<20"``: robots on either side cannot hear each other; None heals."""
+        from simworld.world import half_plane_partition
+
+        if rule is None:
+            self.world.set_hearing(None)
+        else:
+            axis, threshold = rule.split("<")
+            self.world.set_hearing(half_plane_partition(axis, float(threshold)))
+
     def advance(self, commands: Mapping[int, LoggedCommand], late: Sequence[int] = ()) -> list[Event]:
         """Log tick t and apply the commands; returns the events of arriving at tick t+1."""
         w = self.world

@@ -93,6 +93,8 @@ class World:
         self.min_separation_m = math.inf
         self._touching: set[tuple[int, int]] = set()
         self.hearing_filter: Optional[Hearing] = None  # partitions: extra "can hear" predicate
+        self._nbr_tick: Optional[int] = None
+        self._nbr_cache: dict[int, list[int]] = {}
         self._reveal_targets()
         self._update_separation(count=False)
 
@@ -133,7 +135,7 @@ class World:
 
     def neighbour_table(self) -> dict[int, list[int]]:
         """{robot: sorted ids it hears} for every live robot, computed once per tick."""
-        if getattr(self, "_nbr_tick", None) == self.tick:
+        if self._nbr_tick == self.tick:
             return self._nbr_cache
         ids = self.live_ids
         table: dict[int, list[int]] = {i: [] for i in ids}
@@ -192,6 +194,19 @@ class World:
             r.alive = False
             ev = Event(self.tick, self.time_s, "death", {"robot": robot_id})
             self.events.append(ev)
+            self._nbr_tick = None
+
+    def set_hearing(self, can_hear: Optional[Hearing]) -> None:
+        """Install (or, with None, remove) a partition rule on top of the range model."""
+        self.hearing_filter = can_hear
+        self._nbr_tick = None
+
+    def revive(self, robot_id: int) -> None:
+        """A dropped robot is back (its process resumed): it exists again where it stood."""
+        r = self.robots[robot_id]
+        if not r.alive:
+            r.alive = True
+            self.events.append(Event(self.tick, self.time_s, "revive", {"robot": robot_id}))
             self._nbr_tick = None
 
     def _captures(self) -> list[Event]:

@@ -133,6 +133,9 @@ class ZenohHarness:
         """Wait until ``pub``'s samples on ``probe_key`` reach the subscription (declare propagated)."""
         probe_key = probe_key or sub_key
         assert wait_for(lambda: (pub.publish(probe_key, b"probe"), b"probe" in collect.payloads())[1])
+        # probes still in flight arrive before this fence (one publisher's samples stay in order)
+        pub.publish(probe_key, b"fence")
+        assert wait_for(lambda: b"fence" in collect.payloads())
         collect.inbox.drain()
         collect.items.clear()
 
@@ -217,25 +220,53 @@ def test_undeclare_stops_delivery(harness):
 
 
 def test_make_before_break_resubscription_loses_nothing(harness):
-    """Switch between two different expressions that both match, while publishing a sequence."""
+    """Re-subscribe the same expression (declare new, then undeclare old) while publishing."""
     a, b = harness.endpoint("robot1"), harness.endpoint("robot2")
     c = Collect()
-    key = K.pose(5, 5, 1)
-    subs = SubscriptionSet(b, c.inbox)
-    alt = [[K.cell_subscription(5, 5)], [f"{K.root}/pose/5/*/1", K.cell_subscription(6, 5)], [K.pose_all()]]
-    subs.update(alt[0])
+    key, expr = K.pose(5, 5, 1), K.cell_subscription(5, 5)
+    sub = b.subscribe(expr, c.inbox)
     harness.ready(a, key, None, c)
-    n, switches = 600, 0
+    n = 1000
     for i in range(n):
         a.publish(key, i.to_bytes(4, "big"))
         if i % 5 == 0:
-            subs.update(alt[switches % len(alt)])
-            switches += 1
+            new = b.subscribe(expr, c.inbox)  # make ...
+            sub.undeclare()  # ... before break
+            sub = new
     a.publish(key, b"end")
     assert wait_for(lambda: b"end" in c.payloads())
     seen = {int.from_bytes(p, "big") for p in c.payloads() if p != b"end"}
-    assert seen == set(range(n)), f"lost {sorted(set(range(n)) - seen)[:10]} over {switches} switches"
-    assert subs.exprs == frozenset(alt[(switches - 1) % len(alt)])
+    assert seen == set(range(n)), f"lost {sorted(set(range(n)) - seen)[:10]}"
+
+
+def test_moving_robot_keeps_every_beacon_of_cells_it_keeps(harness):
+    """A robot crossing cells (SubscriptionSet, make-before-break): nothing lost on kept cells."""
+    from wire.keys import CellGrid
+
+    grid = CellGrid(2.0)
+    pubs = {rid: harness.endpoint(f"robot{rid}") for rid in (1, 2)}
+    me = harness.endpoint("robot0")
+    c = Collect()
+    subs = SubscriptionSet(me, c.inbox, remote_only=True)
+    # robot 1 sits in cell (5, 5) the whole time; robot 2 in (7, 5), heard only part of the way
+    k1, k2 = K.pose(5, 5, 1), K.pose(7, 5, 2)
+    subs.update(K.cell_subscription(*cell) for cell in grid.cells_covering(8.0, 11.0, 4.0))
+    harness.ready(pubs[1], k1, None, c)
+    n, x, changes = 600, 8.0, 0
+    for i in range(n):
+        pubs[1].publish(k1, i.to_bytes(4, "big"))
+        pubs[2].publish(k2, i.to_bytes(4, "big"))
+        if i % 3 == 0:
+            x += 0.05 if (i // 150) % 2 == 0 else -0.05  # back and forth across cell borders
+            added, removed = subs.update(K.cell_subscription(*cell) for cell in grid.cells_covering(x, 11.0, 4.0))
+            changes += added + removed
+            assert K.cell_subscription(5, 5) in subs.exprs
+    pubs[1].publish(k1, b"end")
+    assert wait_for(lambda: b"end" in c.payloads())
+    seen = {int.from_bytes(p, "big") for k, p in c.poll() if k == k1 and p != b"end"}
+    assert seen == set(range(n)), f"lost {sorted(set(range(n)) - seen)[:10]}"
+    assert changes > 20
+    assert all(k in (k1, k2) for k, _ in c.poll())
     subs.close()
     assert subs.exprs == frozenset()
 

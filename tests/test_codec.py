@@ -118,7 +118,7 @@ def _raw(*items):
 
 
 BEACON = m.Beacon(sender=4, tick=10, x_m=1.0, y_m=2.0, heading_rad=0.5, epoch=1, group=0, is_pilot=False, gossip=b"g")
-B_FIELDS = [4, 10, 1.0, 2.0, 0.5, 1, 0, False, b"g"]
+B_FIELDS = [4, 10, 1.0, 2.0, 0.5, 1, 0, False, -1, -1, -1, 0.0, 0.0, b"g"]
 POSE4 = K.pose(0, 0, 4)
 
 
@@ -217,10 +217,10 @@ def test_decode_all_filters_bad_items():
 
 @pytest.mark.parametrize("bad,reason", [
     (m.Beacon(1, 2, math.nan, 0.0, 0.0, 0, 0, False), "nan"),
-    (m.Beacon(1, 2, 0.0, 0.0, 0.0, -1, 0, False), "range"),
+    (m.Beacon(1, 2, 0.0, 0.0, 0.0, -2, 0, False), "range"),
     (m.Beacon(1, -2, 0.0, 0.0, 0.0, 0, 0, False), "range"),
     (m.Beacon(1, 2, "0", 0.0, 0.0, 0, 0, False), "bad_type"),
-    (m.Beacon(1, 2, 0.0, 0.0, 0.0, 0, 0, False, b"x" * (m.MAX_GOSSIP_BYTES + 1)), "too_large"),
+    (m.Beacon(1, 2, 0.0, 0.0, 0.0, 0, 0, False, gossip=b"x" * (m.MAX_GOSSIP_BYTES + 1)), "too_large"),
     (m.Cmd(1, 2, 0.0, -1.0, 0, 0, False, -1, -1), "range"),
     (m.Control("boom", 0, {}), "range"),
     (m.Control("fault", 0, {"robot": True}), "bad_type"),

@@ -186,10 +186,16 @@ class Beacon:
     x_m: Annotated[float, COORD_M]
     y_m: Annotated[float, COORD_M]
     heading_rad: Annotated[float, HEADING_RAD]
-    epoch: Annotated[int, EPOCH]
+    epoch: Annotated[int, OPT_EPOCH]  # epoch of the grouping the sender follows (-1: none yet)
     group: Annotated[int, GROUP]
     is_pilot: Annotated[bool, Bool()]
-    gossip: Annotated[bytes, Bytes(max_len=MAX_GOSSIP_BYTES)] = b""  # opaque, validated by its owner
+    # the freshest sighting of the sender's group pilot it knows (relayed hop by hop; -1: none)
+    pilot_id: Annotated[int, OPT_ROBOT_ID] = -1
+    pilot_epoch: Annotated[int, OPT_EPOCH] = -1
+    pilot_tick: Annotated[int, Int(-1, MAX_TICK)] = -1
+    pilot_x_m: Annotated[float, COORD_M] = 0.0
+    pilot_y_m: Annotated[float, COORD_M] = 0.0
+    gossip: Annotated[bytes, Bytes(max_len=MAX_GOSSIP_BYTES)] = b""  # validated by agent.core.gossip
 
 
 @record
@@ -227,7 +233,7 @@ class Cmd:
     tick: Annotated[int, TICK]
     heading_rad: Annotated[float, HEADING_RAD]
     speed_mps: Annotated[float, SPEED_MPS]
-    epoch: Annotated[int, EPOCH]
+    epoch: Annotated[int, OPT_EPOCH]
     group: Annotated[int, GROUP]
     is_pilot: Annotated[bool, Bool()]
     pilot_id: Annotated[int, OPT_ROBOT_ID]
@@ -266,6 +272,7 @@ class TickEvent:
     time_s: Annotated[float, TIME_S]
     live: Annotated[tuple[int, ...], ROBOT_IDS]
     late: Annotated[int, COUNT]  # robots whose command missed this tick's deadline
+    captures: Annotated[int, COUNT] = 0  # targets foraged so far
 
 
 ALL_MESSAGES: tuple[type, ...] = (Beacon, Sense, Cmd, Control, Report, TickEvent)

@@ -4,7 +4,7 @@ Sessions are clients of a router (``deploy/client.json5``: connect/timeout_ms -1
 no multicast scouting, lease 1000 ms so a killed or paused process is noticed within ~1 s).
 zenoh errors stop here: they surface as ``wire.bus.BusError`` / ``BadKeyExpr``.
 
-Handler choice (measured, see the module-level ``HANDLER_NOTES``): a subscription into an
+Handler choice: a subscription into an
 :class:`~wire.bus.Inbox` uses ``zenoh.handlers.Callback(f, indirect=False)``: ``f`` runs on
 zenoh's own rx thread and does one thing, ``inbox.put((key, payload_bytes))`` (a few us, never
 blocks: the Inbox is an unbounded SimpleQueue with a soft cap). So a robot holding ~70 cell
@@ -13,7 +13,18 @@ Python thread per subscriber, each competing for the GIL. The risk of indirect=F
 callback stalling the session; ours cannot be slow. A user-supplied callable target, whose
 cost we don't control, gets the default indirect callback (its own thread and 256-deep FIFO).
 Liveliness watchers too. We never set ZENOH_RUNTIME handover (zenoh.md section 7: fragile
-with indirect=False).
+with indirect=False). Measured (one publisher process -> router -> one subscriber process
+draining its Inbox with ``get()``, 100 B payloads, loopback, a shared 2-vCPU VM at load ~2.5):
+p50 0.3-0.5 ms for both handler kinds; p99 3-35 ms, dominated by the machine's load, and the
+subscriber's CPU was 80-200 us per delivered message (it wakes once per message), with no
+difference between the two handler kinds beyond run-to-run noise. The deciding factor is
+threads: 0 extra with indirect=False against one Python thread per subscription.
+
+Known zenoh 1.10.2 behaviour (measured here): swapping one subscription for a *different*
+overlapping expression on the same key (e.g. ``pose/5/5/*`` -> ``pose/**``), declare-first,
+still loses ~0.1-3 % of samples per swap; re-declaring the *same* expression make-before-break,
+and churning other subscriptions while one is kept, lose nothing. ``SubscriptionSet`` never
+re-declares a kept expression, so cell moves are loss-free for the cells a robot keeps.
 
 Publishing: one declared ``Publisher`` per key, cached (LRU), with CongestionControl.DROP, so
 a stalled subscriber never blocks a publisher.
@@ -84,13 +95,22 @@ def _endpoints(ep: str | Sequence[str]) -> list[str]:
 _OPEN: "weakref.WeakSet[ZenohBus]" = weakref.WeakSet()
 
 
-@atexit.register
 def _close_all() -> None:
     for bus in list(_OPEN):
         try:
             bus.close()
         except Exception:
             pass
+
+
+# Interpreter exit joins non-daemon threads *before* running atexit handlers, and zenoh-python's
+# indirect-callback threads are non-daemon, so a plain atexit hook runs too late (measured: the
+# process hangs). threading._register_atexit runs before that join (concurrent.futures uses it).
+try:
+    threading._register_atexit(_close_all)  # type: ignore[attr-defined]
+except (AttributeError, RuntimeError):  # pragma: no cover - other interpreters
+    pass
+atexit.register(_close_all)
 
 
 class _ZSub(Subscription):

@@ -1,0 +1,293 @@
+"""``--runtime processes``: a zenoh router, the simworld process and one process per robot.
+
+The coordinator never decides for the swarm: it starts processes, injects faults, watches
+(tick events, commands for pilot claims, reports for message counts) and stops everything when
+the mission ends, at ``max_time_s`` (simworld ends the run) or on Ctrl-C, reaping every child.
+Children are started in their own sessions (Ctrl-C reaches only the coordinator, which shuts
+them down in order) and watch their parent's pid, so a killed coordinator leaves no orphans.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Callable, Optional
+
+from coordinator.faults import Fault, FaultPlan
+from simworld.scenario import Scenario
+from wire import codec
+from wire.bus import Inbox
+from wire.codec import RejectCounter
+from wire.keys import Keys
+from wire.messages import Cmd, Control, Report, TickEvent
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Router:
+    """A zenoh router in its own process, on loopback (``python -m wire.router``)."""
+
+    def __init__(self, log_path: Path, port: Optional[int] = None):
+        self.port = port or free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self._log = open(log_path, "wb")
+        self.proc = subprocess.Popen([sys.executable, "-m", "wire.router", "--listen", self.endpoint],
+                                     stdout=subprocess.PIPE, stderr=self._log, start_new_session=True,
+                                     env=dict(os.environ, SHOAL_PARENT_PID=str(os.getpid())))
+        deadline = time.monotonic() + 20
+        line = b""
+        while time.monotonic() < deadline:
+            line = self.proc.stdout.readline()
+            if not line or b"READY" in line:
+                break
+        if b"READY" not in line:
+            self.stop()
+            raise RuntimeError(f"zenoh router did not start on {self.endpoint} (see {log_path})")
+        threading.Thread(target=self._drain, daemon=True).start()
+
+    def _drain(self) -> None:
+        for line in self.proc.stdout:
+            self._log.write(line)
+
+    def stop(self) -> None:
+        reap([self.proc], grace_s=3.0)
+        self._log.close()
+
+
+def reap(procs: list[subprocess.Popen], grace_s: float = 3.0) -> None:
+    """SIGTERM, wait, SIGKILL, wait: every child is reaped (no zombies, no orphans)."""
+    for p in procs:
+        if p.poll() is None:
+            try:
+                p.send_signal(signal.SIGCONT)  # a paused child cannot handle SIGTERM
+                p.terminate()
+            except ProcessLookupError:
+                pass
+    end = time.monotonic() + grace_s
+    for p in procs:
+        try:
+            p.wait(timeout=max(end - time.monotonic(), 0.05))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+class Swarm:
+    """The children of one run."""
+
+    def __init__(self, scenario: Scenario, run_dir: Path, method: str, clock: str, run_id: str,
+                 router_port: Optional[int] = None):
+        self.run_dir = run_dir
+        logs = run_dir / "logs"
+        logs.mkdir(exist_ok=True)
+        self.router = Router(logs / "router.log", router_port)
+        self.endpoint = self.router.endpoint
+        self.run_id = run_id
+        self._files = []
+        common = ["--run-dir", str(run_dir), "--run-id", run_id, "--connect", self.endpoint,
+                  "--method", method, "--clock", clock]
+        env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
+        self.simworld = self._spawn([sys.executable, "-m", "simworld", *common], logs / "simworld.log", env)
+        self.robots: dict[int, subprocess.Popen] = {}
+        for rid in range(len(scenario.robots)):
+            self.robots[rid] = self._spawn([sys.executable, "-m", "agent", "--robot", str(rid), *common],
+                                           logs / f"robot-{rid}.log", env)
+        self.extra: list[subprocess.Popen] = []
+
+    def _spawn(self, argv, log_path: Path, env) -> subprocess.Popen:
+        f = open(log_path, "wb")
+        self._files.append(f)
+        return subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=env, start_new_session=True)
+
+    def spawn_extra(self, argv, name: str) -> subprocess.Popen:
+        env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
+        p = self._spawn(argv, self.run_dir / "logs" / f"{name}.log", env)
+        self.extra.append(p)
+        return p
+
+    def children(self) -> list[subprocess.Popen]:
+        return [self.simworld, *self.robots.values(), *self.extra]
+
+    def stop(self) -> None:
+        reap(self.children(), grace_s=5.0)
+        self.router.stop()
+        for f in self._files:
+            f.close()
+
+
+def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPlan, clock: str,
+                  progress: Optional[Callable[[dict], None]]) -> tuple[str, dict]:
+    """Run to the end; returns (how it ended, extra metrics: ``messages``, ``processes``)."""
+    from wire.zenoh_bus import ZenohBus
+
+    run_id = f"{scenario.name.replace('.', '-')}-{secrets.token_hex(3)}"
+    keys = Keys(run_id)
+    swarm = Swarm(scenario, run_dir, method, clock, run_id)
+    bus = ZenohBus(swarm.endpoint, name="coordinator")
+    ticks, cmds, reports = Inbox(), Inbox(), Inbox()
+    subs = [bus.subscribe(keys.tick(), ticks), bus.subscribe(keys.cmd_all(), cmds),
+            bus.subscribe(keys.report_all(), reports)]
+    guard = RejectCounter("coordinator")
+    claims: dict[int, tuple[int, int, bool]] = {}  # robot -> (epoch, group, is_pilot)
+    latest_reports: dict[int, dict] = {}
+    paused_until: dict[int, float] = {}
+    ended = "interrupted"
+    sim_time = 0.0
+    last_tick = None
+    started = time.monotonic()
+    stats = {"alive": len(scenario.robots), "captures": 0}
+
+    def control(kind: str, tick: int, **args) -> None:
+        bus.publish(keys.ctl(), codec.encode(Control(kind=kind, tick=tick, args=args)))
+
+    def drain() -> None:
+        nonlocal sim_time, last_tick
+        for key, msg in guard.decode_all(ticks.drain(), expect=TickEvent):
+            sim_time, last_tick = msg.time_s, msg.tick
+            stats["alive"] = len(msg.live)
+            stats["captures"] = msg.captures
+        for key, msg in guard.decode_all(cmds.drain(), expect=Cmd):
+            claims[msg.sender] = (msg.epoch, msg.group, msg.is_pilot)
+        for key, msg in guard.decode_all(reports.drain(), expect=Report):
+            latest_reports[msg.sender] = dict(msg.counts)
+
+    def resolve(fault: Fault) -> list[int]:
+        if fault.target.startswith("r"):
+            return [int(fault.target[1:])]
+        pilots: dict[int, int] = {}
+        for rid, (epoch, group, is_pilot) in sorted(claims.items()):
+            if is_pilot and group >= 0 and swarm.robots[rid].poll() is None:
+                pilots.setdefault(group, rid)
+        if not pilots:
+            return []
+        return sorted(pilots.values()) if fault.target == "pilot:all" else [pilots[min(pilots)]]
+
+    def note(fault: Fault, phase: str) -> None:
+        control("fault", 0, phase=phase, fault_kind=fault.kind, target=fault.target, at_s=fault.at_s,
+                duration_s=fault.duration_s if fault.duration_s is not None else -1.0,
+                robots=",".join(str(r) for r in fault.robots), spec=fault.spec)
+
+    try:
+        last_progress = 0.0
+        while True:
+            drain()
+            if swarm.simworld.poll() is not None:
+                ended = "simworld_exit"
+                break
+            for f in plan.faults:
+                due = sim_time + 1e-9 >= f.at_s and last_tick is not None
+                if not f.started and due:
+                    f.started = True
+                    if f.kind in ("kill", "pause"):
+                        f.robots = [r for r in resolve(f) if swarm.robots[r].poll() is None]
+                        for rid in f.robots:
+                            os.kill(swarm.robots[rid].pid, signal.SIGKILL if f.kind == "kill" else signal.SIGSTOP)
+                    elif f.kind == "partition":
+                        control("partition", last_tick, rule=f.target)
+                    elif f.kind == "garbage":
+                        swarm.spawn_extra([sys.executable, "-m", "coordinator.garbage", "--connect", swarm.endpoint,
+                                           "--run-id", run_id, "--duration-s", str(f.duration_s),
+                                           "--robots", str(len(scenario.robots))], "garbage")
+                    note(f, "start")
+                if f.started and not f.ended and f.duration_s is not None and sim_time + 1e-9 >= f.at_s + f.duration_s:
+                    f.ended = True
+                    if f.kind == "pause":
+                        for rid in f.robots:
+                            if swarm.robots[rid].poll() is None:
+                                os.kill(swarm.robots[rid].pid, signal.SIGCONT)
+                    elif f.kind == "partition":
+                        control("partition", last_tick or 0, rule="")
+                    note(f, "end")
+            now = time.monotonic()
+            if progress is not None and now - last_progress > 0.5 and last_tick is not None:
+                last_progress = now
+                groups = {c[1] for c in claims.values() if c[1] >= 0}
+                epochs = [c[0] for c in claims.values()]
+                progress({"tick": last_tick, "time_s": round(sim_time, 2), "alive": stats["alive"],
+                          "groups": len(groups), "epoch": max(epochs) if epochs else -1,
+                          "captures": stats["captures"], "targets": len(scenario.targets),
+                          "ticks_per_s": last_tick / max(now - started, 1e-6)})
+            time.sleep(0.01)
+    except KeyboardInterrupt:
+        ended = "interrupted"
+        control("stop", 0)
+        try:
+            swarm.simworld.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            pass
+    finally:
+        control("stop", 0)
+        # robots answer stop with a final report; give them a moment
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end and any(p.poll() is None for p in swarm.robots.values()):
+            drain()
+            time.sleep(0.05)
+        drain()
+        for s in subs:
+            s.undeclare()
+        bus.close()
+        swarm.stop()
+    reason = _end_reason(run_dir) or ended
+    return reason, {"messages": message_metrics(run_dir, latest_reports),
+                    "processes": {"robots": len(swarm.robots), "router": swarm.endpoint, "run_id": run_id,
+                                  "ended": ended}}
+
+
+def _end_reason(run_dir: Path) -> Optional[str]:
+    from coordinator.metrics import load_run
+
+    _h, _t, end = load_run(run_dir)
+    return end["reason"] if end else None
+
+
+def message_metrics(run_dir: Path, reports: dict[int, dict]) -> dict:
+    from coordinator.metrics import load_run
+
+    _h, _t, end = load_run(run_dir)
+    end = end or {}
+    robot_ticks = max(sum(r.get("ticks", 0) for r in reports.values()), 1)
+    sim_robot_ticks = max(end.get("robot_ticks", 0), 1)
+
+    def total(k):
+        return sum(r.get(k, 0) for r in reports.values())
+
+    return {
+        "pose_received_per_robot_tick": total("rx_pose") / robot_ticks,
+        "in_range_per_robot_tick": end.get("in_range_total", 0) / sim_robot_ticks,
+        "pose_from_outside_cells": total("rx_pose_outside_cells"),
+        "rejected_total": total("rx_rejected") + total("gossip_rejected") + end.get("simworld_rejected", 0),
+        "rejected_by_reason": _merge_rejects(reports, end.get("simworld_rejects", {})),
+        "bytes_out_per_robot_tick": total("tx_bytes") / robot_ticks,
+        "msgs_out_per_robot_tick": total("tx_msgs") / robot_ticks,
+        "bytes_in_per_robot_tick": total("rx_bytes") / robot_ticks,
+        "msgs_in_per_robot_tick": total("rx_msgs") / robot_ticks,
+        "gossip_bytes_per_robot_tick": total("gossip_tx_bytes") / robot_ticks,
+        "beacon_timeouts": total("beacon_timeouts"),
+        "late_beacons": total("rx_pose_late"),
+        "late_commands": end.get("late_commands", 0),
+        "robots_reporting": len(reports),
+    }
+
+
+def _merge_rejects(reports: dict[int, dict], simworld: dict) -> dict:
+    out: dict[str, int] = {}
+    for r in reports.values():
+        for k, v in r.items():
+            if k.startswith("rx_reject_"):
+                out[k[10:]] = out.get(k[10:], 0) + v
+    for k, v in simworld.items():
+        out[k] = out.get(k, 0) + v
+    return out

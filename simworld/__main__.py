@@ -1,0 +1,5 @@
+import sys
+
+from simworld.process import main
+
+sys.exit(main())

@@ -1,0 +1,42 @@
+"""Process lifecycle conventions shared by every Shoal child process.
+
+A parent that starts a child sets ``SHOAL_PARENT_PID``; ``watch_parent()`` in the child turns the
+parent's disappearance into a SIGTERM to itself, which the child handles as a clean shutdown
+(close the zenoh session, flush the log). So a coordinator killed with SIGKILL leaves no orphans.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+
+def watch_parent(period_s: float = 0.5) -> None:
+    parent = os.environ.get("SHOAL_PARENT_PID")
+    if not parent:
+        return
+    pid = int(parent)
+
+    def loop() -> None:
+        while True:
+            time.sleep(period_s)
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
+            except PermissionError:
+                pass
+
+    threading.Thread(target=loop, name="parent-watch", daemon=True).start()
+
+
+def sigterm_as_keyboard_interrupt() -> None:
+    """SIGTERM raises KeyboardInterrupt in the main thread, so ``finally`` blocks run."""
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt()
+
+    signal.signal(signal.SIGTERM, handler)
