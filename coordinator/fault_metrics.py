@@ -11,7 +11,11 @@ For each fault: ``kind``, ``target``, ``at_s``, ``robots`` (who was hit), and, i
   - kill/pause of another robot, and partitions: every live robot reports one and the same
     epoch, newer than at ``at_s`` and started after the fault ended (for partitions: after the
     heal; ``one_grouping_after_heal_s`` is that time measured from the heal).
+- ``dropped_after_s``: when simworld dropped a hit robot (its liveliness was lost), if it did.
 - garbage: no detection or recovery times (see ``messages.rejected_total``).
+
+In the processes runtime the log also carries wall-clock stamps, and each time above has a
+``*_wall_s`` twin measured in wall seconds from the moment the fault was injected.
 """
 
 from __future__ import annotations
@@ -25,10 +29,10 @@ def _epoch_counter(e: int) -> int:
 
 def fault_outcomes(header: dict, ticks: list[dict]) -> list[dict]:
     faults = []
-    for rec in ticks:
+    for i, rec in enumerate(ticks):
         for ev in rec["ev"]:
             if ev["kind"] == "fault":
-                faults.append(ev)
+                faults.append({**ev, "_index": i})
     out = []
     for f in faults:
         at = f["at_s"]
@@ -50,11 +54,24 @@ def fault_outcomes(header: dict, ticks: list[dict]) -> list[dict]:
         if f["fault_kind"] == "garbage":
             out.append(row)
             continue
+        wall0 = f.get("wall_s")
+
+        def wall_after(rec_or_event):
+            w = rec_or_event.get("wall_s")
+            return None if w is None or wall0 is None else round(w - wall0, 3)
+
         for r in after:
             deaths = [e for e in r["ev"] if e["kind"] == "death" and e.get("robot") in hit]
             newer = any(_epoch_counter(c[3]) > _epoch_counter(base_epoch) for c in r["cmds"])
             if deaths or newer:
                 row["detected_after_s"] = round(r["s"] - at, 3)
+                row["detected_after_wall_s"] = wall_after(deaths[0] if deaths else r)
+                break
+        for r in ticks[max(f["_index"] - 1, 0):]:  # the drop may be logged next to the fault itself
+            deaths = [e for e in r["ev"] if e["kind"] == "death" and e.get("robot") in hit]
+            if deaths:
+                row["dropped_after_s"] = round(deaths[0]["s"] - at, 3)
+                row["dropped_after_wall_s"] = wall_after(deaths[0])
                 break
         end_s = at + (dur or 0.0) if f["fault_kind"] == "partition" else at
         for r in after:
@@ -76,6 +93,7 @@ def fault_outcomes(header: dict, ticks: list[dict]) -> list[dict]:
                     ok = started is not None and started >= end_s - 1e-9
             if ok:
                 row["recovered_after_s"] = round(r["s"] - at, 3)
+                row["recovered_after_wall_s"] = wall_after(r)
                 if f["fault_kind"] == "partition":
                     row["one_grouping_after_heal_s"] = round(r["s"] - end_s, 3)
                 break

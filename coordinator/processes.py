@@ -177,6 +177,7 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
 
     def note(fault: Fault, phase: str) -> None:
         control("fault", 0, phase=phase, fault_kind=fault.kind, target=fault.target, at_s=fault.at_s,
+                injected_monotonic=time.monotonic(),
                 duration_s=fault.duration_s if fault.duration_s is not None else -1.0,
                 robots=",".join(str(r) for r in fault.robots), spec=fault.spec)
 

@@ -42,8 +42,10 @@ class SimworldProcess:
         self.clock = clock
         self.deadline_s = deadline_s
         self.stale_ticks = stale_ticks
+        self.t0 = t0 = time.monotonic()  # CLOCK_MONOTONIC is system-wide: comparable across processes
         self.session = WorldSession(self.scenario, run_dir, {"method": method, "runtime": "processes",
-                                                             "clock": clock})
+                                                             "clock": clock},
+                                    wall_clock=lambda: time.monotonic() - t0)
         self.keys = Keys(run_id)
         if bus is None:
             from wire.zenoh_bus import ZenohBus
@@ -90,7 +92,9 @@ class SimworldProcess:
             elif msg.kind == "fault":
                 args = dict(msg.args)
                 robots = [int(r) for r in str(args.pop("robots", "")).split(",") if r != ""]
-                self.session.note("fault" if args.pop("phase", "start") == "start" else "fault_end",
+                injected = args.pop("injected_monotonic", None)
+                extra = {"wall_s": round(injected - self.t0, 4)} if isinstance(injected, float) else {}
+                self.session.note("fault" if args.pop("phase", "start") == "start" else "fault_end", **extra,
                                   fault_kind=args.get("fault_kind"), target=args.get("target"),
                                   at_s=float(args.get("at_s", 0.0)),
                                   duration_s=args.get("duration_s") if args.get("duration_s", -1) >= 0 else None,
@@ -144,7 +148,7 @@ class SimworldProcess:
         item = None
         while True:
             for key, payload in ([item] if item is not None else []) + self.cmd_inbox.drain():
-                msg = self.guard.decode(payload, key, expect=Cmd)
+                msg = self.guard.decode(payload, key, expect=Cmd, tick_window=(0, tick))
                 if msg is None:
                     continue
                 if msg.tick != tick:

@@ -26,7 +26,10 @@ LoggedCommand = tuple[float, float, int, int, bool, int, int]
 
 class WorldSession:
     def __init__(self, scenario: Scenario, run_dir: Path, header: Mapping[str, Any],
-                 params: Optional[Params] = None):
+                 params: Optional[Params] = None, wall_clock=None):
+        """``wall_clock``: optional callable returning wall seconds since the run began; when
+        given (the simworld process), every tick record and runtime event carries ``wall_s``."""
+        self.wall_clock = wall_clock
         self.scenario = scenario
         self.world = World(scenario, params)
         self.log = TickLogWriter(Path(run_dir) / "ticks.log")
@@ -52,6 +55,8 @@ class WorldSession:
 
     def note(self, kind: str, **data: Any) -> None:
         """Record a runtime event (fault, epoch, drop, ...) with the current tick's record."""
+        if self.wall_clock is not None and "wall_s" not in data:
+            data["wall_s"] = round(self.wall_clock(), 4)
         self._pending.append({"kind": kind, "t": self.world.tick, "s": self.world.time_s, **data})
 
     def kill(self, robot_id: int, why: str) -> None:
@@ -80,8 +85,11 @@ class WorldSession:
         poses = w.poses()
         self.trajectory.add_tick(w.tick, poses)
         cmds = [[rid, *map(_plain, commands[rid])] for rid in sorted(commands)]
-        self.log.write({"k": "tick", "t": w.tick, "s": w.time_s, "poses": [list(p) for p in poses],
-                        "cmds": cmds, "ev": self._pending, "late": list(late)})
+        record = {"k": "tick", "t": w.tick, "s": w.time_s, "poses": [list(p) for p in poses],
+                  "cmds": cmds, "ev": self._pending, "late": list(late)}
+        if self.wall_clock is not None:
+            record["wall_s"] = round(self.wall_clock(), 4)
+        self.log.write(record)
         self._pending = []
         events = w.step({rid: (c[0], c[1]) for rid, c in commands.items()})
         for e in events:
