@@ -32,6 +32,7 @@ from agent import beacons as beacon_codec
 from agent.core.gossip import GossipGrouping
 from agent.core.robot import BeaconOut, RobotAgent, SensedInput
 from simworld.scenario import load_scenario
+from wire.latency import LatencyHistogram
 from wire import codec
 from wire.bus import Inbox, SubscriptionSet
 from wire.codec import RejectCounter, WireError
@@ -73,6 +74,7 @@ class RobotProcess:
         self.counts = {"tx_msgs": 0, "tx_bytes": 0, "rx_msgs": 0, "rx_bytes": 0, "rx_pose": 0,
                        "rx_pose_outside_cells": 0, "rx_pose_late": 0, "beacon_timeouts": 0,
                        "beacons_used": 0, "ticks": 0, "gossip_tx_bytes": 0}
+        self.latency = LatencyHistogram()
         self.pose_subs = SubscriptionSet(bus, self.pose_inbox, remote_only=True)
         self._subs = [bus.subscribe(self.keys.sense(robot_id), self.sense_inbox),
                       bus.subscribe(self.keys.ctl(), self.ctl_inbox)]
@@ -137,10 +139,12 @@ class RobotProcess:
                 pass
             window = (now_tick - 1, now_tick + 1) if self.clock == "lockstep" else (max(now_tick - 20, 0), now_tick + 20)
             try:
-                b = beacon_codec.decode(payload, key, tick_window=window)
+                b, sent_ns = beacon_codec.decode_timed(payload, key, tick_window=window)
             except WireError as exc:
                 self.guard.count(exc.reason, key, exc.detail)
                 continue
+            if sent_ns:
+                self.latency.add((time.monotonic_ns() - sent_ns) / 1e3)
             if b.sender == self.robot_id:
                 continue
             if self.clock == "lockstep":
@@ -186,7 +190,7 @@ class RobotProcess:
                              tuple((g.id, g.x_m, g.y_m, g.open) for g in sense.targets),
                              tuple(sense.in_range))
         beacon = self.agent.beacon(sensed)
-        payload = beacon_codec.encode(beacon)
+        payload = beacon_codec.encode(beacon, time.monotonic_ns())
         self.counts["gossip_tx_bytes"] += len(beacon.gossip)
         cx, cy = self.grid.cell_of(sense.x_m, sense.y_m)
         self._publish(self.keys.pose(cx, cy, self.robot_id), payload)
@@ -225,6 +229,7 @@ class RobotProcess:
         counts = dict(self.counts)
         counts.update(self.guard.snapshot())
         counts["rx_rejected"] = self.guard.rejected
+        counts.update(self.latency.as_counts())
         if self.agent.grouping is not None:
             counts["gossip_rejected"] = self.agent.grouping.rejected
         try:

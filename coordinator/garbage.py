@@ -37,14 +37,14 @@ def hostile_payloads(rng: random.Random, tick: int, sender: int, other: int) -> 
         msgpack.packb([1, 77, sender, tick]),  # unknown version
         msgpack.packb([1, 1, sender, tick]),  # missing fields
         msgpack.packb([3, 1, sender, tick, 0.0, 1.0, 0, 0, False, -1, -1, 5]),  # extra field
-        msgpack.packb([1, 1, sender, tick, "x", 2.0, 0.0, 0, 0, False, -1, -1, -1, 0.0, 0.0, b""]),  # bad type
-        msgpack.packb([1, 1, sender, tick, math.nan, 2.0, 0.0, 0, 0, False, -1, -1, -1, 0.0, 0.0, b""]),
+        msgpack.packb([1, 1, sender, tick, "x", 2.0, 0.0, 0, 0, False, -1, -1, -1, 0.0, 0.0, b"", 0]),  # bad type
+        msgpack.packb([1, 1, sender, tick, math.nan, 2.0, 0.0, 0, 0, False, -1, -1, -1, 0.0, 0.0, b"", 0]),
         msgpack.packb([3, 1, sender, tick, 0.0, math.inf, 0, 0, False, -1, -1]),
         msgpack.packb([3, 1, sender, tick, 0.0, -3.0, 0, 0, False, -1, -1]),  # negative speed
-        msgpack.packb([1, 1, sender, tick, 1e12, 2.0, 0.0, 0, 0, False, -1, -1, -1, 0.0, 0.0, b""]),
+        msgpack.packb([1, 1, sender, tick, 1e12, 2.0, 0.0, 0, 0, False, -1, -1, -1, 0.0, 0.0, b"", 0]),
         b"\x00" * (300 * 1024),  # oversize
         msgpack.packb([1, 1, sender, tick, 1.0, 2.0, 0.0, 0, 0, False, -1, -1, -1, 0.0, 0.0,
-                       b"\x93\xff\xff\xff"]),  # beacon with malformed gossip
+                       b"\x93\xff\xff\xff", 0]),  # beacon with malformed gossip
         codec.encode(Beacon(other, tick, 1.0, 2.0, 0.0, 0, 0, False)),  # spoofed sender (key says `sender`)
         codec.encode(Cmd(other, tick, 0.0, 1.0, 0, 0, False, -1, -1)),
         codec.encode(Sense(other, tick, 0.0, 1.0, 1.0, 0.0, (), (), (), True)),

@@ -27,6 +27,7 @@ from wire import codec
 from wire.bus import Inbox
 from wire.codec import RejectCounter
 from wire.keys import Keys
+from wire.latency import merged, percentile_ms
 from wire.messages import Cmd, Control, Report, TickEvent
 
 
@@ -280,6 +281,8 @@ def message_metrics(run_dir: Path, reports: dict[int, dict]) -> dict:
         "late_beacons": total("rx_pose_late"),
         "late_commands": end.get("late_commands", 0),
         "robots_reporting": len(reports),
+        "pose_latency_p50_ms": percentile_ms(merged(reports.values()), 0.5),
+        "pose_latency_p99_ms": percentile_ms(merged(reports.values()), 0.99),
     }
 
 

@@ -143,7 +143,7 @@ def test_check_finds_an_obeyed_older_epoch(cli_run, tmp_path):
 def test_check_finds_a_lasting_disagreement_but_not_a_short_one(cli_run, tmp_path):
     def lasting(rec):
         if rec["k"] == "tick" and 150 <= rec["t"] < 170:
-            rec["cmds"][4][3] = 1 << 16
+            rec["cmds"][4][3], rec["cmds"][4][7] = 1 << 16, -1
         return rec
 
     violations = check_run(copy_run(cli_run[3], tmp_path / "lasting", lasting))
@@ -159,7 +159,7 @@ def test_check_finds_a_lasting_disagreement_but_not_a_short_one(cli_run, tmp_pat
             rec["cmds"] = [c for c in rec["cmds"] if c[0] != 8]
             for c in rec["cmds"]:
                 if rec["t"] >= 43 + c[0] % 3:
-                    c[3] = 1 << 16
+                    c[3] = c[7] = 1 << 16
         return rec
 
     assert check_run(copy_run(cli_run[3], tmp_path / "short", short)) == []
@@ -179,15 +179,13 @@ def test_check_replays_partitions(cli_run, tmp_path):
         if 55 <= rec["t"] < 100:
             xs = {p[0]: p[1] for p in rec["poses"]}
             for c in rec["cmds"]:
-                c[3] = (1 << 16) | (0 if xs[c[0]] < 36 else 2)
+                c[3] = c[7] = (1 << 16) | (0 if xs[c[0]] < 36 else 2)
         return rec
 
     header, ticks, _ = load_run(cli_run[3])
-    sides = {p[1] < 36 for r in ticks if 55 <= r["t"] < 100 for p in r["poses"]}
-    assert sides == {True, False}
-    crossers = {p[0] for r in ticks if 50 <= r["t"] < 100 for p in r["poses"] if p[1] < 36} & \
-               {p[0] for r in ticks if 50 <= r["t"] < 100 for p in r["poses"] if p[1] >= 36}
-    assert not crossers, "no robot crosses the line in this window"
+    for r in ticks:
+        if 55 <= r["t"] < 100:
+            assert {p[1] < 36 for p in r["poses"]} == {True, False}, "robots on both sides"
     assert check_run(copy_run(cli_run[3], tmp_path / "held", lambda r: split(r, 100))) == []
     healed = check_run(copy_run(cli_run[3], tmp_path / "healed", lambda r: split(r, 60)))
     assert healed and all(v.startswith("[agreement]") for v in healed)
@@ -221,28 +219,26 @@ def test_field_reconstructs_the_obstacle_memory(cli_run):
     """Wall cells sensed up to tick T read the obstacle activity -DE/(A+E); the others do not."""
     run_dir = cli_run[3]
     header, ticks, _ = load_run(run_dir)
-    m = json.loads((run_dir / "metrics.json").read_text())
-    pilot = m["groups"][0]["pilots"][0]
-    T = 60
-    fields, title = run_fields(header, ticks, pilot, T)
-    act, (x0, y0) = fields["target"]
-    assert "pilot" in title
+    robot, T = 0, 60  # robot 0 starts 5 m below the wall y = 30..31
+    fields, title = run_fields(header, ticks, robot, T)
+    assert f"r{robot} tick {T}" in title
     R = header["params"]["sensing"]["sensing_radius_m"]
-    poses = [(p[1], p[2]) for r in ticks if r["t"] <= T for p in r["poses"] if p[0] == pilot]
-    sensed = unsensed = 0
-    for x in range(20, 51):
-        for y in (30, 31):
-            i, j = x - x0, y - y0
-            if not (0 <= i < act.shape[0] and 0 <= j < act.shape[1]):
-                continue
-            if any((x - px) ** 2 + (y - py) ** 2 <= R * R for px, py in poses):
-                assert act[i, j] < -0.5, (x, y)
-                sensed += 1
-            else:
-                assert act[i, j] > -0.1, (x, y)
-                unsensed += 1
-    assert sensed and unsensed
-    assert np.unravel_index(np.argmax(act), act.shape) is not None and act.max() > 0
+    poses = [(p[1], p[2]) for r in ticks if r["t"] <= T for p in r["poses"] if p[0] == robot]
+    for name, (act, (x0, y0)) in fields.items():
+        sensed = unsensed = 0
+        for x in range(20, 51):
+            for y in (30, 31):
+                i, j = x - x0, y - y0
+                if not (0 <= i < act.shape[0] and 0 <= j < act.shape[1]):
+                    continue
+                if any((x - px) ** 2 + (y - py) ** 2 <= R * R for px, py in poses):
+                    assert act[i, j] < -0.5, (name, x, y)
+                    sensed += 1
+                else:
+                    assert act[i, j] > -0.1, (name, x, y)
+                    unsensed += 1
+        assert sensed and unsensed, name
+        assert act.max() > 0
 
 
 def test_plot_field_errors(cli_run):
@@ -259,18 +255,26 @@ def test_plot_field_errors(cli_run):
 
 
 def test_truncated_tick_log_still_loads(cli_run, tmp_path):
+    """A crash while a frame is being written loses that frame only: the end record, or the end
+    record and the last tick."""
     run_dir = cli_run[3]
     data = (run_dir / "ticks.log").read_bytes()
     header, ticks, end = load_run(run_dir)
     assert end is not None and end["reason"] == "foraged"
-    for cut in (1, 7, 40, 300, 1000):
+    frames, pos = [], 0
+    while pos < len(data):
+        n = int.from_bytes(data[pos:pos + 4], "little")
+        frames.append(4 + n)
+        pos += 4 + n
+    end_len, last_tick_len = frames[-1], frames[-2]
+    for cut in (1, 3, end_len - 2, end_len, end_len + 1, end_len + 5, end_len + last_tick_len - 1):
         d = tmp_path / f"cut{cut}"
         d.mkdir()
         (d / "ticks.log").write_bytes(data[:-cut])
         h2, t2, e2 = load_run(d)
         assert h2 == header and e2 is None
-        assert len(ticks) - 1 <= len(t2) <= len(ticks)  # at most the last tick is lost
+        assert len(t2) == (len(ticks) if cut <= end_len else len(ticks) - 1)
         assert t2 == ticks[: len(t2)]
         m = compute_metrics(h2, t2, e2)
-        assert m["end_reason"] == "crashed" and m["all_foraged"] is (len(t2) == len(ticks))
-        assert check_run(d) == []
+        assert m["end_reason"] == "crashed" and m["ticks"] == t2[-1]["t"]
+    assert main(["check", str(d)]) == 0

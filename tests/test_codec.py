@@ -118,7 +118,7 @@ def _raw(*items):
 
 
 BEACON = m.Beacon(sender=4, tick=10, x_m=1.0, y_m=2.0, heading_rad=0.5, epoch=1, group=0, is_pilot=False, gossip=b"g")
-B_FIELDS = [4, 10, 1.0, 2.0, 0.5, 1, 0, False, -1, -1, -1, 0.0, 0.0, b"g"]
+B_FIELDS = [4, 10, 1.0, 2.0, 0.5, 1, 0, False, -1, -1, -1, 0.0, 0.0, b"g", 0]
 POSE4 = K.pose(0, 0, 4)
 
 

@@ -196,6 +196,7 @@ class Beacon:
     pilot_x_m: Annotated[float, COORD_M] = 0.0
     pilot_y_m: Annotated[float, COORD_M] = 0.0
     gossip: Annotated[bytes, Bytes(max_len=MAX_GOSSIP_BYTES)] = b""  # validated by agent.core.gossip
+    sent_ns: Annotated[int, Int(0, 2**63 - 1)] = 0  # CLOCK_MONOTONIC at publish (same-host latency); not in any decision
 
 
 @record
