@@ -12,8 +12,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	touch $(STAMP)
 
+# OUT=dir writes the run directory there (default: runs/<time>-paper-4.3/)
 run: $(STAMP)
-	$(BIN)/shoal run paper-4.3
+	$(BIN)/shoal run paper-4.3 $(if $(OUT),--out $(OUT),)
 
 test: $(STAMP)
 	$(BIN)/pytest -q

@@ -49,8 +49,8 @@ PAPER = {"fira": {"mean_travel_m": 58.7, "mission_time_s": 41.3},
          "ratios": {"travel": round(27.4 / 58.7, 2), "time": round(23.5 / 41.3, 2)}}
 RUN_KEYS = ("all_foraged", "mission_time_s", "mean_travel_m", "mean_arrival_time_s", "obstacle_collisions",
             "robot_collisions")
-MISSION_TIME_NOTE = ("mean mission_time_s counts a case the method did not forage as the case's max_time_s "
-                     f"({MAX_TIME_S:g} s); mean_travel_m counts such a case's travel until the run ended; "
+MISSION_TIME_NOTE = ("mean mission_time_s (and mean_arrival_time_s) counts a case the method did not forage as the "
+                     f"case's max_time_s ({MAX_TIME_S:g} s); mean_travel_m counts such a case's travel until the run ended; "
                      "mean_over_foraged averages over the method's foraged cases only")
 
 
@@ -114,6 +114,7 @@ def _method_means(rows: list[dict], method: str) -> dict:
     return {
         "mean_travel_m": _mean([m["mean_travel_m"] for m, _ in runs]),
         "mission_time_s": _mean([m["mission_time_s"] if m["all_foraged"] else t for m, t in runs]),
+        "mean_arrival_time_s": _mean([m["mean_arrival_time_s"] if m["all_foraged"] else t for m, t in runs]),
         "mean_over_foraged": {"mean_travel_m": _mean([m["mean_travel_m"] for m in foraged]),
                               "mission_time_s": _mean([m["mission_time_s"] for m in foraged]),
                               "mean_arrival_time_s": _mean([m["mean_arrival_time_s"] for m in foraged])},
@@ -153,6 +154,13 @@ def render_md(result: dict) -> str:
         f"shoal {_fmt(sh['mean_over_foraged']['mean_travel_m'], ' m')} / "
         f"{_fmt(sh['mean_over_foraged']['mission_time_s'], ' s')} ({sh['foraged_cases']} cases); "
         f"shoal mean arrival time {_fmt(sh['mean_over_foraged']['mean_arrival_time_s'], ' s')}.",
+        "",
+        f"Over the {ratios['shoal_fira_over_both_foraged']['cases']} cases both methods foraged, shoal / FIRA: "
+        f"travel {_fmt(ratios['shoal_fira_over_both_foraged']['travel'], '', 2)}, "
+        f"time {_fmt(ratios['shoal_fira_over_both_foraged']['time'], '', 2)}. "
+        f"Mean per-robot arrival time (the paper's \"foraging time\" may be this, algorithms.md §5 item 24; a FIRA "
+        f"robot arrives at the last capture): shoal {_fmt(sh['mean_arrival_time_s'], ' s')}, FIRA "
+        f"{_fmt(fi['mean_arrival_time_s'], ' s')}, ratio {_fmt(ratios['shoal_fira']['arrival_time'], '', 2)}.",
         "",
         "Lower bounds: coverage-constrained min-sum assignment (mean travel) and bottleneck assignment / V_max "
         "(mission time), on obstacle-aware octile grid distances minus d_f (coordinator/bounds.py).",
@@ -280,7 +288,9 @@ def run_compare(out_dir: Path, cases: int = 20, seed: int = 1, robots: int = 9, 
     both = [r for r in rows if r["shoal"]["all_foraged"] and r["fira"]["all_foraged"]]
     ratios = {
         "shoal_fira": {"travel": _ratio(mean["shoal"]["mean_travel_m"], mean["fira"]["mean_travel_m"]),
-                       "time": _ratio(mean["shoal"]["mission_time_s"], mean["fira"]["mission_time_s"])},
+                       "time": _ratio(mean["shoal"]["mission_time_s"], mean["fira"]["mission_time_s"]),
+                       "arrival_time": _ratio(mean["shoal"]["mean_arrival_time_s"],
+                                              mean["fira"]["mean_arrival_time_s"])},
         "shoal_bound": {"travel": _ratio(mean["shoal"]["mean_travel_m"], mean["bound"]["mean_travel_m"]),
                         "time": _ratio(mean["shoal"]["mission_time_s"], mean["bound"]["mission_time_s"])},
         "shoal_fira_over_both_foraged": {

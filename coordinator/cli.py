@@ -26,7 +26,7 @@ def cmd_run(args) -> int:
                                     args.clock, args.quiet, sys.argv)
     print(run_dir)
     print(summary_line(metrics))
-    return 0
+    return 130 if metrics["end_reason"] == "interrupted" else 0
 
 
 def cmd_scenarios(args) -> int:

@@ -106,6 +106,14 @@ class Swarm:
             self.robots[rid] = self._spawn([sys.executable, "-m", "agent", "--robot", str(rid), *common],
                                            logs / f"robot-{rid}.log", env)
         self.extra: list[subprocess.Popen] = []
+        self.write_pids()
+
+    def write_pids(self) -> None:
+        """``logs/pids.json``: every child of the run, so anyone can check none outlives it."""
+        pids = {"router": self.router.proc.pid, "simworld": self.simworld.pid,
+                "robots": {str(r): p.pid for r, p in self.robots.items()},
+                "extra": [p.pid for p in self.extra]}
+        (self.run_dir / "logs" / "pids.json").write_text(json.dumps(pids, indent=1) + "\n")
 
     def _spawn(self, argv, log_path: Path, env) -> subprocess.Popen:
         f = open(log_path, "wb")
@@ -117,6 +125,7 @@ class Swarm:
         env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
         p = self._spawn(argv, self.run_dir / "logs" / f"{name}.log", env)
         self.extra.append(p)
+        self.write_pids()
         return p
 
     def children(self) -> list[subprocess.Popen]:

@@ -115,7 +115,6 @@ def test_check_finds_a_second_pilot(cli_run, tmp_path, capsys):
             for c in rec["cmds"]:
                 if not c[5]:
                     c[5] = True
-                    rec["second"] = c[0]
                     break
         return rec
 
@@ -151,18 +150,30 @@ def test_check_finds_a_lasting_disagreement_but_not_a_short_one(cli_run, tmp_pat
     assert violations[0].startswith("[agreement] ticks 150..169 (20 ticks):")
     assert "r4" in violations[0] and "hop diameter 1" in violations[0]
 
-    def short(rec):  # a new epoch spreading over a few ticks right after a change is fine
-        if rec["k"] == "tick" and 40 <= rec["t"] < 200:
-            rec["ev"] = rec["ev"] + ([{"kind": "fault", "t": 40, "s": 4.0, "fault_kind": "kill", "target": "r8",
-                                       "at_s": 4.0, "robots": [8], "spec": "kill:r8@4"}] if rec["t"] == 40 else [])
+
+
+@pytest.mark.parametrize("last_switch, ok", [(47, True), (48, False)])
+def test_check_allows_a_new_epoch_to_spread_within_the_bound(cli_run, tmp_path, last_switch, ok):
+    """r8 dies at tick 40 (t0); with hop diameter 1 and silence 3 the bound is 7 ticks, so every
+    survivor must report the new epoch from tick 47 on."""
+    def kill_r8(rec):
+        if rec["k"] == "tick" and rec["t"] >= 40:
+            if rec["t"] == 40:
+                rec["ev"].append({"kind": "fault", "t": 40, "s": 4.0, "fault_kind": "kill", "target": "r8",
+                                  "at_s": 4.0, "robots": [8], "spec": "kill:r8@4"})
             rec["poses"] = [p for p in rec["poses"] if p[0] != 8]
             rec["cmds"] = [c for c in rec["cmds"] if c[0] != 8]
             for c in rec["cmds"]:
-                if rec["t"] >= 43 + c[0] % 3:
+                if rec["t"] >= (last_switch if c[0] == 0 else 43 + c[0] % 3):
                     c[3] = c[7] = 1 << 16
         return rec
 
-    assert check_run(copy_run(cli_run[3], tmp_path / "short", short)) == []
+    violations = check_run(copy_run(cli_run[3], tmp_path / "spread", kill_r8))
+    if ok:
+        assert violations == []
+    else:
+        assert len(violations) == 1 and violations[0].startswith("[agreement] tick 47:")
+        assert "since tick 40" in violations[0] and "by r0;" in violations[0]
 
 
 def test_check_replays_partitions(cli_run, tmp_path):

@@ -1,0 +1,238 @@
+"""CPU and memory of the processes of a run, sampled from ``/proc`` (Linux only).
+
+CPU is ``utime + stime`` of ``/proc/<pid>/stat`` (all threads of the process; the kernel scales
+these to the scheduler's exact runtime, /work/shared/reference/zenoh.md section "How things were
+measured"). Percentages are of **one core** (a 2-core machine has 200 %). Peak RSS is ``VmHWM``
+of ``/proc/<pid>/status``. Per-thread CPU (``/proc/<pid>/task/<tid>/stat``, named by ``comm``:
+``python`` is the main thread, ``rx-0``/``net-0``/``tx-0``/``app-*`` are zenoh's) tells Python
+work from zenoh's own.
+
+``ChildSampler`` runs a thread that finds the children of this process that belong to one run
+directory (by their command line), classifies them (``router``, ``simworld``, ``robot``), and
+samples them every ``period_s``. A caller-supplied ``progress()`` (e.g. the latest tick) is
+stored with every sample, so a steady-state window can be cut by tick afterwards
+(``window_stats``). Nothing here decides anything about the run; it only watches.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def read_stat(pid: int, task: Optional[int] = None) -> Optional[tuple[int, str, float]]:
+    """(ppid, state, cpu seconds) of a process (or one of its threads), None if it is gone."""
+    path = f"/proc/{pid}/stat" if task is None else f"/proc/{pid}/task/{task}/stat"
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError:
+        return None
+    rest = data[data.rindex(b")") + 2:].split()
+    return int(rest[1]), rest[0].decode(), (int(rest[11]) + int(rest[12])) / CLK_TCK
+
+
+def read_comm(pid: int, task: Optional[int] = None) -> str:
+    path = f"/proc/{pid}/comm" if task is None else f"/proc/{pid}/task/{task}/comm"
+    try:
+        with open(path) as f:
+            return f.read().strip()
+    except OSError:
+        return "?"
+
+
+def read_hwm_kb(pid: int) -> Optional[int]:
+    """Peak resident set size (VmHWM) in kB, None if gone."""
+    try:
+        with open(f"/proc/{pid}/status", "rb") as f:
+            for line in f:
+                if line.startswith(b"VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def read_cmdline(pid: int) -> list[str]:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return [a.decode(errors="replace") for a in f.read().split(b"\0") if a]
+    except OSError:
+        return []
+
+
+def thread_cpu(pid: int) -> dict[str, float]:
+    """CPU seconds per thread name (threads of one name summed) of a live process."""
+    out: dict[str, float] = {}
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for t in tids:
+        st = read_stat(pid, int(t))
+        if st is None:
+            continue
+        name = read_comm(pid, int(t))
+        out[name] = out.get(name, 0.0) + st[2]
+    return out
+
+
+def all_cpu() -> dict[int, float]:
+    """CPU seconds of every process on the machine now (pid -> seconds)."""
+    out = {}
+    for name in os.listdir("/proc"):
+        if name.isdigit():
+            st = read_stat(int(name))
+            if st is not None:
+                out[int(name)] = st[2]
+    return out
+
+
+def classify(argv: list[str]) -> tuple[str, Optional[int]]:
+    """``("router"|"simworld"|"robot"|"other", robot id or None)`` from a child's argv."""
+    if "-m" in argv:
+        mod = argv[argv.index("-m") + 1] if argv.index("-m") + 1 < len(argv) else ""
+        if mod == "wire.router":
+            return "router", None
+        if mod == "simworld":
+            return "simworld", None
+        if mod == "agent" and "--robot" in argv:
+            try:
+                return "robot", int(argv[argv.index("--robot") + 1])
+            except (IndexError, ValueError):
+                pass
+    return "other", None
+
+
+def arg_of(argv: list[str], flag: str) -> Optional[str]:
+    if flag in argv and argv.index(flag) + 1 < len(argv):
+        return argv[argv.index(flag) + 1]
+    return None
+
+
+@dataclass
+class Proc:
+    pid: int
+    role: str
+    robot: Optional[int]
+    argv: list[str]
+    samples: list[tuple[float, float, object]] = field(default_factory=list)  # (mono, cpu_s, progress)
+    hwm_kb: int = 0
+    gone: bool = False
+
+
+class ChildSampler:
+    """Sample the children of this process that belong to ``run_dir`` (see module doc).
+
+    The router is not started with ``--run-dir``; it is attributed to the run whose other
+    children share its ``--listen`` endpoint (``--connect`` of the robots).
+    """
+
+    def __init__(self, run_dir, period_s: float = 0.5, progress: Optional[Callable[[], object]] = None):
+        self.run_dir = str(run_dir)
+        self.period_s = period_s
+        self.progress = progress or (lambda: None)
+        self.procs: dict[int, Proc] = {}
+        self.endpoint: Optional[str] = None
+        self.run_id: Optional[str] = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="proc-sampler", daemon=True)
+        self._lock = threading.Lock()
+        self.on_discover: list[Callable[["ChildSampler"], None]] = []
+        self._notified = False
+
+    def start(self) -> "ChildSampler":
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+    def _discover(self) -> None:
+        me = os.getpid()
+        routers = []
+        for name in os.listdir("/proc"):
+            if not name.isdigit() or int(name) in self.procs:
+                continue
+            pid = int(name)
+            st = read_stat(pid)
+            if st is None or st[0] != me:
+                continue
+            argv = read_cmdline(pid)
+            role, rid = classify(argv)
+            if role == "router":
+                routers.append((pid, argv))
+                continue
+            if arg_of(argv, "--run-dir") != self.run_dir:
+                continue
+            with self._lock:
+                self.procs[pid] = Proc(pid, role, rid, argv)
+            if self.endpoint is None:
+                self.endpoint = arg_of(argv, "--connect")
+                self.run_id = arg_of(argv, "--run-id")
+        for pid, argv in routers:
+            if self.endpoint is not None and arg_of(argv, "--listen") == self.endpoint:
+                with self._lock:
+                    self.procs[pid] = Proc(pid, "router", None, argv)
+
+    def sample_once(self) -> None:
+        now = time.monotonic()
+        prog = self.progress()
+        with self._lock:
+            procs = [p for p in self.procs.values() if not p.gone]
+        for p in procs:
+            st = read_stat(p.pid)
+            if st is None or st[1] == "Z":  # a zombie's counters are final, but stop sampling it
+                p.gone = True
+                continue
+            p.samples.append((now, st[2], prog))
+            hwm = read_hwm_kb(p.pid)
+            if hwm:
+                p.hwm_kb = max(p.hwm_kb, hwm)
+
+    def _loop(self) -> None:
+        last_discover = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now - last_discover > 1.0:
+                last_discover = now
+                try:
+                    self._discover()
+                except OSError:
+                    pass
+                if not self._notified and self.endpoint and self.run_id and any(
+                        p.role == "router" for p in self.procs.values()):
+                    self._notified = True
+                    for fn in self.on_discover:
+                        try:
+                            fn(self)
+                        except Exception:  # an observer must never break sampling
+                            pass
+            self.sample_once()
+            self._stop.wait(self.period_s)
+
+    def by_role(self, role: str) -> list[Proc]:
+        with self._lock:
+            return [p for p in self.procs.values() if p.role == role]
+
+
+def window_cpu_pct(p: Proc, start: Callable[[object], bool], end: Callable[[object], bool]) -> Optional[float]:
+    """CPU % of one core between the first sample whose progress satisfies ``start`` and the
+    last sample whose progress does not yet satisfy ``end``; None without two such samples."""
+    inside = [s for s in p.samples if s[2] is not None and start(s[2]) and not end(s[2])]
+    if len(inside) < 2 or inside[-1][0] - inside[0][0] <= 0:
+        return None
+    return 100.0 * (inside[-1][1] - inside[0][1]) / (inside[-1][0] - inside[0][0])
+
+
+def window_bounds(p: Proc, start, end) -> Optional[tuple[float, float]]:
+    inside = [s for s in p.samples if s[2] is not None and start(s[2]) and not end(s[2])]
+    if len(inside) < 2:
+        return None
+    return inside[0][0], inside[-1][0]

@@ -1,0 +1,192 @@
+"""One OS process per robot over a real zenoh router on loopback: determinism against the
+in-process runner, neighbour-only delivery, faults, clean shutdown, and the README's quick start."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from coordinator.check import check_run
+from coordinator.run import run_scenario
+from simworld.scenario import load_scenario, load_scenario_text
+
+pytestmark = pytest.mark.slow
+REPO = Path(__file__).resolve().parent.parent
+
+RANDOM_A = """
+name = "rand-a"
+seed = 11
+[world]
+size_m = [50, 50]
+dt_s = 0.1
+max_time_s = 40
+[robots]
+count = 6
+region = [5, 5, 20, 20]
+[[targets]]
+position = [42, 40]
+[[targets]]
+position = [8, 44]
+[[obstacles]]
+rect = [14, 28, 34, 29]
+"""
+
+RANDOM_B = RANDOM_A.replace('"rand-a"', '"rand-b"').replace("seed = 11", "seed = 23").replace(
+    "count = 6", "count = 7")
+
+
+def _run(scenario, out: Path, runtime: str, faults=None):
+    return run_scenario(scenario, runtime, "shoal", out, faults or [], "lockstep", quiet=True)[1]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie is dead for our purposes only if it has been reaped: check /proc state
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split(") ")[1].split()[0]
+    except (FileNotFoundError, IndexError):
+        return False
+    return state != "Z"
+
+
+def _no_children_left(run_dir: Path) -> None:
+    pids = json.loads((run_dir / "logs" / "pids.json").read_text())
+    every = [pids["router"], pids["simworld"], *pids["robots"].values(), *pids["extra"]]
+    assert not [p for p in every if _alive(p)], "a child of the run outlived it"
+
+
+def _no_tracebacks(run_dir: Path) -> None:
+    for log in (run_dir / "logs").glob("*.log"):
+        assert "Traceback" not in log.read_text(errors="replace"), f"{log.name} has a traceback"
+
+
+@pytest.mark.parametrize("name", ["paper-4.1", "paper-4.2", "paper-4.3", "rand-a", "rand-b"])
+def test_lockstep_processes_reproduce_inproc_trajectories(name, tmp_path):
+    scenario = {"rand-a": lambda: load_scenario_text(RANDOM_A, "rand-a"),
+                "rand-b": lambda: load_scenario_text(RANDOM_B, "rand-b")}.get(name, lambda: load_scenario(name))()
+    inproc = _run(scenario, tmp_path / "inproc", "inproc")
+    procs = _run(scenario, tmp_path / "processes", "processes")
+    assert procs["trajectory_sha256"] == inproc["trajectory_sha256"]
+    assert procs["messages"]["pose_from_outside_cells"] == 0
+    _no_children_left(tmp_path / "processes")
+    _no_tracebacks(tmp_path / "processes")
+    if name.startswith("paper"):
+        assert procs["all_foraged"] and procs["obstacle_collisions"] == 0 and procs["robot_collisions"] == 0
+    if name == "paper-4.2":  # and the same hash twice
+        again = _run(scenario, tmp_path / "again", "processes")
+        assert again["trajectory_sha256"] == procs["trajectory_sha256"]
+
+
+def test_neighbour_only_delivery_with_50_robots(tmp_path):
+    scenario = load_scenario_text("""
+name = "spread-50"
+seed = 5
+[world]
+size_m = [200, 200]
+dt_s = 0.1
+max_time_s = 3
+[robots]
+count = 50
+region = [2, 2, 197, 197]
+[[targets]]
+position = [100, 199]
+[params]
+comm_radius_m = 25.0
+""", "spread-50")
+    m = _run(scenario, tmp_path / "spread", "processes")
+    msgs = m["messages"]
+    assert msgs["robots_reporting"] == 50
+    assert msgs["pose_from_outside_cells"] == 0
+    assert msgs["in_range_per_robot_tick"] > 0
+    assert msgs["pose_received_per_robot_tick"] <= 1.5 * msgs["in_range_per_robot_tick"]
+    _no_children_left(tmp_path / "spread")
+
+
+def test_kill_a_robot_is_dropped_within_a_second_and_the_run_completes(tmp_path):
+    m = _run(load_scenario("paper-4.2"), tmp_path / "kill", "processes", ["kill:r3@3"])
+    f = m["faults"][0]
+    assert f["kind"] == "kill" and f["robots"] == [3]
+    assert f["dropped_after_wall_s"] is not None and f["dropped_after_wall_s"] <= 1.0
+    assert m["end_reason"] == "foraged"
+    _no_tracebacks(tmp_path / "kill")
+
+
+def test_pause_crashes_nothing(tmp_path):
+    m = _run(load_scenario("paper-4.2"), tmp_path / "pause", "processes", ["pause:r3@3+3"])
+    assert m["end_reason"] in ("foraged", "max_time")
+    _no_tracebacks(tmp_path / "pause")
+    _no_children_left(tmp_path / "pause")
+
+
+def test_garbage_everywhere_changes_nothing_but_the_reject_counters(tmp_path):
+    scenario = load_scenario("paper-4.2")
+    clean = _run(scenario, tmp_path / "clean", "inproc")
+    m = _run(scenario, tmp_path / "garbage", "processes", ["garbage:all@0+999"])
+    assert m["messages"]["rejected_total"] > 0
+    assert m["trajectory_sha256"] == clean["trajectory_sha256"]
+    _no_tracebacks(tmp_path / "garbage")
+
+
+def test_pilot_kill_is_acknowledged_within_a_second_and_check_passes(tmp_path):
+    m = _run(load_scenario("paper-4.2"), tmp_path / "kp", "processes", ["kill:pilot@4"])
+    f = m["faults"][0]
+    assert f["pilot_hit"] and f["recovered_after_s"] is not None and f["recovered_after_s"] <= 1.0
+    assert m["all_foraged"]
+    assert check_run(tmp_path / "kp") == []
+
+
+def test_paused_pilot_is_replaced_and_steps_down_on_resume(tmp_path):
+    m = _run(load_scenario("paper-4.2"), tmp_path / "pp", "processes", ["pause:pilot@4+3"])
+    f = m["faults"][0]
+    assert f["pilot_hit"] and f["recovered_after_s"] is not None
+    victim = f["robots"][0]
+    assert check_run(tmp_path / "pp") == []
+    last = m["groups"][-1]
+    assert victim in {r for members in last["members"].values() for r in members}  # back in the swarm
+    assert len(last["pilots"]) == len(last["members"])  # one pilot per group in the newest epoch
+
+
+def test_partition_both_sides_keep_foraging_and_merge(tmp_path):
+    m = _run(load_scenario("paper-4.2"), tmp_path / "part", "processes", ["partition:x<35@3+6"])
+    f = m["faults"][0]
+    assert m["all_foraged"]
+    assert f["recovered_after_s"] is not None
+    assert check_run(tmp_path / "part") == []
+
+
+def test_ctrl_c_stops_every_child_and_records_how_the_run_ended(tmp_path):
+    out = tmp_path / "interrupted"
+    p = subprocess.Popen([str(REPO / ".venv" / "bin" / "shoal"), "run", "paper-4.3", "--runtime", "processes",
+                          "--out", str(out), "--quiet"], cwd=tmp_path)
+    log = out / "ticks.log"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not log.exists() or log.stat().st_size < 20_000):
+        time.sleep(0.2)
+    p.send_signal(signal.SIGINT)
+    assert p.wait(timeout=60) == 130
+    run = json.loads((out / "run.json").read_text())
+    assert run["ended"] == "interrupted"
+    assert json.loads((out / "metrics.json").read_text())["end_reason"] == "interrupted"
+    _no_children_left(out)
+
+
+def test_readme_quick_start(tmp_path):
+    """The README's first command, as written there (the venv already exists here)."""
+    readme = (REPO / "README.md").read_text()
+    assert readme.index("make run") < readme.index("make test")
+    out = tmp_path / "quickstart"
+    r = subprocess.run(["make", "-s", "run", f"OUT={out}"], cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert str(out) in r.stdout and "all foraged" in r.stdout
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["runtime"] == "processes" and m["robots"] == 9 and m["all_foraged"]
