@@ -79,6 +79,7 @@ class RobotProcess:
         self._subs = [bus.subscribe(self.keys.sense(robot_id), self.sense_inbox),
                       bus.subscribe(self.keys.ctl(), self.ctl_inbox)]
         self._cells: frozenset = frozenset()
+        self._previous_cells: frozenset = frozenset()
         self._early: dict[int, dict[int, BeaconOut]] = {}  # tick -> sender -> beacon
         self._latest: dict[int, BeaconOut] = {}  # realtime: latest beacon per sender
         self.tick = -1
@@ -133,8 +134,8 @@ class RobotProcess:
             self.counts["rx_pose"] += 1
             try:
                 cx, cy, _rid = self.keys.parse_pose_key(key)
-                if (cx, cy) not in self._cells:
-                    self.counts["rx_pose_outside_cells"] += 1
+                if (cx, cy) not in self._cells and (cx, cy) not in self._previous_cells:
+                    self.counts["rx_pose_outside_cells"] += 1  # the router delivered a cell I never held
             except ValueError:
                 pass
             window = (now_tick - 1, now_tick + 1) if self.clock == "lockstep" else (max(now_tick - 20, 0), now_tick + 20)
@@ -177,7 +178,9 @@ class RobotProcess:
         cells = self.grid.cells_covering(x_m, y_m, self.hear_radius_m)
         cellset = frozenset(cells)
         if cellset != self._cells:
-            self._cells = self._cells | cellset  # both old and new count as mine while overlapping
+            # samples of a cell just dropped may still be in flight or queued: they were
+            # delivered for a subscription I held, so the previous set still counts as mine
+            self._previous_cells = self._cells
             self.pose_subs.update(self.keys.cell_subscription(cx, cy) for cx, cy in cells)
             self._cells = cellset
 

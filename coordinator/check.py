@@ -47,12 +47,13 @@ So all members report the new epoch at the latest at ``t0 + s - 1 + 3D``. We all
 slack (a one-tick skew between a runtime's poses and its hearing on either end of the change):
 ``agreement_bound_ticks(D, s) = 3D + s + 1``; with the paper's comm radius (the star topology,
 D = 1) and s = 3 that is 7 ticks (0.7 s). The derivation assumes the component's internal links
-settle too; D is the largest diameter seen since t0 to stay on the safe side.
+settle too; D is the largest diameter seen since t0 to stay on the safe side. The three floods are
+real: with paper-4.3 at comm radius 12-20 m, components of diameter 3 took up to 11 ticks and of
+diameter 5 up to 14 ticks to agree, more than a single-flood bound D + 2 + s + 2 (10 and 12) allows.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, Optional
@@ -157,49 +158,51 @@ def partition_rule(target: str) -> tuple[int, float]:
 
 @dataclass
 class TickGraph:
-    """The communication graph of one tick: ``ids`` participants (sorted), ``nbrs[id]`` the
-    participants it hears (symmetric), ``excluded`` robots with a pose but hit by a kill/pause."""
+    """The communication graph of one tick: ``ids`` participants (sorted), ``pairs`` int (k, 2)
+    indices into ``ids`` of the linked pairs (each once), ``excluded`` robots with a pose but hit
+    by a kill/pause, ``partition`` the spec of the active partition (None: none)."""
 
     tick: int
     ids: list[int]
-    nbrs: dict[int, set[int]]
+    pairs: np.ndarray
     excluded: set[int] = field(default_factory=set)
     partition: Optional[str] = None
+
+    @property
+    def nbrs(self) -> dict[int, set[int]]:
+        """{participant: the participants it hears} (symmetric)."""
+        out: dict[int, set[int]] = {r: set() for r in self.ids}
+        for a, b in self.pairs.tolist():
+            out[self.ids[a]].add(self.ids[b])
+            out[self.ids[b]].add(self.ids[a])
+        return out
 
     def components(self) -> list[tuple[frozenset[int], int]]:
         """(members, hop diameter) of every connected component, sorted by lowest member."""
         n = len(self.ids)
         if n == 0:
             return []
-        index = {r: k for k, r in enumerate(self.ids)}
-        rows, cols = [], []
-        for a, bs in self.nbrs.items():
-            for b in bs:
-                rows.append(index[a])
-                cols.append(index[b])
-        adj = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n)).tocsr()
+        a, b = self.pairs[:, 0], self.pairs[:, 1]
+        adj = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)).tocsr()
         ncomp, labels = connected_components(adj, directed=False)
-        out = []
-        for c in range(ncomp):
-            idx = np.flatnonzero(labels == c)
-            members = frozenset(self.ids[k] for k in idx)
-            m = len(idx)
-            edges = sum(len(self.nbrs[self.ids[k]]) for k in idx) // 2
-            if m == 1:
-                diameter = 0
-            elif edges == m * (m - 1) // 2:
-                diameter = 1
-            else:
-                sub = adj[idx][:, idx]
-                diameter = int(shortest_path(sub, directed=False, unweighted=True).max())
-            out.append((members, diameter))
+        size = np.bincount(labels, minlength=ncomp)
+        edges = np.bincount(labels[a], minlength=ncomp) if len(a) else np.zeros(ncomp, np.int64)
+        diameter = np.where(size == 1, 0, 1)
+        loose = (size > 1) & (edges < size * (size - 1) // 2)  # not a clique: BFS
+        if loose.any():
+            dist = shortest_path(adj, directed=False, unweighted=True)
+            for c in np.flatnonzero(loose):
+                idx = np.flatnonzero(labels == c)
+                diameter[c] = int(dist[np.ix_(idx, idx)].max())
+        ids = np.asarray(self.ids)
+        out = [(frozenset(ids[labels == c].tolist()), int(diameter[c])) for c in range(ncomp)]
         out.sort(key=lambda cd: min(cd[0]))
         return out
 
 
 def comm_timeline(header: dict, ticks: list[dict]) -> Iterator[tuple[dict, TickGraph]]:
     """(tick record, its communication graph) for every tick record, replaying the faults."""
-    radius = float(header["params"]["sensing"]["comm_radius_m"])
+    radius = float(_param(header, "sensing", "comm_radius_m"))
     partition: Optional[tuple[str, int, float]] = None  # (spec, axis, threshold)
     paused: dict[str, set[int]] = {}  # pause spec -> robots
     killed: set[int] = set()
@@ -220,21 +223,26 @@ def comm_timeline(header: dict, ticks: list[dict]) -> Iterator[tuple[dict, TickG
                     partition = None
                 elif fk == "pause":
                     paused.pop(ev.get("spec", "pause"), None)
-        out = killed.union(*paused.values()) if paused else set(killed)
+        out = killed.union(*paused.values())
         pts = {p[0]: (float(p[1]), float(p[2])) for p in rec["poses"]}
         ids = sorted(r for r in pts if r not in out)
-        nbrs: dict[int, set[int]] = {r: set() for r in ids}
+        pairs = np.zeros((0, 2), np.int64)
         if len(ids) > 1:
             xy = np.array([pts[r] for r in ids])
-            for a, b in cKDTree(xy).query_pairs(radius):
-                ia, ib = ids[a], ids[b]
-                if partition is not None and ((xy[a, partition[1]] < partition[2])
-                                              != (xy[b, partition[1]] < partition[2])):
-                    continue
-                nbrs[ia].add(ib)
-                nbrs[ib].add(ia)
-        yield rec, TickGraph(rec["t"], ids, nbrs, out & set(pts),
+            pairs = cKDTree(xy).query_pairs(radius, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+            if partition is not None and len(pairs):
+                side = xy[:, partition[1]] < partition[2]
+                pairs = pairs[side[pairs[:, 0]] == side[pairs[:, 1]]]
+        yield rec, TickGraph(rec["t"], ids, pairs, out & set(pts),
                              partition[0] if partition is not None else None)
+
+
+def _param(header: dict, group: str, name: str):
+    """A parameter of the run from its header, else today's default."""
+    from agent.core.params import Params
+
+    value = (header.get("params") or {}).get(group, {}).get(name)
+    return getattr(getattr(Params(), group), name) if value is None else value
 
 
 def target_appear_ticks(header: dict, ticks: list[dict]) -> set[int]:
@@ -271,7 +279,7 @@ class _Episode:
 
 
 def check_agreement(header: dict, ticks: list[dict]) -> list[str]:
-    silence = int(header["params"]["gossip"]["silence_ticks"])
+    silence = int(_param(header, "gossip", "silence_ticks"))
     appear = target_appear_ticks(header, ticks)
     episodes: dict[frozenset[int], _Episode] = {}
     closed: list[tuple[frozenset[int], _Episode]] = []
@@ -309,7 +317,7 @@ def check_agreement(header: dict, ticks: list[dict]) -> list[str]:
                 if ep.bad_first is None:
                     ep.bad_first = t
                     parts = "; ".join(f"epoch {_ep(e)} by {_robots(rs)}" for e, rs in sorted(by_epoch.items()))
-                    ep.detail = (f"component {{{_robots(members)}}} (membership unchanged since tick {ep.t0}, "
+                    ep.detail = (f"component {{{_robots(members)}}} (stable since tick {ep.t0}, "
                                  f"hop diameter {ep.diameter}, bound {bound} ticks) reports {len(by_epoch)} "
                                  f"epochs: {parts}")
                 ep.bad_last = t

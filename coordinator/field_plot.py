@@ -77,7 +77,7 @@ def plot_run_fields(run_dir: Path, robot: int, tick: int, out: Optional[Path] = 
             out.parent.mkdir(parents=True, exist_ok=True)
             path = out if k == 0 else out.with_name(f"{out.stem}-{name}.png")
         activity, origin = fields[name]
-        plot_field(activity, origin, path, f"{title}\n{name} field")
+        plot_field(activity, origin, path, f"{title}: {name} field")
         paths.append(path)
     return paths
 
@@ -162,8 +162,8 @@ def run_fields(header: dict, ticks: list[dict], robot: int, tick: int
     fields = brain.fields()
     if not fields:
         raise ValueError(f"robot {robot} has no field at tick {tick}")
-    title = (f"{header['scenario']} r{robot} tick {tick} (t = {rec['s']:.1f} s): {role_name}, group {group}, "
-             f"epoch {epoch >> 16}/r{epoch & 0xFFFF}" + (" — target foraged, robot holds" if holding else ""))
+    title = (f"{header['scenario']} r{robot} tick {tick} (t = {rec['s']:.1f} s)\n{role_name}, group {group}, "
+             f"epoch {epoch >> 16}/r{epoch & 0xFFFF}" + (" (target foraged: holds)" if holding else ""))
     return fields, title
 
 

@@ -37,6 +37,19 @@ def read_stat(pid: int, task: Optional[int] = None) -> Optional[tuple[int, str, 
     return int(rest[1]), rest[0].decode(), (int(rest[11]) + int(rest[12])) / CLK_TCK
 
 
+def read_schedstat(pid: int, task: Optional[int] = None) -> Optional[tuple[float, float, int]]:
+    """(seconds on CPU, seconds runnable but waiting for a CPU, times scheduled in) of a process's
+    main thread (or of thread ``task``), from ``/proc/<pid>/schedstat``; None if unavailable.
+    The wait is scheduling latency: time a woken thread spent on a run queue."""
+    path = f"/proc/{pid}/schedstat" if task is None else f"/proc/{pid}/task/{task}/schedstat"
+    try:
+        with open(path, "rb") as f:
+            a, b, c = f.read().split()[:3]
+    except (OSError, ValueError):
+        return None
+    return int(a) / 1e9, int(b) / 1e9, int(c)
+
+
 def read_comm(pid: int, task: Optional[int] = None) -> str:
     path = f"/proc/{pid}/comm" if task is None else f"/proc/{pid}/task/{task}/comm"
     try:
@@ -68,7 +81,13 @@ def read_cmdline(pid: int) -> list[str]:
 
 def thread_cpu(pid: int) -> dict[str, float]:
     """CPU seconds per thread name (threads of one name summed) of a live process."""
-    out: dict[str, float] = {}
+    return {k: v[0] for k, v in thread_sched(pid).items()}
+
+
+def thread_sched(pid: int) -> dict[str, tuple[float, float, int]]:
+    """Per thread name (threads of one name summed): (CPU s from stat, run-queue wait s,
+    times scheduled in) of a live process."""
+    out: dict[str, tuple[float, float, int]] = {}
     try:
         tids = os.listdir(f"/proc/{pid}/task")
     except OSError:
@@ -77,8 +96,10 @@ def thread_cpu(pid: int) -> dict[str, float]:
         st = read_stat(pid, int(t))
         if st is None:
             continue
+        ss = read_schedstat(pid, int(t)) or (0.0, 0.0, 0)
         name = read_comm(pid, int(t))
-        out[name] = out.get(name, 0.0) + st[2]
+        c, w, n = out.get(name, (0.0, 0.0, 0))
+        out[name] = (c + st[2], w + ss[1], n + ss[2])
     return out
 
 
@@ -121,7 +142,8 @@ class Proc:
     role: str
     robot: Optional[int]
     argv: list[str]
-    samples: list[tuple[float, float, object]] = field(default_factory=list)  # (mono, cpu_s, progress)
+    # (mono, cpu_s, progress, main thread's run-queue wait s, main thread's times scheduled in)
+    samples: list[tuple[float, float, object, float, int]] = field(default_factory=list)
     hwm_kb: int = 0
     gone: bool = False
 
@@ -191,7 +213,8 @@ class ChildSampler:
             if st is None or st[1] == "Z":  # a zombie's counters are final, but stop sampling it
                 p.gone = True
                 continue
-            p.samples.append((now, st[2], prog))
+            ss = read_schedstat(p.pid) or (0.0, 0.0, 0)
+            p.samples.append((now, st[2], prog, ss[1], ss[2]))
             hwm = read_hwm_kb(p.pid)
             if hwm:
                 p.hwm_kb = max(p.hwm_kb, hwm)
@@ -231,8 +254,14 @@ def window_cpu_pct(p: Proc, start: Callable[[object], bool], end: Callable[[obje
     return 100.0 * (inside[-1][1] - inside[0][1]) / (inside[-1][0] - inside[0][0])
 
 
-def window_bounds(p: Proc, start, end) -> Optional[tuple[float, float]]:
+def window_samples(p: Proc, start, end) -> Optional[tuple[tuple, tuple]]:
+    """(first, last) sample inside the window (see ``window_cpu_pct``), None without two."""
     inside = [s for s in p.samples if s[2] is not None and start(s[2]) and not end(s[2])]
-    if len(inside) < 2:
+    if len(inside) < 2 or inside[-1][0] <= inside[0][0]:
         return None
-    return inside[0][0], inside[-1][0]
+    return inside[0], inside[-1]
+
+
+def window_bounds(p: Proc, start, end) -> Optional[tuple[float, float]]:
+    w = window_samples(p, start, end)
+    return None if w is None else (w[0][0], w[1][0])

@@ -3,11 +3,12 @@ crash tolerance; the invariant checker on tampered logs; the field reconstructio
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from coordinator.check import agreement_bound_ticks, check_run
@@ -26,17 +27,9 @@ PNG = b"\x89PNG\r\n\x1a\n"
 def cli_run(tmp_path_factory):
     """``shoal run paper-4.1 --runtime inproc --out DIR --quiet``: (exit code, stdout, stderr, DIR)."""
     out = tmp_path_factory.mktemp("cli") / "run"
-    capture = pytest.MonkeyPatch()
-    import io
-    import sys
-
     o, e = io.StringIO(), io.StringIO()
-    capture.setattr(sys, "stdout", o)
-    capture.setattr(sys, "stderr", e)
-    try:
+    with contextlib.redirect_stdout(o), contextlib.redirect_stderr(e):
         code = main(["run", "paper-4.1", "--runtime", "inproc", "--out", str(out), "--quiet"])
-    finally:
-        capture.undo()
     return code, o.getvalue(), e.getvalue(), out
 
 
@@ -75,7 +68,8 @@ def test_run_writes_the_run_directory(cli_run):
     assert m["runtime"] == "inproc" and m["robots"] == 9 and m["all_foraged"] is True
     assert m["captures"][0]["target"] == 0 and m["mission_time_s"] == m["captures"][0]["time_s"]
     assert len(m["trajectory_sha256"]) == 64
-    assert m == json.loads(json.dumps(compute_metrics(*load_run(run_dir))) ) | {"faults": m["faults"]}
+    recomputed = json.loads(json.dumps(compute_metrics(*load_run(run_dir))))
+    assert m == recomputed | {"faults": m["faults"]}  # metrics.json is computed from the log
     assert 'name = "paper-4.1"' in (run_dir / "scenario.toml").read_text()
 
 
@@ -200,7 +194,7 @@ def test_check_replays_partitions(cli_run, tmp_path):
     assert check_run(copy_run(cli_run[3], tmp_path / "held", lambda r: split(r, 100))) == []
     healed = check_run(copy_run(cli_run[3], tmp_path / "healed", lambda r: split(r, 60)))
     assert healed and all(v.startswith("[agreement]") for v in healed)
-    assert "unchanged since tick 60" in healed[0]
+    assert "stable since tick 60" in healed[0]
 
 
 # -- shoal plot field --------------------------------------------------------------------------
@@ -289,3 +283,22 @@ def test_truncated_tick_log_still_loads(cli_run, tmp_path):
         m = compute_metrics(h2, t2, e2)
         assert m["end_reason"] == "crashed" and m["ticks"] == t2[-1]["t"]
     assert main(["check", str(d)]) == 0
+
+
+# -- shoal bench params ------------------------------------------------------------------------
+
+
+def test_bench_params_shows_the_papers_trail_and_saturation(tmp_path, capsys):
+    assert main(["bench", "params", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "(c) A = 0.2" in out and "saturated" in out
+    assert (tmp_path / "params.png").read_bytes().startswith(PNG)
+    rows = {r["case"]: r for r in json.loads((tmp_path / "params.json").read_text())["cases"]}
+    assert len(rows) == 7
+    reading = {k.split(")")[0] + ")": r["reading"] for k, r in rows.items() if k.startswith("(")}
+    assert reading == {"(a)": "trail", "(b)": "local", "(c)": "saturated", "(d)": "local",
+                       "(e)": "saturated", "(f)": "saturated"}
+    default = rows["default A = 15, μ = 1"]
+    assert rows["(a) A = 10"]["trail_rel"] > 3 * default["trail_rel"] > 3 * rows["(b) A = 50"]["trail_rel"]
+    assert rows["(f) μ = 10"]["saturation"] > 0.9 and rows["(c) A = 0.2"]["saturation"] > 0.9
+    assert rows["(d) μ = 0.1"]["saturation"] < 0.01
