@@ -438,6 +438,7 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
         stop = threading.Event()
         threading.Thread(target=tick_watch, daemon=True).start()
     other_before = proc_stats.all_cpu()
+    machine_before = proc_stats.machine_cpu()
     load_before = Path("/proc/loadavg").read_text().split()[:3]
     t_start = time.monotonic()
     sampler.start()
@@ -457,6 +458,7 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     load_after = Path("/proc/loadavg").read_text().split()[:3]
     ours = set(sampler.procs) | {p.pid for p in (profiler.procs if profiler else [])}
     other_after = proc_stats.all_cpu()
+    machine = proc_stats.machine_delta(machine_before, proc_stats.machine_cpu())
     import os
 
     other_cpu = sum(other_after[p] - other_before[p] for p in other_after
@@ -488,6 +490,15 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     row["late_tick_fraction_steady"] = (round(sum(1 for r in steady_late if r.get("late")) / len(steady_late), 4)
                                         if steady_late else None)
 
+    # liveliness: simworld drops a robot whose token vanished (and re-admits it when it comes back)
+    deaths = [(r["t"], ev) for r in ticks for ev in r["ev"] if ev["kind"] == "death"]
+    row["deaths"] = len(deaths)
+    row["revives"] = sum(1 for r in ticks for ev in r["ev"] if ev["kind"] == "revive")
+    per_tick = Counter(t for t, _ev in deaths)
+    mass = [t for t, c in sorted(per_tick.items()) if c >= max(2, n // 2)]
+    row["mass_death_tick"] = mass[0] if mass else None
+    row["mass_death_wall_s"] = next((ev.get("wall_s") for t, ev in deaths if mass and t == mass[0]), None)
+    row["ticks_without_robots"] = sum(1 for r in ticks if not r.get("cmds") and not r.get("late")) - (1 if ticks else 0)
     last_tick = recs[-1]["t"] if recs else 0
     def start(tk):
         return tk >= warm_tick
@@ -529,6 +540,8 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     row["robot_rss_mb_max"] = round(max(hwm), 1) if hwm else None
     row["other_cpu_pct"] = round(100.0 * other_cpu / wall_total, 1)  # processes not ours, over the whole run
     row["loadavg_before"], row["loadavg_after"] = load_before, load_after
+    row["machine"] = machine  # whole run: busy / idle / steal % of both CPUs, CPU pressure
+    row["machine_steal_pct"] = machine.get("steal_pct")
     row["wall_s"] = round(wall_total, 1)
 
     m = metrics.get("messages", {})
@@ -570,7 +583,8 @@ COLUMNS = [("robots", "N", "{:>4}"), ("ticks", "ticks", "{:>5}"), ("ticks_per_s"
            ("pose_received_per_robot_tick", "rxPose", "{:>6.2f}"),
            ("in_range_per_robot_tick", "inRng", "{:>6.2f}"),
            ("steady_gossip_bytes_per_robot_tick", "gosB", "{:>6.0f}"),
-           ("robot_runqueue_wait_ms_per_tick", "rqWms", "{:>6.1f}")]
+           ("robot_runqueue_wait_ms_per_tick", "rqWms", "{:>6.1f}"),
+           ("deaths", "dead", "{:>4}"), ("machine_steal_pct", "steal", "{:>5.1f}")]
 
 
 def format_table(rows: list[dict]) -> str:
@@ -679,7 +693,8 @@ def write_profile(path: Path, profiler: Optional[Profiler], row: Optional[dict],
                      f"(% of one core; the machine has 200 %): robots {row.get('robot_cpu_pct_total')} in total "
                      f"({row.get('robot_cpu_pct_mean')} each), router {row.get('router_cpu_pct')}, simworld "
                      f"{row.get('simworld_cpu_pct')}; other processes on the machine {row.get('other_cpu_pct')} "
-                     f"(whole run); load average {row.get('loadavg_before')} -> {row.get('loadavg_after')}.")
+                     f"(whole run); load average {row.get('loadavg_before')} -> {row.get('loadavg_after')}; machine over the run "
+                     f"(/proc/stat, % of both CPUs): {row.get('machine')}.")
         lines.append(f"Scheduling: a robot's main thread waited {row.get('robot_runqueue_wait_ms_per_tick')} ms per tick "
                      f"on a run queue and was scheduled in {row.get('robot_wakeups_per_tick')} times per tick; simworld's "
                      f"{row.get('simworld_runqueue_wait_ms_per_tick')} ms and {row.get('simworld_wakeups_per_tick')} times.")

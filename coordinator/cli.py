@@ -167,7 +167,7 @@ def main(argv=None) -> int:
         from coordinator.faults import FaultSpecError
         from simworld.scenario import ScenarioError
 
-        if isinstance(exc, (ScenarioError, FaultSpecError)):
+        if isinstance(exc, (ScenarioError, FaultSpecError, ValueError, FileNotFoundError)):
             print(f"shoal: error: {exc}", file=sys.stderr)
             return 2
         raise

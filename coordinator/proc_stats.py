@@ -114,6 +114,44 @@ def all_cpu() -> dict[int, float]:
     return out
 
 
+def machine_cpu() -> dict:
+    """Cumulative machine counters: ``/proc/stat`` cpu line (USER_HZ ticks) and the CPU pressure
+    total (``/proc/pressure/cpu`` 'some', microseconds), for ``machine_delta``."""
+    out: dict = {}
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+        names = ["user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal"]
+        out.update({k: v[i] for i, k in enumerate(names) if i < len(v)})
+    except OSError:
+        pass
+    try:
+        with open("/proc/pressure/cpu") as f:
+            for line in f:
+                if line.startswith("some"):
+                    out["psi_some_us"] = int(line.split("total=")[1])
+    except (OSError, IndexError, ValueError):
+        pass
+    out["mono"] = time.monotonic()
+    return out
+
+
+def machine_delta(a: dict, b: dict) -> dict:
+    """Shares of the machine's CPU time between two ``machine_cpu`` readings, in % of all CPUs:
+    ``busy`` (user+nice+system+irq+softirq), ``idle``, ``steal`` (taken by the hypervisor), and
+    ``cpu_pressure`` (% of wall time some runnable task waited for a CPU). ``/proc/stat`` is
+    tick-sampled: coarse for bursty loads (zenoh.md), but steal and idle are still telling."""
+    keys = ["user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal"]
+    d = {k: b.get(k, 0) - a.get(k, 0) for k in keys}
+    tot = sum(d.values()) or 1
+    out = {"busy_pct": round(100.0 * (d["user"] + d["nice"] + d["system"] + d["irq"] + d["softirq"]) / tot, 1),
+           "idle_pct": round(100.0 * (d["idle"] + d["iowait"]) / tot, 1),
+           "steal_pct": round(100.0 * d["steal"] / tot, 1)}
+    if "psi_some_us" in a and "psi_some_us" in b and b["mono"] > a["mono"]:
+        out["cpu_pressure_pct"] = round((b["psi_some_us"] - a["psi_some_us"]) / 1e4 / (b["mono"] - a["mono"]), 1)
+    return out
+
+
 def classify(argv: list[str]) -> tuple[str, Optional[int]]:
     """``("router"|"simworld"|"robot"|"other", robot id or None)`` from a child's argv."""
     if "-m" in argv:

@@ -124,7 +124,12 @@ class Scenario:
         if self.params_overrides:
             lines.append("[params]")
             for k, v in sorted(self.params_overrides.items()):
-                lines.append(f'{k} = "{v}"' if isinstance(v, str) else f"{k} = {str(v).lower() if isinstance(v, bool) else v!r}")
+                if isinstance(v, str):
+                    lines.append(f'{k} = "{v}"')
+                elif isinstance(v, bool):
+                    lines.append(f"{k} = {str(v).lower()}")
+                else:
+                    lines.append(f"{k} = {v!r}")
         return "\n".join(lines) + "\n"
 
 

@@ -45,10 +45,13 @@ def paper(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def faulted(tmp_path_factory):
-    sc = load_scenario("paper-4.2")
-    return {"kill": run(tmp_path_factory, sc, "kill", faults=["kill:pilot@4"]),
-            "partition": run(tmp_path_factory, sc, "partition", faults=["partition:x<35@3+6"])}
+def killed(tmp_path_factory):
+    return run(tmp_path_factory, load_scenario("paper-4.2"), "kill", faults=["kill:pilot@4"])
+
+
+@pytest.fixture(scope="module")
+def partitioned(tmp_path_factory):
+    return run(tmp_path_factory, load_scenario("paper-4.2"), "partition", faults=["partition:x<35@3+6"])
 
 
 @pytest.mark.parametrize("name", ["paper-4.1", "paper-4.2", "paper-4.3"])
@@ -131,8 +134,8 @@ def test_fira_runs_through_the_same_runner(tmp_path_factory):
     assert check_run(run_dir) == []
 
 
-def test_killing_the_pilot_still_forages_and_passes_check(faulted):
-    run_dir, m = faulted["kill"]
+def test_killing_the_pilot_still_forages_and_passes_check(killed):
+    run_dir, m = killed
     assert m["all_foraged"] and m["obstacle_collisions"] == 0
     (fault,) = m["faults"]
     assert fault["kind"] == "kill" and fault["pilot_hit"] and len(fault["robots"]) == 1
@@ -143,8 +146,8 @@ def test_killing_the_pilot_still_forages_and_passes_check(faulted):
     assert check_run(run_dir) == []
 
 
-def test_partition_still_forages_and_passes_check(faulted):
-    run_dir, m = faulted["partition"]
+def test_partition_still_forages_and_passes_check(partitioned):
+    run_dir, m = partitioned
     assert m["all_foraged"] and m["obstacle_collisions"] == 0 and m["robot_collisions"] == 0
     header, ticks, _ = load_run(run_dir)
     during = [r for r in ticks if 3.5 <= r["s"] < 9.0]

@@ -231,8 +231,6 @@ def test_to_toml_round_trips_everything(tmp_path):
     assert again.to_toml() == s.to_toml()
 
 
-@pytest.mark.xfail(strict=True, reason="simworld/scenario.py:127 to_toml writes a bool override as the "
-                   "string 'false' (the !r conversion applies to the whole conditional expression)")
 def test_to_toml_round_trips_a_bool_override():
     s = load_scenario_text(GOOD + "[params]\nrobot_guard = false\n", "orig")
     again = load_scenario_text(s.to_toml(), "again")

@@ -24,6 +24,9 @@ from agent.core.params import Params
 from agent.core.percept import Command, NeighbourPose, Observation, Role, TargetInfo
 
 
+SILENT_BODY_TICKS = 100  # how long a silent robot in range is still treated as a body (10 s at 10 Hz)
+
+
 @dataclass(frozen=True)
 class PilotSighting:
     """The freshest pose of a group's pilot a robot knows: relayed hop by hop inside the group."""
@@ -106,6 +109,7 @@ class RobotAgent:
         self.grouping = grouping  # a gossip state machine, or None for central assignment
         self.assignment: Optional[Assignment] = None
         self.sighting: Optional[PilotSighting] = None
+        self._last_heard: dict[int, BeaconOut] = {}
 
     # -- central path (tests, oracle) ----------------------------------------------------------
     def assign(self, assignment: Assignment) -> None:
@@ -146,12 +150,25 @@ class RobotAgent:
             tick=sensed.tick, x_m=sensed.x_m, y_m=sensed.y_m, heading_rad=sensed.heading_rad,
             obstacle_cells=sensed.obstacle_cells,
             targets=tuple(TargetInfo(t[0], t[1], t[2], t[3]) for t in sensed.targets),
-            neighbours=tuple(NeighbourPose(b.sender, b.x_m, b.y_m, b.heading_rad) for b in beacons),
-            role=role)
+            neighbours=self._neighbours(sensed, beacons), role=role)
         command = self.brain.step(obs)  # the shoal brain holds still while it has no role
         return Decision(command, epoch, group, is_pilot, pilot_id, followed)
 
     # -- helpers -------------------------------------------------------------------------------
+    def _neighbours(self, sensed: SensedInput, beacons: Sequence[BeaconOut]) -> tuple[NeighbourPose, ...]:
+        """This tick's beacons, plus robots in range that fell silent (paused, hung): a silent
+        robot is still a body where it was last heard, for repulsion and the robot guard, for up
+        to ``SILENT_BODY_TICKS`` ticks. Sorted by id."""
+        for b in beacons:
+            self._last_heard[b.sender] = b
+        fresh = {b.sender for b in beacons}
+        out = [NeighbourPose(b.sender, b.x_m, b.y_m, b.heading_rad) for b in beacons]
+        for rid in sensed.in_range:
+            old = self._last_heard.get(rid)
+            if rid not in fresh and old is not None and sensed.tick - old.tick <= SILENT_BODY_TICKS:
+                out.append(NeighbourPose(rid, old.x_m, old.y_m, old.heading_rad))
+        return tuple(sorted(out, key=lambda n: n.robot_id))
+
     def current_assignment(self) -> Optional[Assignment]:
         if self.grouping is not None:
             return self.grouping.assignment()

@@ -1,0 +1,68 @@
+"""The scale and re-election benches end to end, small (real processes and a zenoh router)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from coordinator.bench_reelect import nearest_rank, run_reelect
+from coordinator.bench_scale import format_table, run_scale, scale_scenario, summarise_stacks, tick_timeline
+
+ROW_KEYS = {"robots", "ticks", "ticks_per_s", "late_tick_fraction", "robot_cpu_pct_mean", "robot_cpu_pct_max",
+            "robot_rss_mb", "router_cpu_pct", "simworld_cpu_pct", "msgs_out_per_robot_tick",
+            "bytes_out_per_robot_tick", "msgs_in_per_robot_tick", "bytes_in_per_robot_tick",
+            "pose_latency_p50_ms", "pose_latency_p99_ms", "pose_received_per_robot_tick",
+            "in_range_per_robot_tick", "gossip_bytes_per_robot_tick", "steady_bytes_out_per_robot_tick"}
+
+
+def test_scale_scenario_shape():
+    sc = scale_scenario(30, 5.0)
+    assert (sc.width_m, sc.height_m) == (200, 200)
+    assert len(sc.robots) == 30 and sc.max_ticks == 50
+    assert sc.params().sensing.comm_radius_m == 25.0
+    # every target is far from every robot: nobody forages within a short run
+    for t in sc.targets:
+        assert min(((x - t.x_m) ** 2 + (y - t.y_m) ** 2) ** 0.5 for x, y in sc.robots) > 20
+
+
+def test_helpers():
+    assert nearest_rank([3.0, 1.0, 2.0], 0.5) == 2.0
+    assert nearest_rank([1.0, 2.0, 3.0], 0.99) == 3.0
+    assert nearest_rank([], 0.5) is None
+    lines = summarise_stacks([(["main (process.py:1)", "step (process.py:2)"], 3), (["main (process.py:1)"], 1)])
+    assert any("75.0 %" in line and "step (process.py:2)" in line for line in lines)
+    assert tick_timeline([], 0) is None
+    assert "tick/s" in format_table([{"robots": 4, "ticks": 10, "ticks_per_s": 5.0}])
+
+
+@pytest.mark.slow
+def test_run_scale_small(tmp_path):
+    out = tmp_path / "scale"
+    result = run_scale(out, [4, 8], seconds=2.0)
+    data = json.loads((out / "scale.json").read_text())
+    assert [r["robots"] for r in data["rows"]] == [4, 8]
+    for row in data["rows"]:
+        assert ROW_KEYS <= row.keys(), ROW_KEYS - row.keys()
+        assert row["error"] is None
+        assert row["ticks"] >= 15
+        assert row["ticks_per_s"] > 0
+        assert row["robot_cpu_pct_mean"] is not None and row["robot_cpu_pct_mean"] > 0
+        assert row["robot_rss_mb"] > 5
+        assert row["msgs_out_per_robot_tick"] >= 2  # a beacon and a command per tick, at least
+    assert (out / "scale.png").stat().st_size > 0
+    assert (out / "profile.txt").read_text().startswith("Profile of the scale bench")
+    assert result["rows"][0]["robots"] == 4
+
+
+@pytest.mark.slow
+def test_run_reelect_one_trial(tmp_path):
+    out = tmp_path / "reelect"
+    run_reelect(out, trials=1, max_time_s=8.0)
+    data = json.loads((out / "reelect.json").read_text())
+    assert len(data["rows"]) == 1
+    row = data["rows"][0]
+    assert row["error"] is None and row["fault_applied"]
+    assert {"recovered_after_s", "recovered_after_wall_s", "all_foraged", "violations"} <= row.keys()
+    assert {"recovered_after_s", "recovered_after_wall_s", "target_within_1s"} <= data["summary"].keys()
+    assert (out / "reelect.png").stat().st_size > 0
