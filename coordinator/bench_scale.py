@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import signal
 import subprocess
@@ -428,7 +429,8 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     obs = RunObserver(timeline=profile_dir is not None)
     profiler = (Profiler(profile_dir, at_tick=warm_tick + 2, robots=(0, n // 3, (2 * n) // 3))
                 if profile_dir is not None else None)
-    sampler = proc_stats.ChildSampler(run_dir, period_s=0.25, progress=lambda: obs.tick)
+    # sample often enough for short runs of few robots, rarely enough not to load the machine at 100
+    sampler = proc_stats.ChildSampler(run_dir, period_s=min(max(n / 400, 0.05), 0.25), progress=lambda: obs.tick)
     sampler.on_discover.append(obs.attach)
     if profiler is not None:
         def tick_watch():
@@ -459,8 +461,6 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     ours = set(sampler.procs) | {p.pid for p in (profiler.procs if profiler else [])}
     other_after = proc_stats.all_cpu()
     machine = proc_stats.machine_delta(machine_before, proc_stats.machine_cpu())
-    import os
-
     other_cpu = sum(other_after[p] - other_before[p] for p in other_after
                     if p in other_before and p not in ours and p != os.getpid())
 
@@ -471,7 +471,7 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     except (ValueError, FileNotFoundError) as exc:
         header, ticks, end = None, [], None
         row["error"] = row["error"] or f"no tick log: {exc}"
-    recs = [r for r in ticks if r.get("cmds")]
+    recs = [r for r in ticks if r.get("cmds") or r.get("late")]  # ticks some robot was live for
     row["ticks"] = len(recs)
     walls = [(r["t"], r["wall_s"]) for r in recs if "wall_s" in r]
     row["ticks_per_s"] = row["ticks_per_s_steady"] = row["startup_wall_s"] = None
@@ -498,7 +498,8 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     mass = [t for t, c in sorted(per_tick.items()) if c >= max(2, n // 2)]
     row["mass_death_tick"] = mass[0] if mass else None
     row["mass_death_wall_s"] = next((ev.get("wall_s") for t, ev in deaths if mass and t == mass[0]), None)
-    row["ticks_without_robots"] = sum(1 for r in ticks if not r.get("cmds") and not r.get("late")) - (1 if ticks else 0)
+    # ticks integrated with no live robot at all (simworld's close record excluded)
+    row["ticks_without_robots"] = sum(1 for r in ticks[:-1] if not r.get("cmds") and not r.get("late"))
     last_tick = recs[-1]["t"] if recs else 0
     def start(tk):
         return tk >= warm_tick
@@ -543,6 +544,9 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     row["machine"] = machine  # whole run: busy / idle / steal % of both CPUs, CPU pressure
     row["machine_steal_pct"] = machine.get("steal_pct")
     row["wall_s"] = round(wall_total, 1)
+    # launch (router, simworld, N robots) until the first tick event: process startup + token wait
+    firsts = [smp[0] for p in sampler.by_role("simworld") for smp in p.samples if smp[2] is not None][:1]
+    row["launch_to_first_tick_s"] = round(firsts[0] - t_start, 1) if firsts else None
 
     m = metrics.get("messages", {})
     for k_out, k_in in (("msgs_out_per_robot_tick", "msgs_out_per_robot_tick"),
@@ -562,6 +566,14 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     for k in ("msgs_out", "bytes_out", "msgs_in", "bytes_in", "pose_received", "gossip_bytes",
               "beacons_used", "beacon_timeouts"):
         row[f"steady_{k}_per_robot_tick"] = round(sw[k], 3) if sw else None
+    # robot processes that exited while the run still went on (a crash at import, a kill, ...)
+    early = []
+    for p in sorted(sampler.by_role("robot"), key=lambda p: p.robot):
+        if p.gone and (p.gone_progress is None or p.gone_progress < last_tick):
+            log = Path(run_dir) / "logs" / f"robot-{p.robot}.log"
+            tail = log.read_text(errors="replace").strip().splitlines()[-1:] if log.exists() else []
+            early.append({"robot": p.robot, "at_tick": p.gone_progress, "log_tail": tail[0] if tail else ""})
+    row["robots_exited_early"] = early
     row["observer_error"] = obs.error
     if obs.timeline is not None:
         row["timeline"] = tick_timeline(obs.timeline.items, warm_tick)
@@ -757,8 +769,13 @@ def run_scale(out_dir: Path, robots_list: list[int] = (10, 25, 50, 100), clock: 
         if is_largest:
             profiler, prof_row = prof, row
         print(f"  N={n}: {row['ticks']} ticks, {row['ticks_per_s']} ticks/s, late {row['late_tick_fraction']}, "
-              f"robot CPU {row['robot_cpu_pct_mean']} %, end {row['end_reason']}, wall {row['wall_s']} s"
-              + (f", ERROR {row['error']}" if row["error"] else ""), flush=True)
+              f"robot CPU {row['robot_cpu_pct_mean']} %, deaths {row['deaths']}, end {row['end_reason']}, "
+              f"wall {row['wall_s']} s (first tick after {row['launch_to_first_tick_s']} s)"
+              + (f", ERROR {row['error']}" if row["error"] else "")
+              + (f", mass liveliness loss at tick {row['mass_death_tick']}, {row['ticks_without_robots']} ticks "
+                 "with no live robot" if row["mass_death_tick"] is not None else "")
+              + "".join(f"\n    robot {e['robot']} exited early (tick {e['at_tick']}): {e['log_tail']}"
+                        for e in row["robots_exited_early"]), flush=True)
     table = format_table(rows)
     print(table)
     print(LEGEND)

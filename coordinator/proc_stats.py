@@ -184,6 +184,8 @@ class Proc:
     samples: list[tuple[float, float, object, float, int]] = field(default_factory=list)
     hwm_kb: int = 0
     gone: bool = False
+    gone_progress: object = None  # progress() when the process was first seen gone or a zombie
+    gone_mono: Optional[float] = None
 
 
 class ChildSampler:
@@ -249,7 +251,7 @@ class ChildSampler:
         for p in procs:
             st = read_stat(p.pid)
             if st is None or st[1] == "Z":  # a zombie's counters are final, but stop sampling it
-                p.gone = True
+                p.gone, p.gone_progress, p.gone_mono = True, prog, now
                 continue
             ss = read_schedstat(p.pid) or (0.0, 0.0, 0)
             p.samples.append((now, st[2], prog, ss[1], ss[2]))

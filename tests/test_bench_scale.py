@@ -39,7 +39,7 @@ def test_helpers():
 @pytest.mark.slow
 def test_run_scale_small(tmp_path):
     out = tmp_path / "scale"
-    result = run_scale(out, [4, 8], seconds=2.0)
+    result = run_scale(out, [4, 8], seconds=3.0)
     data = json.loads((out / "scale.json").read_text())
     assert [r["robots"] for r in data["rows"]] == [4, 8]
     for row in data["rows"]:

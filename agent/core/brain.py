@@ -13,13 +13,16 @@ Behaviour by ``obs.role`` (``agent/core/percept.Role``):
   pilot's pose is unknown) and a *repulsion field* with sources = every neighbour robot of
   ``obs.neighbours`` inside the patch, any group, self excluded (eq. 14, §5 item 19); both with
   the remembered obstacles at ``-E``. F = α_A f_A + α_R f_R (eqs. 13, 15-17) with α_A adapted
-  each tick by eq. 18 / Alg. 2. The brain knows robots only by id, so Avr(i) of eq. 18 is the
-  mean distance to *every* robot in ``obs.neighbours`` (not only group-mates); none heard -> +inf.
+  each tick by eq. 18 / Alg. 2. Avr(i) of eq. 18 is the mean distance to the group-mates
+  (``role.mates``) among ``obs.neighbours``; none heard -> +inf. (Averaging over every robot heard
+  let the far group push Avr above R_d, alpha_A climbed to 1 and foragers crowded their pilot
+  into a guard deadlock: 5 of 20 compare cases failed that way.)
   f_R is active when any of them is at 0 < D <= R_d (eq. 16).
 * speed and heading by eq. 19, then the safe-step filter (§5 item 23): a move whose end point or
   segment midpoint lies in a remembered obstacle cell or out of the world [0, W-1] x [0, H-1] is
   replaced by the axis-aligned slide (x only, or y only, same speed; the larger component first)
-  if that is safe, else the robot stops. Robot guard ([A], ``ForceParams.robot_guard``, not in the paper):
+  if that is safe, else by the heading turned +-30..150 degrees (smallest turn first), else the
+  robot stops. Robot guard ([A], ``ForceParams.robot_guard``, not in the paper):
   a move is also unsafe if its end point is closer than ``robot_collision_m + V_max*dt_s`` to a
   neighbour's beacon pose and closer than the robot is now (moves that open the gap are always
   allowed). The V_max*dt_s margin covers the neighbour moving toward us during the same tick, so
@@ -139,7 +142,11 @@ class ShoalBrain:
             rep = self._advance("repulsion", ("repulsion",), patch,
                                 external_input(patch.shape, nb_idx, obst, fp.E))
             dists = np.hypot(nb[:, 0] - pos[0], nb[:, 1] - pos[1])
-            avr = float(dists.mean()) if dists.size else math.inf
+            # eq. 18's Avr(i): mean distance to the group-mates heard [R §5 item 20]
+            mates = set(role.mates)
+            mate_d = dists[[n.robot_id in mates for n in obs.neighbours if n.robot_id != self.robot_id]] \
+                if mates else dists
+            avr = float(mate_d.mean()) if mate_d.size else math.inf
             self._alpha_A = fz.adapt_alpha(self._alpha_A, avr, fz.negative_neighbour_sum(att, centre),
                                            fo.R_d_m, fo.kappa_m, fo.U_per_s * self.dt_s)
             f_A = fz.attractive_force(self._cell_xy(patch, fz.attract_command(att, centre)), pos, fo.C_A)
@@ -236,4 +243,11 @@ class ShoalBrain:
         for _, h in slides:
             if self._move_ok(pos, h, speed):
                 return Command(heading_rad=h, speed_mps=speed)
+        # then the heading turned by +-30, +-60, ... +-150 degrees (smallest turn first), so two
+        # robots that block each other head-on can still side-step instead of both stopping
+        for k in range(1, 6):
+            for sign in (1.0, -1.0):
+                h = math.atan2(math.sin(heading + sign * k * math.pi / 6), math.cos(heading + sign * k * math.pi / 6))
+                if self._move_ok(pos, h, speed):
+                    return Command(heading_rad=h, speed_mps=speed)
         return Command(heading_rad=heading, speed_mps=0.0)

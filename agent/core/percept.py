@@ -39,6 +39,7 @@ class Role:
 
     ``pilot_xy_m`` is the freshest pose of the group's pilot the robot has (None when unknown);
     ``holding`` is True when the group's target is already foraged: the group holds still.
+    ``mates``: the group's other members; empty means unknown (then every neighbour counts).
     """
 
     epoch: int
@@ -48,6 +49,7 @@ class Role:
     target_xy_m: tuple[float, float]
     holding: bool = False
     pilot_xy_m: Optional[tuple[float, float]] = None
+    mates: tuple[int, ...] = ()  # the other members of the group (sorted ids), for eq. 18's Avr(i)
 
 
 @dataclass(frozen=True)

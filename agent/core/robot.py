@@ -144,8 +144,9 @@ class RobotAgent:
                 if self.sighting is not None and self.sighting.pilot_id == pilot_id:
                     pilot_xy = (self.sighting.x_m, self.sighting.y_m)
                     followed = self.sighting.epoch
+                mates = tuple(sorted(r for r, g in a.group_of.items() if g == group and r != self.robot_id))
                 role = Role(a.epoch, group, pilot_id, group, (target[1], target[2]),
-                            holding=not target[3], pilot_xy_m=pilot_xy)
+                            holding=not target[3], pilot_xy_m=pilot_xy, mates=mates)
         obs = Observation(
             tick=sensed.tick, x_m=sensed.x_m, y_m=sensed.y_m, heading_rad=sensed.heading_rad,
             obstacle_cells=sensed.obstacle_cells,
