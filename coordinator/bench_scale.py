@@ -7,7 +7,8 @@ least ~25 m from every robot, so nobody forages within the run and everyone keep
 watches from the side:
 
 - ``coordinator.proc_stats.ChildSampler`` samples ``/proc`` of the router, simworld and every
-  robot process every 0.5 s (CPU = utime+stime, % of one core; peak RSS = VmHWM);
+  robot process every 0.05-0.25 s (CPU = utime+stime, % of one core; peak RSS = VmHWM; the
+  main thread's run-queue wait from ``schedstat``);
 - a passive zenoh observer on the run's router (its own client session, found from the
   children's command lines) hears ``tick`` events, so every CPU sample knows its tick, and
   every robot ``report`` (cumulative counters, every 20 ticks), so message rates can be cut to
@@ -27,7 +28,15 @@ Row keys (``scale.json`` ``rows``):
   ``msgs_in``, ``bytes_in``, ``pose_received_per_robot_tick``, ``in_range_per_robot_tick``,
   ``gossip_bytes_per_robot_tick``, ``pose_latency_p50_ms`` / ``_p99_ms`` (a beacon's age when
   the receiving robot's loop takes it out of its inbox, not when zenoh delivered it);
-- the same rates over the steady window, from the reports: ``steady_*``.
+- the same rates over the steady window, from the reports: ``steady_*``;
+- ``robot_runqueue_wait_ms_per_tick`` / ``robot_wakeups_per_tick`` (a robot main thread's
+  scheduling latency and times scheduled in, per tick; simworld's too);
+- failure evidence: ``deaths`` / ``revives`` (simworld dropped a robot whose liveliness token
+  vanished, and re-admitted it), ``mass_death_tick`` (half the swarm dropped in one tick: the
+  signature of simworld's own zenoh session being lost), ``ticks_without_robots``,
+  ``robots_exited_early`` (robot processes gone before the run ended, with their log's last line);
+- context: ``machine`` (``/proc/stat`` busy / idle / steal % of both CPUs over the run, CPU
+  pressure), ``other_cpu_pct`` (processes not ours), load averages, ``launch_to_first_tick_s``.
 
 At the largest N a profile of one robot and of simworld is taken in the steady window
 (``py-spy record``, if installed, plus per-thread CPU from /proc), summarised in ``profile.txt``.
@@ -375,6 +384,10 @@ def tick_timeline(items: list[tuple[float, str, bytes]], warm_tick: int) -> Opti
     if not ticks:
         return None
     out = {"ticks": len(ticks)}
+    # Sense and Cmd are stamped on arrival at the observer, beacons at their robot: if the
+    # observer's own process is starved its stamps lag, and sense->beacon goes negative
+    s2b = ph["sense_to_beacon"]
+    out["observer_lagged"] = bool(s2b) and _q(s2b, 0.5) < -0.002
     for k, v in ph.items():
         out[f"{k}_p50_ms"] = None if not v else round(1e3 * _q(v, 0.5), 2)
         out[f"{k}_p90_ms"] = None if not v else round(1e3 * _q(v, 0.9), 2)
@@ -439,6 +452,13 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
                 stop.wait(0.1)
         stop = threading.Event()
         threading.Thread(target=tick_watch, daemon=True).start()
+    shm_seen: list[float] = []
+    shm_stop = threading.Event()
+
+    def shm_watch():  # zenoh's shared-memory pools (/dev/shm/*.zenoh) in use during the run
+        while not shm_stop.wait(2.0):
+            shm_seen.append(proc_stats.dev_shm_zenoh_mb())
+    threading.Thread(target=shm_watch, daemon=True).start()
     other_before = proc_stats.all_cpu()
     machine_before = proc_stats.machine_cpu()
     load_before = Path("/proc/loadavg").read_text().split()[:3]
@@ -451,12 +471,14 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     except Exception as exc:  # keep the other sizes going; report precisely
         metrics, error = {}, f"{type(exc).__name__}: {exc}"
     finally:
+        shm_stop.set()
         sampler.stop()
         if profiler is not None:
             stop.set()
             profiler.finish()
         obs.close()
     wall_total = time.monotonic() - t_start
+    dev_shm_mb = max(shm_seen) if shm_seen else None
     load_after = Path("/proc/loadavg").read_text().split()[:3]
     ours = set(sampler.procs) | {p.pid for p in (profiler.procs if profiler else [])}
     other_after = proc_stats.all_cpu()
@@ -539,6 +561,16 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     hwm = [p.hwm_kb / 1024 for p in sampler.by_role("robot") if p.hwm_kb]
     row["robot_rss_mb"] = round(sum(hwm) / len(hwm), 1) if hwm else None
     row["robot_rss_mb_max"] = round(max(hwm), 1) if hwm else None
+    # RSS counts mapped shared memory in full (zenoh's 16 MB shm pools of *other* processes once
+    # messages > 3 KB go through shm): PSS and private anonymous memory say what a robot costs
+    for key, attr in (("robot_pss_mb", "pss_kb"), ("robot_anon_mb", "anon_kb"), ("robot_shared_mb", "shared_kb")):
+        vals = [getattr(p, attr) / 1024 for p in sampler.by_role("robot") if getattr(p, attr)]
+        row[key] = round(sum(vals) / len(vals), 1) if vals else None
+    for role in ("router", "simworld"):
+        ps = sampler.by_role(role)
+        row[f"{role}_rss_mb"] = round(ps[0].hwm_kb / 1024, 1) if ps and ps[0].hwm_kb else None
+        row[f"{role}_pss_mb"] = round(ps[0].pss_kb / 1024, 1) if ps and ps[0].pss_kb else None
+    row["dev_shm_zenoh_mb"] = dev_shm_mb
     row["other_cpu_pct"] = round(100.0 * other_cpu / wall_total, 1)  # processes not ours, over the whole run
     row["loadavg_before"], row["loadavg_after"] = load_before, load_after
     row["machine"] = machine  # whole run: busy / idle / steal % of both CPUs, CPU pressure
@@ -549,19 +581,12 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     row["launch_to_first_tick_s"] = round(firsts[0] - t_start, 1) if firsts else None
 
     m = metrics.get("messages", {})
-    for k_out, k_in in (("msgs_out_per_robot_tick", "msgs_out_per_robot_tick"),
-                        ("bytes_out_per_robot_tick", "bytes_out_per_robot_tick"),
-                        ("msgs_in_per_robot_tick", "msgs_in_per_robot_tick"),
-                        ("bytes_in_per_robot_tick", "bytes_in_per_robot_tick"),
-                        ("pose_received_per_robot_tick", "pose_received_per_robot_tick"),
-                        ("in_range_per_robot_tick", "in_range_per_robot_tick"),
-                        ("gossip_bytes_per_robot_tick", "gossip_bytes_per_robot_tick"),
-                        ("pose_latency_p50_ms", "pose_latency_p50_ms"),
-                        ("pose_latency_p99_ms", "pose_latency_p99_ms"),
-                        ("beacon_timeouts", "beacon_timeouts"), ("late_beacons", "late_beacons"),
-                        ("robots_reporting", "robots_reporting"), ("rejected_total", "rejected_total")):
-        v = m.get(k_in)
-        row[k_out] = round(v, 3) if isinstance(v, float) else v
+    for k in ("msgs_out_per_robot_tick", "bytes_out_per_robot_tick", "msgs_in_per_robot_tick",
+              "bytes_in_per_robot_tick", "pose_received_per_robot_tick", "in_range_per_robot_tick",
+              "gossip_bytes_per_robot_tick", "pose_latency_p50_ms", "pose_latency_p99_ms", "beacon_timeouts",
+              "late_beacons", "robots_reporting", "rejected_total"):
+        v = m.get(k)
+        row[k] = round(v, 3) if isinstance(v, float) else v
     sw = _report_window(obs, warm_tick)
     for k in ("msgs_out", "bytes_out", "msgs_in", "bytes_in", "pose_received", "gossip_bytes",
               "beacons_used", "beacon_timeouts"):
@@ -586,7 +611,7 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
 
 COLUMNS = [("robots", "N", "{:>4}"), ("ticks", "ticks", "{:>5}"), ("ticks_per_s", "tick/s", "{:>6.2f}"),
            ("late_tick_fraction", "late", "{:>6.3f}"), ("robot_cpu_pct_mean", "rCPU%", "{:>6.1f}"),
-           ("robot_cpu_pct_max", "rMax%", "{:>6.1f}"), ("robot_rss_mb", "rRSS", "{:>5.1f}"),
+           ("robot_cpu_pct_max", "rMax%", "{:>6.1f}"), ("robot_rss_mb", "rRSS", "{:>5.1f}"), ("robot_pss_mb", "rPSS", "{:>5.1f}"),
            ("router_cpu_pct", "rtr%", "{:>5.1f}"), ("simworld_cpu_pct", "sim%", "{:>5.1f}"),
            ("steady_msgs_out_per_robot_tick", "mOut", "{:>5.2f}"),
            ("steady_bytes_out_per_robot_tick", "bOut", "{:>6.0f}"),
@@ -612,11 +637,15 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-LEGEND = ("N robots; tick/s = simulated ticks per wall second after startup; late = ticks with any late "
-          "command / ticks;\nrCPU%/rMax% = robot process CPU (mean/max, % of one core, steady window); rRSS = "
-          "mean peak RSS (MiB);\nrtr%/sim% = router/simworld CPU; mOut/bOut/bIn = messages out, bytes out/in per "
-          "robot per tick (steady window);\np50ms/p99ms = beacon age when taken by the receiver; rxPose/inRng = "
-          "beacons received / robots in range per robot tick;\ngosB = gossip bytes per robot per tick (steady).")
+LEGEND = """\
+N robots; tick/s = simulated ticks per wall second after startup; late = ticks with any late command / ticks;
+rCPU%/rMax% = robot process CPU (mean/max, % of one core, steady window); rRSS = mean peak RSS (MiB),
+  rPSS = mean peak PSS (shared pages split: zenoh's shm pools inflate RSS once messages exceed 3 KB);
+rtr%/sim% = router/simworld CPU; mOut/bOut/bIn = messages out, bytes out/in per robot per tick (steady window);
+p50ms/p99ms = beacon age when taken by the receiver; rxPose/inRng = beacons received / robots in range per robot tick;
+gosB = gossip bytes per robot per tick (steady); rqWms = ms per tick a robot's main thread was runnable but
+  waiting for a CPU (/proc/<pid>/schedstat); dead = robots simworld dropped on lost liveliness (each came back
+  unless killed); steal = % of the machine's CPU time the hypervisor took (/proc/stat)."""
 
 
 def _targets(rows: list[dict], clock: str) -> dict:
@@ -714,6 +743,9 @@ def write_profile(path: Path, profiler: Optional[Profiler], row: Optional[dict],
         if tl:
             lines.append(f"Tick timeline over {tl['ticks']} steady ticks (an extra zenoh subscriber heard every "
                          "sense, beacon and command; ms, p50 / p90):")
+            if tl.get("observer_lagged"):
+                lines.append("  (UNRELIABLE: the observer's own arrival stamps lagged the robots' beacon stamps "
+                             "-- it was starved too; read only 'period' and 'last_cmd')")
             for k, what in (("period", "tick period (first Sense(t) -> first Sense(t+1))"),
                             ("sense_span", "simworld publishing the N Sense(t)"),
                             ("sense_to_beacon", "a robot's Sense(t) -> its beacon published"),

@@ -71,6 +71,22 @@ def read_hwm_kb(pid: int) -> Optional[int]:
     return None
 
 
+def read_smaps_rollup_kb(pid: int) -> dict[str, int]:
+    """``Pss``, ``Anonymous``, ``Shared_Clean``, ... (kB) of ``/proc/<pid>/smaps_rollup``; {} if gone.
+    RSS counts shared pages in full in every process that maps them (zenoh's shared-memory
+    pools of other processes, for one): PSS and Anonymous say what a process really costs."""
+    out = {}
+    try:
+        with open(f"/proc/{pid}/smaps_rollup", "rb") as f:
+            for line in f:
+                parts = line.split()
+                if len(parts) >= 2 and parts[0].endswith(b":") and parts[1].isdigit():
+                    out[parts[0][:-1].decode()] = int(parts[1])
+    except OSError:
+        return {}
+    return out
+
+
 def read_cmdline(pid: int) -> list[str]:
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as f:
@@ -112,6 +128,22 @@ def all_cpu() -> dict[int, float]:
             if st is not None:
                 out[int(name)] = st[2]
     return out
+
+
+def dev_shm_zenoh_mb() -> float:
+    """MiB in zenoh's shared-memory segment files (``/dev/shm/*.zenoh``) right now."""
+    total = 0
+    try:
+        with os.scandir("/dev/shm") as it:
+            for e in it:
+                if e.name.endswith(".zenoh"):
+                    try:
+                        total += e.stat().st_size
+                    except OSError:
+                        pass
+    except OSError:
+        return 0.0
+    return round(total / 2**20, 1)
 
 
 def machine_cpu() -> dict:
@@ -186,6 +218,9 @@ class Proc:
     gone: bool = False
     gone_progress: object = None  # progress() when the process was first seen gone or a zombie
     gone_mono: Optional[float] = None
+    pss_kb: int = 0  # max seen (smaps_rollup, sampled less often: it walks the page tables)
+    anon_kb: int = 0
+    shared_kb: int = 0
 
 
 class ChildSampler:
@@ -243,7 +278,7 @@ class ChildSampler:
                 with self._lock:
                     self.procs[pid] = Proc(pid, "router", None, argv)
 
-    def sample_once(self) -> None:
+    def sample_once(self, smaps: bool = False) -> None:
         now = time.monotonic()
         prog = self.progress()
         with self._lock:
@@ -258,9 +293,14 @@ class ChildSampler:
             hwm = read_hwm_kb(p.pid)
             if hwm:
                 p.hwm_kb = max(p.hwm_kb, hwm)
+            if smaps:
+                sm = read_smaps_rollup_kb(p.pid)
+                p.pss_kb = max(p.pss_kb, sm.get("Pss", 0))
+                p.anon_kb = max(p.anon_kb, sm.get("Anonymous", 0))
+                p.shared_kb = max(p.shared_kb, sm.get("Shared_Clean", 0) + sm.get("Shared_Dirty", 0))
 
     def _loop(self) -> None:
-        last_discover = 0.0
+        last_discover = last_smaps = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
             if now - last_discover > 1.0:
@@ -277,7 +317,10 @@ class ChildSampler:
                             fn(self)
                         except Exception:  # an observer must never break sampling
                             pass
-            self.sample_once()
+            smaps = now - last_smaps > 2.0
+            if smaps:
+                last_smaps = now
+            self.sample_once(smaps)
             self._stop.wait(self.period_s)
 
     def by_role(self, role: str) -> list[Proc]:

@@ -24,8 +24,9 @@ Behaviour by ``obs.role`` (``agent/core/percept.Role``):
   if that is safe, else by the heading turned +-30..150 degrees (smallest turn first), else the
   robot stops. Robot guard ([A], ``ForceParams.robot_guard``, not in the paper):
   a move is also unsafe if its end point is closer than ``robot_collision_m + V_max*dt_s`` to a
-  neighbour's beacon pose and closer than the robot is now (moves that open the gap are always
-  allowed). The V_max*dt_s margin covers the neighbour moving toward us during the same tick, so
+  neighbour's beacon pose, or to where that neighbour would be after a tick at V_max on its
+  beacon heading, and closer than the robot is now (moves that open the gap are allowed; the
+  second test stops two robots driving side by side from closing in a little each tick). The V_max*dt_s margin covers the neighbour moving toward us during the same tick, so
   two guarded robots never come closer than ``robot_collision_m``. Without it, with U_per_s=0.05 a
   forager arriving from >~10 m with α_A near 1 drives into its pilot (measured: 0.02-0.2 m).
 
@@ -81,6 +82,7 @@ class ShoalBrain:
         self.robot_guard = params.force.robot_guard if robot_guard is None else bool(robot_guard)
         self._clear_m = params.sensing.robot_collision_m + params.force.V_max_mps * self.dt_s
         self._nb_xy = np.zeros((0, 2))
+        self._nb_next_xy = np.zeros((0, 2))
         self._slots: Dict[str, _Slot] = {}
         self._alpha_A = float(params.force.alpha_A0)
         self._alpha_key: Optional[Hashable] = None
@@ -106,8 +108,11 @@ class ShoalBrain:
         """One control tick: update the obstacle memory, then the fields, then the command."""
         p = self.params
         self.memory.update((obs.x_m, obs.y_m), p.sensing.sensing_radius_m, obs.obstacle_cells)
-        self._nb_xy = np.array([(n.x_m, n.y_m) for n in obs.neighbours if n.robot_id != self.robot_id],
-                               dtype=np.float64).reshape(-1, 2)
+        others = [n for n in obs.neighbours if n.robot_id != self.robot_id]
+        self._nb_xy = np.array([(n.x_m, n.y_m) for n in others], dtype=np.float64).reshape(-1, 2)
+        step_m = p.force.V_max_mps * self.dt_s
+        self._nb_next_xy = self._nb_xy + step_m * np.array(
+            [(math.cos(n.heading_rad), math.sin(n.heading_rad)) for n in others], dtype=np.float64).reshape(-1, 2)
         role = obs.role
         if role is None or role.holding:
             return self._hold(obs)
@@ -222,10 +227,12 @@ class ShoalBrain:
         if cell_of(mx, my) != cell_of(*pos) and self._blocked_xy(mx, my):
             return False
         if self.robot_guard and self._nb_xy.shape[0]:
-            nb = self._nb_xy
-            d_end = np.hypot(nb[:, 0] - ex, nb[:, 1] - ey)
+            nb, nxt = self._nb_xy, self._nb_next_xy
             d_now = np.hypot(nb[:, 0] - pos[0], nb[:, 1] - pos[1])
-            if np.any((d_end < self._clear_m) & (d_end < d_now)):
+            d_end = np.hypot(nb[:, 0] - ex, nb[:, 1] - ey)  # the neighbour stays
+            d_end_moving = np.hypot(nxt[:, 0] - ex, nxt[:, 1] - ey)  # it keeps its heading at V_max
+            if np.any((d_end < self._clear_m) & (d_end < d_now)) or \
+                    np.any((d_end_moving < self._clear_m) & (d_end_moving < d_now)):
                 return False
         return True
 
