@@ -30,16 +30,17 @@ def to_message(b: BeaconOut, sent_ns: int = 0) -> Beacon:
 
 
 def from_message(m: Beacon) -> BeaconOut:
+    payload = None
     if m.gossip:
         try:
-            parse_payload(m.gossip)
+            payload = parse_payload(m.gossip)
         except GossipFormatError as exc:
             raise WireError("bad_gossip", str(exc)) from None
     pilot: Optional[PilotSighting] = None
     if m.pilot_id >= 0:
         pilot = PilotSighting(m.pilot_id, m.pilot_epoch, m.pilot_tick, m.pilot_x_m, m.pilot_y_m)
     return BeaconOut(m.sender, m.tick, m.x_m, m.y_m, m.heading_rad, m.epoch, m.group, m.is_pilot,
-                     pilot, m.gossip)
+                     pilot, m.gossip, payload)
 
 
 def encode(b: BeaconOut, sent_ns: int = 0) -> bytes:

@@ -112,9 +112,10 @@ class RobotProcess:
                 key, payload = item
                 self.counts["rx_msgs"] += 1
                 self.counts["rx_bytes"] += len(payload)
-                lo = self.tick + 1 if self.clock == "lockstep" else max(self.tick - 50, 0)
-                # lockstep: the next tick (a few more if I missed some); never far ahead
-                msg = self.guard.decode(payload, key, expect=Sense, tick_window=(max(lo, 0), lo + 50))
+                # lockstep: the next tick (a few more if I missed some); real time: anything newer
+                # than mine; never far ahead (a far-future tick is hostile)
+                lo = self.tick + 1
+                msg = self.guard.decode(payload, key, expect=Sense, tick_window=(max(lo, 0), max(lo, 0) + 50))
                 if msg is None or msg.robot != self.robot_id:
                     continue
                 if self.clock == "realtime":  # keep only the newest

@@ -440,7 +440,8 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     if warm_tick >= total_ticks:
         warm_tick = 0
     obs = RunObserver(timeline=profile_dir is not None)
-    profiler = (Profiler(profile_dir, at_tick=warm_tick + 2, robots=(0, n // 3, (2 * n) // 3))
+    # profile early enough to catch a large run before it degrades (liveliness loss at N=100)
+    profiler = (Profiler(profile_dir, at_tick=max(2, min(warm_tick + 2, 10)), robots=(0, n // 3, (2 * n) // 3))
                 if profile_dir is not None else None)
     # sample often enough for short runs of few robots, rarely enough not to load the machine at 100
     sampler = proc_stats.ChildSampler(run_dir, period_s=min(max(n / 400, 0.05), 0.25), progress=lambda: obs.tick)
@@ -624,16 +625,29 @@ COLUMNS = [("robots", "N", "{:>4}"), ("ticks", "ticks", "{:>5}"), ("ticks_per_s"
            ("deaths", "dead", "{:>4}"), ("machine_steal_pct", "steal", "{:>5.1f}")]
 
 
+def _steady_or_run(r: dict, k: str) -> tuple[Optional[float], bool]:
+    """A steady-window rate, or the whole-run one (flagged) when the run never reached the window."""
+    v = r.get(k)
+    if v is None and k.startswith("steady_"):
+        return r.get(k[len("steady_"):]), True
+    return v, False
+
+
 def format_table(rows: list[dict]) -> str:
-    head = " ".join(f"{h:>{max(len(h), len(f.format(0) if 'f' in f else f.format(0)))}}" for _k, h, f in COLUMNS)
+    head = " ".join(f"{h:>{max(len(h), len(f.format(0)))}}" for _k, h, f in COLUMNS)
     lines = [head]
+    flagged = False
     for r in rows:
         cells = []
         for k, h, f in COLUMNS:
-            v = r.get(k)
+            v, whole = _steady_or_run(r, k)
             width = max(len(h), len(f.format(0)))
-            cells.append(f"{'-':>{width}}" if v is None else f"{f.format(v):>{width}}")
+            text = "-" if v is None else f.format(v).strip() + ("*" if whole else "")
+            flagged |= whole and v is not None
+            cells.append(f"{text:>{width}}")
         lines.append(" ".join(cells))
+    if flagged:
+        lines.append("* whole run: this run never reached the steady window")
     return "\n".join(lines)
 
 
@@ -661,12 +675,13 @@ def _targets(rows: list[dict], clock: str) -> dict:
         out["realtime_50_robots_10Hz_late<5%"] = {"measured": {"ticks_per_s": r.get("ticks_per_s"),
                                                                "late_tick_fraction": r.get("late_tick_fraction")},
                                                   "met": ok}
-    ok_rows = [r for r in rows if r.get("steady_bytes_out_per_robot_tick")]
-    if len(ok_rows) >= 2:
-        lo, hi = ok_rows[0], ok_rows[-1]
-        ratio = hi["steady_bytes_out_per_robot_tick"] / lo["steady_bytes_out_per_robot_tick"]
+    vals = [(r["robots"], *_steady_or_run(r, "steady_bytes_out_per_robot_tick")) for r in rows]
+    vals = [v for v in vals if v[1]]
+    if len(vals) >= 2:
+        ratio = vals[-1][1] / vals[0][1]
         out["bytes_out_per_robot_tick_not_growing"] = {
-            "measured": {str(r["robots"]): r["steady_bytes_out_per_robot_tick"] for r in ok_rows},
+            "measured": {str(n) + ("*" if whole else ""): round(v, 1) for n, v, whole in vals},
+            "note": "steady window; * = whole run (that run never reached the window)",
             "ratio_largest_to_smallest_N": round(ratio, 3), "met": ratio <= 1.25}
     return out
 
@@ -680,7 +695,8 @@ def plot_scale(rows: list[dict], path: Path, clock: str) -> None:
     ns = [r["robots"] for r in rows]
 
     def col(k):
-        return [r.get(k) if r.get(k) is not None else float("nan") for r in rows]
+        vals = [_steady_or_run(r, k)[0] for r in rows]
+        return [v if v is not None else float("nan") for v in vals]
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
     a1.plot(ns, col("ticks_per_s"), "o-", color="C0", label="ticks/s (wall)")

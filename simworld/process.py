@@ -50,7 +50,9 @@ class SimworldProcess:
         if bus is None:
             from wire.zenoh_bus import ZenohBus
 
-            bus = ZenohBus(connect, name="simworld")
+            # simworld's own lease is longer than a robot's: robots are detected by *their* lease
+            # (1 s); a starved simworld must not lose its own session and with it every token
+            bus = ZenohBus(connect, name="simworld", lease_ms=3000)
         self.bus = bus
         self.cmd_inbox, self.ctl_inbox = Inbox(), Inbox()
         self.guard = RejectCounter("simworld")
@@ -177,7 +179,8 @@ class SimworldProcess:
                 cmds = self._collect(tick, set(sensed), time.monotonic() + self.deadline_s)
                 late = sorted(set(self.session.world.live_ids) - cmds.keys())
             else:
-                next_wall += period
+                # fixed wall rate; after an overrun, resynchronise instead of bursting to catch up
+                next_wall = max(next_wall + period, time.monotonic())
                 cmds, late = self._realtime_commands(tick, next_wall)
             self.counts["late_commands"] += len(late)
             self.session.advance(cmds, late)

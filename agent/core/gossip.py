@@ -112,12 +112,15 @@ def _float(v) -> float:
 
 
 def _ids(v) -> tuple[int, ...]:
+    """A sorted list of distinct robot ids (one pass; this is on every robot's hot path)."""
     if not isinstance(v, list) or len(v) > _MAX_ID:
         raise GossipFormatError("bad id list")
-    out = tuple(_int(i, 0, _MAX_ID) for i in v)
-    if list(out) != sorted(set(out)):
-        raise GossipFormatError("id list not sorted and unique")
-    return out
+    if v:
+        if not all(type(i) is int for i in v) or v[0] < 0 or v[-1] > _MAX_ID:
+            raise GossipFormatError("id out of range")
+        if any(a >= b for a, b in zip(v, v[1:])):
+            raise GossipFormatError("id list not sorted and unique")
+    return tuple(v)
 
 
 def encode_payload(p: GossipPayload) -> bytes:
@@ -180,8 +183,10 @@ class GossipGrouping:
         self._fresh: dict[int, MemberRecord] = {}  # records to forward in the next beacon
         self._fresh_epoch = False
         self._push_full = False
-        self._mismatch: dict[int, int] = {}
-        self._digest_cache: Optional[tuple] = None
+        self._mismatch: dict[int, tuple] = {}  # neighbour -> ((mine, theirs), ticks it lasted)
+        self._rev = 0  # bumped on every change of records or epoch: keys the caches below
+        self._digest_cache: Optional[tuple[int, int]] = None
+        self._component_cache: Optional[tuple[int, tuple]] = None
         self.rejected = 0  # gossip payloads that failed validation (counted, dropped)
         self.bytes_out = 0
         self.epochs_started = 0
@@ -193,6 +198,7 @@ class GossipGrouping:
             rec = MemberRecord(self.robot_id, 0, (), sensed.tick, sensed.x_m, sensed.y_m)
             self.records[self.robot_id] = rec
             self._fresh[self.robot_id] = rec
+            self._rev += 1
         if self._push_full:
             records = tuple(self.records[r] for r in sorted(self.records))
             epoch = self.epoch
@@ -212,11 +218,13 @@ class GossipGrouping:
         my_digest = self.digest()
         for b in beacons:
             self._last_heard[b.sender] = tick
-            try:
-                payload = parse_payload(b.gossip) if b.gossip else None
-            except GossipFormatError:
-                self.rejected += 1
-                continue
+            payload = getattr(b, "gossip_payload", None)
+            if payload is None and b.gossip:
+                try:
+                    payload = parse_payload(b.gossip)
+                except GossipFormatError:
+                    self.rejected += 1
+                    continue
             if payload is None:
                 continue
             for rec in payload.records:
@@ -226,11 +234,17 @@ class GossipGrouping:
                 if have is None or rec.version > have.version:
                     self.records[rec.robot] = rec
                     self._fresh[rec.robot] = rec
+                    self._rev += 1
             if payload.epoch is not None and (self.epoch is None or payload.epoch.key() > self.epoch.key()):
                 self._adopt(payload.epoch, tick)
             if payload.digest != my_digest:
-                self._mismatch[b.sender] = self._mismatch.get(b.sender, 0) + 1
-                if self._mismatch[b.sender] >= self.params.gossip.repair_after_ticks:
+                # repair only a *stuck* mismatch: the same pair of digests for repair_after_ticks
+                # ticks (in a moving swarm digests change while deltas still flow: no push then)
+                pair = (my_digest, payload.digest)
+                seen_pair, count = self._mismatch.get(b.sender, (None, 0))
+                count = count + 1 if seen_pair == pair else 1
+                self._mismatch[b.sender] = (pair, count)
+                if count >= self.params.gossip.repair_after_ticks:
                     self._push_full = True
                     self._mismatch.clear()
             else:
@@ -249,6 +263,13 @@ class GossipGrouping:
     # -- view ----------------------------------------------------------------------------------
     def component(self) -> tuple[frozenset[int], bool]:
         """(robots reachable from me over mutual edges, whether the link-state view is complete)."""
+        if self._component_cache is not None and self._component_cache[0] == self._rev:
+            return self._component_cache[1]
+        result = self._component()
+        self._component_cache = (self._rev, result)
+        return result
+
+    def _component(self) -> tuple[frozenset[int], bool]:
         seen = {self.robot_id}
         stack = [self.robot_id]
         complete = True
@@ -270,9 +291,7 @@ class GossipGrouping:
 
     def digest(self) -> int:
         """64-bit digest of (epoch, versions of the records of my component)."""
-        key = (self.epoch.key() if self.epoch else None,
-               tuple(sorted((r, v.version) for r, v in self.records.items())))
-        if self._digest_cache is not None and self._digest_cache[0] == key:
+        if self._digest_cache is not None and self._digest_cache[0] == self._rev:
             return self._digest_cache[1]
         members, _ = self.component()
         h = hashlib.blake2b(digest_size=8)
@@ -281,7 +300,7 @@ class GossipGrouping:
             rec = self.records.get(r)
             h.update(struct.pack("<qq", r, rec.version if rec else -1))
         value = int.from_bytes(h.digest(), "little")
-        self._digest_cache = (key, value)
+        self._digest_cache = (self._rev, value)
         return value
 
     # -- internals -----------------------------------------------------------------------------
@@ -307,9 +326,11 @@ class GossipGrouping:
         rec = MemberRecord(self.robot_id, mine.version + 1, **fields)
         self.records[self.robot_id] = rec
         self._fresh[self.robot_id] = rec
+        self._rev += 1
 
     def _adopt(self, epoch: EpochRecord, tick: int) -> None:
         self.epoch = epoch
+        self._rev += 1
         self._fresh_epoch = True
         mine = self.records[self.robot_id]
         if self.robot_id in epoch.members and mine.snap_tick != epoch.snapshot_tick:

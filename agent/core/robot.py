@@ -64,6 +64,8 @@ class BeaconOut:
     is_pilot: bool
     pilot: Optional[PilotSighting] = None
     gossip: bytes = b""
+    # the gossip blob already parsed by whoever decoded the beacon (so it is parsed once)
+    gossip_payload: object = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
