@@ -4,7 +4,7 @@ Scenario: 70x70 world, a 20-cell wall in the robot's memory (sensed every tick),
 pilot 12 m away, three other neighbours; the forager moves by its own commands (so the patch
 shifts). The first tick (warm-up: ``warmup_substeps`` sub-steps per field) is excluded from the
 statistics. Sizes: the default 41x41 patch (patch_radius_cells=20) and a patch covering the whole
-70x70 world (patch_radius_cells=70, a 141x141 window). Wall-clock timing lives here only.
+70x70 world's size (patch_radius_cells=35, a 71x71 window: as many cells as the world). Wall-clock timing lives here only.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def run_brain_bench(out_dir: pathlib.Path, ticks: int = 300) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     base = Params()
     rows = []
-    for label, r in (("41x41", 20), ("70x70 world", 70)):
+    for label, r in (("41x41", 20), ("71x71 (whole 70x70 world)", 35)):
         params = dataclasses.replace(base, field=dataclasses.replace(base.field, patch_radius_cells=r))
         ms = np.array(_bench_one(params, ticks))
         row = {"patch": label, "median_ms": float(np.median(ms)),

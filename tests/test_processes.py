@@ -116,7 +116,9 @@ def test_kill_a_robot_is_dropped_within_a_second_and_the_run_completes(tmp_path)
     m = _run(load_scenario("paper-4.2"), tmp_path / "kill", "processes", ["kill:r3@3"])
     f = m["faults"][0]
     assert f["kind"] == "kill" and f["robots"] == [3]
-    assert f["dropped_after_wall_s"] is not None and f["dropped_after_wall_s"] <= 1.0
+    # dropped on liveliness loss (SIGKILL closes the TCP link); timed in simulated seconds here,
+    # the wall-clock time is a bench number (shoal bench reelect), never a test assertion
+    assert f["dropped_after_s"] is not None and f["dropped_after_s"] <= 1.0
     assert m["end_reason"] == "foraged"
     _no_tracebacks(tmp_path / "kill")
 
