@@ -113,9 +113,13 @@ except (AttributeError, RuntimeError):  # pragma: no cover - other interpreters
 atexit.register(_close_all)
 
 
-class _ZSub(Subscription):
-    def __init__(self, bus: "ZenohBus", key_expr: str, handle: Any) -> None:
-        self.bus, self.key_expr, self._h = bus, key_expr, handle
+class _ZDecl:
+    """A zenoh declaration (subscriber or token) undeclared once, even after the session closed."""
+
+    name: str
+
+    def __init__(self, bus: "ZenohBus", name: str, handle: Any) -> None:
+        self.bus, self.name, self._h = bus, name, handle
 
     def undeclare(self) -> None:
         h, self._h = self._h, None
@@ -125,22 +129,19 @@ class _ZSub(Subscription):
         try:
             h.undeclare()
         except zenoh.ZError as e:  # session already closed
-            log.debug("undeclare %s: %s", self.key_expr, e)
+            log.debug("undeclare %s: %s", self.name, e)
 
 
-class _ZToken(Token):
-    def __init__(self, bus: "ZenohBus", key: str, handle: Any) -> None:
-        self.bus, self.key, self._h = bus, key, handle
+class _ZSub(_ZDecl, Subscription):
+    @property
+    def key_expr(self) -> str:
+        return self.name
 
-    def undeclare(self) -> None:
-        h, self._h = self._h, None
-        if h is None:
-            return
-        self.bus._forget(self)
-        try:
-            h.undeclare()
-        except zenoh.ZError as e:
-            log.debug("undeclare token %s: %s", self.key, e)
+
+class _ZToken(_ZDecl, Token):
+    @property
+    def key(self) -> str:
+        return self.name
 
 
 class ZenohBus(Bus):
