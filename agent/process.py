@@ -18,10 +18,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
-import os
-import signal
-import sys
 import time
 from pathlib import Path
 from typing import Optional

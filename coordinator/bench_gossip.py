@@ -14,7 +14,6 @@ snapshot. Writes ``gossip.json`` and ``gossip.png``.
 from __future__ import annotations
 
 import json
-import math
 from collections import deque
 from pathlib import Path
 from typing import Optional

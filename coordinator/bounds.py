@@ -14,7 +14,6 @@ undiscounted optimum).
 
 from __future__ import annotations
 
-import itertools
 import math
 from typing import Optional, Sequence
 

@@ -8,8 +8,6 @@ process run reproduces this runner's ``trajectory_sha256``.
 
 from __future__ import annotations
 
-import sys
-import time
 from pathlib import Path
 from typing import Callable, Optional
 

@@ -153,7 +153,6 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
     guard = RejectCounter("coordinator")
     claims: dict[int, tuple[int, int, bool]] = {}  # robot -> (epoch, group, is_pilot)
     latest_reports: dict[int, dict] = {}
-    paused_until: dict[int, float] = {}
     ended = "interrupted"
     sim_time = 0.0
     last_tick = None

@@ -6,7 +6,6 @@ A run directory holds ``scenario.toml`` (the scenario as run), ``ticks.log`` (th
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import sys
 import time

@@ -16,11 +16,9 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import signal
 import threading
 import time
 from pathlib import Path
-from typing import Optional
 
 from simworld.scenario import load_scenario
 from simworld.session import WorldSession

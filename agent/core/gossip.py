@@ -38,7 +38,7 @@ import hashlib
 import math
 import struct
 from dataclasses import dataclass
-from typing import Iterable, Optional, Sequence
+from typing import Optional, Sequence
 
 import msgpack
 

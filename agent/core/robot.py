@@ -14,9 +14,8 @@ Determinism: the output is a pure function of the constructor arguments and the 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
-from typing import Iterable, Optional, Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
