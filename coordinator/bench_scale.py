@@ -490,9 +490,9 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     row: dict = {"robots": n, "clock": clock, "run_dir": str(run_dir), "error": error,
                  "end_reason": metrics.get("end_reason"), "warm_tick": warm_tick}
     try:
-        header, ticks, end = load_run(run_dir)
+        _header, ticks, _end = load_run(run_dir)
     except (ValueError, FileNotFoundError) as exc:
-        header, ticks, end = None, [], None
+        ticks = []
         row["error"] = row["error"] or f"no tick log: {exc}"
     recs = [r for r in ticks if r.get("cmds") or r.get("late")]  # ticks some robot was live for
     row["ticks"] = len(recs)

@@ -62,19 +62,24 @@ def parse_fault(spec: str) -> Fault:
     return Fault(kind, target, at, duration)
 
 
-def pilots_now(agents: dict, which: str) -> list[int]:
-    """The pilot of group 0 (the lowest group id) now, or every pilot (``pilot:all``), as the
-    live robots themselves claim it."""
-    claims: dict[int, int] = {}
-    for rid, agent in sorted(agents.items()):
-        a = agent.current_assignment()
-        if a is not None and rid in a.group_of and a.pilot_of.get(a.group_of[rid]) == rid:
-            claims.setdefault(a.group_of[rid], rid)
-    if not claims:
+def pilots_claimed(claims, which: str) -> list[int]:
+    """From ``(robot, group, is_pilot)`` claims of live robots: the pilot of group 0 (the lowest
+    group id; the lowest robot id if two claim it) or, for ``pilot:all``, every group's pilot.
+    Both runtimes resolve ``pilot`` targets through this, from what the robots themselves claim."""
+    pilots: dict[int, int] = {}
+    for rid, group, is_pilot in sorted(claims):
+        if is_pilot and group >= 0:
+            pilots.setdefault(group, rid)
+    if not pilots:
         return []
-    if which == "pilot:all":
-        return sorted(claims.values())
-    return [claims[min(claims)]]
+    return sorted(pilots.values()) if which == "pilot:all" else [pilots[min(pilots)]]
+
+
+def resolve_targets(fault: "Fault", claims) -> list[int]:
+    """The robots a kill/pause fault hits now."""
+    if fault.target.startswith("r"):
+        return [int(fault.target[1:])]
+    return pilots_claimed(claims, fault.target)
 
 
 class FaultPlan:
@@ -85,11 +90,6 @@ class FaultPlan:
     def parse(cls, specs: list[str]) -> "FaultPlan":
         return cls([parse_fault(s) for s in specs])
 
-    def resolve_robots(self, fault: Fault, agents_or_claims) -> list[int]:
-        if fault.target.startswith("r"):
-            return [int(fault.target[1:])]
-        return pilots_now(agents_or_claims, fault.target)
-
     def apply_inproc(self, session, agents: dict, paused: set[int]) -> set[int]:
         """Start and end faults due at the session's current time; returns the paused set."""
         now = session.world.time_s + 1e-9
@@ -98,7 +98,15 @@ class FaultPlan:
             if not f.started and now >= f.at_s:
                 f.started = True
                 if f.kind in ("kill", "pause"):
-                    f.robots = [r for r in self.resolve_robots(f, agents) if r in agents]
+                    claims = []
+                    for rid, agent in agents.items():
+                        if rid in paused:
+                            continue
+                        a = agent.current_assignment()
+                        if a is not None and rid in a.group_of:
+                            group = a.group_of[rid]
+                            claims.append((rid, group, a.pilot_of.get(group) == rid))
+                    f.robots = [r for r in resolve_targets(f, claims) if r in agents]
                     for rid in f.robots:
                         if f.kind == "kill":
                             agents.pop(rid)

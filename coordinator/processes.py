@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 from typing import Callable, Optional
 
-from coordinator.faults import Fault, FaultPlan
+from coordinator.faults import Fault, FaultPlan, resolve_targets
 from simworld.scenario import Scenario
 from wire import codec
 from wire.bus import Inbox
@@ -174,15 +174,9 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
             latest_reports[msg.sender] = dict(msg.counts)
 
     def resolve(fault: Fault) -> list[int]:
-        if fault.target.startswith("r"):
-            return [int(fault.target[1:])]
-        pilots: dict[int, int] = {}
-        for rid, (epoch, group, is_pilot) in sorted(claims.items()):
-            if is_pilot and group >= 0 and swarm.robots[rid].poll() is None:
-                pilots.setdefault(group, rid)
-        if not pilots:
-            return []
-        return sorted(pilots.values()) if fault.target == "pilot:all" else [pilots[min(pilots)]]
+        live = [(rid, group, is_pilot) for rid, (_epoch, group, is_pilot) in claims.items()
+                if swarm.robots[rid].poll() is None]
+        return resolve_targets(fault, live)
 
     def note(fault: Fault, phase: str) -> None:
         control("fault", 0, phase=phase, fault_kind=fault.kind, target=fault.target, at_s=fault.at_s,

@@ -25,8 +25,7 @@ class RobotState:
     y_m: float
     heading_rad: float = math.pi / 2
     alive: bool = True
-    travel_m: float = 0.0
-    arrival_s: Optional[float] = None  # time its group's target was foraged (set by the runner)
+    travel_m: float = 0.0  # path length so far (metrics recompute it from the tick log)
 
 
 @dataclass
@@ -87,7 +86,6 @@ class World:
         self.targets = [TargetState(t.target_id, t.x_m, t.y_m, t.phase, t.delay_s) for t in scenario.targets]
         self.obstacles = scenario.obstacle_mask(0)
         self._phase_start_s = {0: 0.0}
-        self.events: list[Event] = []
         self.obstacle_collisions = 0
         self.robot_collisions = 0
         self.min_separation_m = math.inf
@@ -184,7 +182,6 @@ class World:
         events += self._captures()
         events += self._advance_phases()
         events += self._update_separation(count=True)
-        self.events += events
         return events
 
     def kill(self, robot_id: int) -> None:
@@ -192,8 +189,6 @@ class World:
         r = self.robots[robot_id]
         if r.alive:
             r.alive = False
-            ev = Event(self.tick, self.time_s, "death", {"robot": robot_id})
-            self.events.append(ev)
             self._nbr_tick = None
 
     def set_hearing(self, can_hear: Optional[Hearing]) -> None:
@@ -206,7 +201,6 @@ class World:
         r = self.robots[robot_id]
         if not r.alive:
             r.alive = True
-            self.events.append(Event(self.tick, self.time_s, "revive", {"robot": robot_id}))
             self._nbr_tick = None
 
     def _captures(self) -> list[Event]:
