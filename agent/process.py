@@ -254,7 +254,9 @@ def main(argv=None) -> int:
     p.add_argument("--connect", default="tcp/127.0.0.1:7447")
     p.add_argument("--method", choices=["shoal", "fira"], default="shoal")
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-    p.add_argument("--beacon-wait-s", type=float, default=0.5)
+    # lockstep is deterministic only while no wait runs out (timeouts are counted): generous bounds;
+    # garbage:all at 280 KB/robot/tick made 0.5 s run out on 2 cores
+    p.add_argument("--beacon-wait-s", type=float, default=2.0)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format=f"r{args.robot} %(levelname)s %(message)s")
     sigterm_as_keyboard_interrupt()

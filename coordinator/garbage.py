@@ -6,6 +6,9 @@ non-array msgpack, unknown tags and versions, missing and extra fields, wrong ty
 infinities, out-of-range values, oversize payloads, spoofed senders (a robot's message on another
 robot's key), ticks far in the past or future, malformed keys. It never sends a well-formed
 message that is valid for the current tick: such a forgery needs authentication to reject.
+Nor does it flood bandwidth: zenoh drops samples under congestion (CongestionControl.DROP), and a
+lockstep robot that loses a neighbour's beacon to a flood diverges; that is a load test, not
+this one. Oversize payloads therefore go out once a second.
 """
 
 from __future__ import annotations
@@ -25,6 +28,9 @@ from wire.lifecycle import sigterm_as_keyboard_interrupt, watch_parent
 from wire.messages import Beacon, Cmd, Sense, TickEvent
 
 
+OVERSIZE = b"\x00" * (300 * 1024)  # beyond wire.messages.MAX_PAYLOAD_BYTES
+
+
 def hostile_payloads(rng: random.Random, tick: int, sender: int, other: int) -> list[bytes]:
     far_past = max(tick - 50, 0) if tick >= 50 else None
     future = tick + 100_000
@@ -42,7 +48,6 @@ def hostile_payloads(rng: random.Random, tick: int, sender: int, other: int) -> 
         msgpack.packb([3, 1, sender, tick, 0.0, math.inf, 0, 0, False, -1, -1]),
         msgpack.packb([3, 1, sender, tick, 0.0, -3.0, 0, 0, False, -1, -1]),  # negative speed
         msgpack.packb([1, 1, sender, tick, 1e12, 2.0, 0.0, 0, 0, False, -1, -1, -1, 0.0, 0.0, b"", 0]),
-        b"\x00" * (300 * 1024),  # oversize
         msgpack.packb([1, 1, sender, tick, 1.0, 2.0, 0.0, 0, 0, False, -1, -1, -1, 0.0, 0.0,
                        b"\x93\xff\xff\xff", 0]),  # beacon with malformed gossip
         codec.encode(Beacon(other, tick, 1.0, 2.0, 0.0, 0, 0, False)),  # spoofed sender (key says `sender`)
@@ -63,7 +68,7 @@ def hostile_payloads(rng: random.Random, tick: int, sender: int, other: int) -> 
 
 
 def run_garbage(connect: str, run_id: str, duration_s: float, robots: int, cells: int = 6,
-                rate_hz: float = 20.0, seed: int = 0) -> int:
+                rate_hz: float = 10.0, seed: int = 0) -> int:
     from wire.zenoh_bus import ZenohBus
 
     rng = random.Random(seed)
@@ -73,6 +78,7 @@ def run_garbage(connect: str, run_id: str, duration_s: float, robots: int, cells
         ticks = Inbox()
         sub = bus.subscribe(keys.tick(), ticks)
         tick = 0
+        next_oversize = time.monotonic()
         end = time.monotonic() + duration_s
         try:
             while time.monotonic() < end:
@@ -90,6 +96,10 @@ def run_garbage(connect: str, run_id: str, duration_s: float, robots: int, cells
                     for key in targets:
                         bus.publish(key, rng.choice(payloads))
                         sent += 1
+                if time.monotonic() >= next_oversize:  # oversize payloads: one a second, rotating
+                    bus.publish(rng.choice(targets), OVERSIZE)  # keys, so this tests the size check
+                    sent += 1                                  # and is not a bandwidth flood
+                    next_oversize = time.monotonic() + 1.0
                 time.sleep(1.0 / rate_hz)
         except KeyboardInterrupt:
             pass

@@ -234,7 +234,8 @@ def main(argv=None) -> int:
     p.add_argument("--connect", default="tcp/127.0.0.1:7447")
     p.add_argument("--method", choices=["shoal", "fira"], default="shoal")
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-    p.add_argument("--deadline-s", type=float, default=1.0, help="lockstep: wait at most this for commands")
+    p.add_argument("--deadline-s", type=float, default=3.0,
+                   help="lockstep: wait at most this for commands (longer than a robot's beacon wait)")
     p.add_argument("--start-timeout-s", type=float, default=120.0)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="simworld %(levelname)s %(message)s")
