@@ -99,6 +99,7 @@ def make_case(rng: np.random.Generator, world_m: float = 70.0) -> dict:
 def run_case(case: dict, seed: int, params: Params, max_rounds: int = 60, steady_rounds: int = 10) -> dict:
     pts = case["robots"]
     n = len(pts)
+    params = params.with_overrides({"comm_radius_m": float(case["radius_m"])})  # the robots' radio model
     adj = graph_of(np.array(pts), case["radius_m"])
     nodes = [GossipGrouping(i, params, seed, 0.1) for i in range(n)]
     targets = tuple((t[0], t[1], t[2], True) for t in case["targets"])
@@ -134,7 +135,7 @@ def run_case(case: dict, seed: int, params: Params, max_rounds: int = 60, steady
               "agrees_with_central": False}
     if agreed_round is not None:
         e = nodes[0].epoch
-        oracle = central_assignment(e, {m: tuple(pts[m]) for m in e.members}, params, seed)
+        oracle = central_assignment(e, {m: tuple(pts[m]) for m in nodes[0].members()}, params, seed)
         mine = nodes[0].assignment()
         result["agrees_with_central"] = (oracle.group_of, oracle.pilot_of) == (mine.group_of, mine.pilot_of)
         result["rounds_minus_diameter"] = agreed_round - case["diameter"]

@@ -26,30 +26,32 @@ is_pilot, pilot_id, followed_epoch] and ``poses`` = [rid, x, y, heading] (``wire
     A component's *clock* ``t0`` is the tick since which it has had exactly its current member
     set, or the latest tick at which a target appeared (a new target starts an epoch everywhere),
     whichever is later. ``D`` is the largest hop diameter the component had in [t0, t]. At every
-    tick with ``t - t0 >= agreement_bound_ticks(D, silence_ticks)`` every member that reported a
+    tick with ``t - t0 >= agreement_bound_ticks(D, s, h)`` every member that reported a
     command reports one and the same epoch, and no robot of another component whose clock has
     also run out reports that epoch (the sides of a split must each regroup on their own: epoch
-    ids embed the lowest member id, so two components never legitimately share one).
+    ids embed the robot that started the census, so two components never legitimately share one).
 
 The bound (ticks are rounds in lockstep: a tick-t decision reads the tick-t beacons, so a gossip
 record made while deciding tick t reaches hop k while deciding tick t+k; ``agent.core.gossip``):
 
-- a robot that stops being heard from tick t0 leaves its neighbours' adjacency at tick
-  ``t0 + s - 1`` (s = ``gossip.silence_ticks``; a new neighbour enters at t0 itself);
-- the changed link-state records reach every member within D more ticks; the first robot x whose
-  view is then complete starts the new epoch (at the latest ``t0 + s - 1 + D``);
+- the change is noticed by some member x at the latest at ``t0 + max(s, h) - 1``: a robot that
+  stops being heard from t0 leaves its neighbours' adjacency at ``t0 + s - 1`` (s =
+  ``gossip.silence_ticks``; a *silent* event if it was well within range), a heartbeat that stops
+  crossing a broken link at t0 is missed by the robot behind it at ``t0 + h - 1`` (h =
+  ``gossip.beat_silence_ticks``; the *beat* event of a split by motion), a new neighbour is heard
+  at t0 itself (an *arrival*), and x starts a census epoch at once;
 - the epoch record floods to every member y within ``d(x, y) <= D`` ticks (a competing epoch
-  started later loses to it: the earlier snapshot wins), and y answers with its snapshot record;
-- each member computes the assignment (and so reports the epoch) once every member's snapshot
-  record has reached it: ``d(y, z) <= D`` ticks after the last member adopted the epoch.
+  started later loses to it: the earlier snapshot wins), and y answers with its census record;
+- each member computes the assignment (and so reports the epoch) once every member's census
+  record has reached it: the last record starts at most D ticks after x's start and travels at
+  most D more.
 
-So all members report the new epoch at the latest at ``t0 + s - 1 + 3D``. We allow two ticks of
-slack (a one-tick skew between a runtime's poses and its hearing on either end of the change):
-``agreement_bound_ticks(D, s) = 3D + s + 1``; with the paper's comm radius (the star topology,
-D = 1) and s = 3 that is 7 ticks (0.7 s). The derivation assumes the component's internal links
-settle too; D is the largest diameter seen since t0 to stay on the safe side. The three floods are
-real: with paper-4.3 at comm radius 12-20 m, components of diameter 3 took up to 11 ticks and of
-diameter 5 up to 14 ticks to agree, more than a single-flood bound D + 2 + s + 2 (10 and 12) allows.
+So all members report the new epoch at the latest at ``t0 + max(s, h) - 1 + 2D``. We allow two
+ticks of slack (a one-tick skew between a runtime's poses and its hearing on either end of the
+change): ``agreement_bound_ticks(D, s, h) = 2D + max(s, h) + 1``; with the paper's comm radius (the
+star topology, D = 1), s = 3 and h = 10 that is 13 ticks (1.3 s). D is the largest diameter seen
+since t0 to stay on the safe side. Not covered (``agent.core.gossip``, *limits*): a member that
+dies unseen at the edge of everyone's range, and the census timeout that recovers from it.
 """
 
 from __future__ import annotations
@@ -69,10 +71,10 @@ __all__ = ["check_run", "check_log", "agreement_bound_ticks", "comm_timeline", "
            "partition_rule"]
 
 
-def agreement_bound_ticks(diameter: int, silence_ticks: int) -> int:
+def agreement_bound_ticks(diameter: int, silence_ticks: int, beat_silence_ticks: int) -> int:
     """Ticks after a membership change by which a component of hop diameter ``diameter`` must
-    report one epoch (module doc): ``3 * diameter + silence_ticks + 1``."""
-    return 3 * int(diameter) + int(silence_ticks) + 1
+    report one epoch (module doc): ``2 * diameter + max(silence_ticks, beat_silence_ticks) + 1``."""
+    return 2 * int(diameter) + max(int(silence_ticks), int(beat_silence_ticks)) + 1
 
 
 def check_run(run_dir: Path) -> list[str]:
@@ -90,7 +92,7 @@ def check_log(header: dict, ticks: list[dict]) -> list[str]:
 
 
 def _ep(e: int) -> str:
-    """An epoch id as ``counter/r<lowest member>`` (raw id in parentheses)."""
+    """An epoch id as ``counter/r<initiator>`` (raw id in parentheses)."""
     if e < 0:
         return "none (-1)"
     return f"{e >> 16}/r{e & 0xFFFF} ({e})"
@@ -280,6 +282,7 @@ class _Episode:
 
 def check_agreement(header: dict, ticks: list[dict]) -> list[str]:
     silence = int(_param(header, "gossip", "silence_ticks"))
+    beat_silence = int(_param(header, "gossip", "beat_silence_ticks"))
     appear = target_appear_ticks(header, ticks)
     episodes: dict[frozenset[int], _Episode] = {}
     closed: list[tuple[frozenset[int], _Episode]] = []
@@ -304,7 +307,7 @@ def check_agreement(header: dict, ticks: list[dict]) -> list[str]:
             continue
         ripe: dict[int, list[frozenset[int]]] = {}  # epoch -> ripe components reporting it
         for members, ep in episodes.items():
-            bound = agreement_bound_ticks(ep.diameter, silence)
+            bound = agreement_bound_ticks(ep.diameter, silence, beat_silence)
             if t - ep.t0 < bound:
                 continue
             by_epoch: dict[int, list[int]] = {}

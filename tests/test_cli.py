@@ -99,8 +99,9 @@ def test_check_exits_0_on_the_run(cli_run, capsys):
 
 
 def test_agreement_bound():
-    assert agreement_bound_ticks(1, 3) == 7
-    assert agreement_bound_ticks(4, 3) == 16
+    assert agreement_bound_ticks(1, 3, 10) == 13
+    assert agreement_bound_ticks(4, 3, 10) == 19
+    assert agreement_bound_ticks(0, 3, 2) == 4
 
 
 def test_check_finds_a_second_pilot(cli_run, tmp_path, capsys):
@@ -146,10 +147,10 @@ def test_check_finds_a_lasting_disagreement_but_not_a_short_one(cli_run, tmp_pat
 
 
 
-@pytest.mark.parametrize("last_switch, ok", [(47, True), (48, False)])
+@pytest.mark.parametrize("last_switch, ok", [(53, True), (54, False)])
 def test_check_allows_a_new_epoch_to_spread_within_the_bound(cli_run, tmp_path, last_switch, ok):
-    """r8 dies at tick 40 (t0); with hop diameter 1 and silence 3 the bound is 7 ticks, so every
-    survivor must report the new epoch from tick 47 on."""
+    """r8 dies at tick 40 (t0); with hop diameter 1, silence 3 and beat silence 10 the bound is 13
+    ticks, so every survivor must report the new epoch from tick 53 on."""
     def kill_r8(rec):
         if rec["k"] == "tick" and rec["t"] >= 40:
             if rec["t"] == 40:
@@ -166,7 +167,7 @@ def test_check_allows_a_new_epoch_to_spread_within_the_bound(cli_run, tmp_path, 
     if ok:
         assert violations == []
     else:
-        assert len(violations) == 1 and violations[0].startswith("[agreement] tick 47:")
+        assert len(violations) == 1 and violations[0].startswith("[agreement] tick 53:")
         assert "since tick 40" in violations[0] and "by r0;" in violations[0]
 
 

@@ -21,7 +21,8 @@ class Net:
         self.points = points
         self.radius = radius_m
         self.targets = tuple((k, x, y, True) for k, (x, y) in enumerate(targets))
-        self.nodes = {i: GossipGrouping(i, Params(), seed, 0.1) for i in range(len(points))}
+        self.params = Params().with_overrides({"comm_radius_m": radius_m})  # the robots' radio model
+        self.nodes = {i: GossipGrouping(i, self.params, seed, 0.1) for i in range(len(points))}
         self.dead: set[int] = set()
         self.paused: set[int] = set()
         self.cut = None  # callable(i, j) -> bool: True when i and j cannot hear each other
@@ -70,19 +71,74 @@ def test_chain_agrees_within_diameter_plus_two_and_matches_central():
     assert rounds <= (n - 1) + 2
     a = net.nodes[0].assignment()
     e = net.nodes[0].epoch
-    oracle = central_assignment(e, {i: net.points[i] for i in e.members}, Params(), 3)
+    assert net.nodes[0].members() == tuple(range(n))
+    oracle = central_assignment(e, {i: net.points[i] for i in net.nodes[0].members()}, net.params, 3)
     assert (a.group_of, a.pilot_of) == (oracle.group_of, oracle.pilot_of)
     assert set(a.group_of.values()) == {0, 1}  # two targets: two groups, none empty
 
 
-def test_steady_state_beacons_carry_only_the_digest():
-    net = Net(chain(6), 5.5, [(5.0, 10.0)])
-    net.run_until_agreed(range(6))
-    for _ in range(10):
+def grid(n, gap=3.0, cols=5):
+    return [(10.0 + gap * (i % cols), 10.0 + gap * (i // cols)) for i in range(n)]
+
+
+def steady_sizes(net, n):
+    return [len(net.nodes[i].outgoing(SensedInput(net.tick, *net.points[i], 0.0, EMPTY, net.targets, ())))
+            for i in range(n)]
+
+
+def test_steady_state_beacon_size_does_not_depend_on_n():
+    """After agreement a beacon carries the digest and one (source, age) heartbeat per pilot and
+    the root: the same bytes for 6 robots as for 40."""
+    sizes = {}
+    for n in (6, 40):
+        net = Net(grid(n), 40.0, [(5.0, 10.0), (60.0, 60.0)])
+        net.run_until_agreed(range(n))
+        for _ in range(10):
+            net.round()
+        sizes[n] = steady_sizes(net, n)
+        assert all(not parse_payload(net.nodes[i].outgoing(
+            SensedInput(net.tick, *net.points[i], 0.0, EMPTY, net.targets, ()))).records for i in range(n))
+    assert max(sizes[40]) == max(sizes[6]) <= 24
+
+
+def test_split_by_motion_is_caught_by_the_heartbeat():
+    """The chain breaks at the edge of range (no robot fell silent while well within range): the
+    side cut off from the root and the pilot stops hearing their beats and regroups alone, within
+    the checker's bound 2D + beat_silence_ticks + 1."""
+    n = 6
+    net = Net(chain(n), 5.5, [(5.0, 10.0)])
+    net.run_until_agreed(range(n))
+    first = net.nodes[0].assignment()
+    assert first.pilot_of[0] in (0, 1, 2) and min(first.group_of) == 0  # root and pilot on the left
+    net.points = [(x + (0.7 if i >= 3 else 0.0), y) for i, (x, y) in enumerate(net.points)]  # gap 5.7
+    right = [3, 4, 5]
+    bound = 2 * 2 + Params().gossip.beat_silence_ticks + 1
+    for _ in range(bound):
         net.round()
-    sizes = [len(net.nodes[i].outgoing(SensedInput(net.tick, *net.points[i], 0.0, EMPTY, net.targets, ())))
-             for i in range(6)]
-    assert max(sizes) < 16
+    assert net.agreed(right)
+    a = net.nodes[3].assignment()
+    assert a.epoch != first.epoch and set(a.group_of) == set(right) and a.pilot_of[0] in right
+    assert net.nodes[3].events["beat"] + net.nodes[4].events["beat"] + net.nodes[5].events["beat"] >= 1
+    assert net.agreed([0, 1, 2])  # the root's side keeps a consistent grouping of its own
+    assert net.nodes[0].assignment().epoch != a.epoch
+
+
+def test_split_while_a_census_runs_recovers_on_both_sides():
+    n = 8
+    net = Net(chain(n), 5.5, [(5.0, 10.0)])
+    net.run_until_agreed(range(n))
+    e0 = net.nodes[0].assignment().epoch
+    net.targets = net.targets + ((1, 80.0, 10.0, True),)  # every robot starts a census now
+    net.round()
+    net.points = [(x + (0.7 if i >= 4 else 0.0), y) for i, (x, y) in enumerate(net.points)]
+    left, right = [0, 1, 2, 3], [4, 5, 6, 7]
+    for _ in range(30):
+        net.round()
+    assert net.agreed(left) and net.agreed(right)
+    a_l, a_r = net.nodes[0].assignment(), net.nodes[7].assignment()
+    assert a_l.epoch != a_r.epoch and a_l.epoch > e0 and a_r.epoch > e0
+    assert set(a_l.group_of) == set(left) and set(a_r.group_of) == set(right)
+    assert set(a_l.pilot_of) == set(a_r.pilot_of) == {0, 1}  # each side forages both targets
 
 
 def test_dead_pilot_is_replaced_in_a_newer_epoch():

@@ -1,35 +1,64 @@
 """Sub-groups and pilots with no one in charge: a gossip-replicated SOM (pure state machine).
 
-Every robot keeps a *view* and exchanges it with the robots it hears, as deltas:
+Membership is *event-driven*: nothing about the swarm's links is gossiped while nothing happens,
+so a beacon in steady state carries a digest and a few heartbeat ages, whatever N is.
 
-- **Member records** (link state): ``(robot, version, nbrs, snap_tick, x, y)`` — whom the robot
-  hears (its adjacency, from beacons heard in the last ``silence_ticks`` ticks) and its position
-  at the snapshot tick of the epoch it is in. A robot bumps ``version`` when either changes.
-  Records flood hop by hop (each robot forwards a record version once), so they spread
-  multi-hop to robots out of range of each other.
-- **The epoch record**: ``(epoch, snapshot_tick, members, targets)`` — the SOM's inputs: who
-  takes part and which open targets are assigned. ``epoch = counter << 16 | min(members)``, so
-  the two sides of a partition never share an epoch id; a higher ``key`` wins everywhere.
+**Epochs and censuses.** An epoch record ``(epoch, snapshot_tick, initiator, targets)`` says: the
+robots connected to ``initiator`` at ``snapshot_tick`` regroup over ``targets`` (the open targets
+then). ``epoch = counter << 16 | initiator``; a higher ``key`` (counter, then the earlier
+snapshot, then the initiator) wins everywhere. A robot that adopts an epoch answers with its
+*census record* ``(robot, version, nbrs, snap_tick, x, y)``: whom it heard at the snapshot tick
+(their beacons of that tick) and where it was then (both from its own history,
+so a record is a pure function of the robot's past: any two records of one robot for one
+snapshot are equal). Epoch records and census records flood hop by hop (each robot forwards a
+record version once), so they reach robots out of each other's range.
 
-The *component* of a robot is the set of robots reachable from it over mutual edges (both ends
-list each other) of the records it has; the link-state view is *complete* when every robot of the
-component has a record and every edge it lists is mutual (else a record is still in transit). A robot starts a new epoch
-(counter + 1, snapshot = now, members = its component, targets = open targets now) when
+The epoch's *members* are the robots reachable from the initiator over mutual edges (both ends
+list each other) of census records of that snapshot; the census is *complete* when every robot
+so reached has a record and so has every robot it lists. Then the robot runs the core's
+deterministic SOM (``agent.core.som``) over the members' snapshot positions with the epoch's
+seed: every member computes the same grouping and pilots. Until then it keeps the previous
+assignment (whose epoch its claims carry, so robots in the newer epoch ignore them).
 
-- a target appears that the epoch does not assign (all robots learn targets at the same tick), or
-- its view is complete and its component differs from the epoch's members (a death or pause —
-  its neighbours stop hearing it —, an arrival, a partition or a healed partition).
+**What starts an epoch** (counter + 1, snapshot = now, initiator = me), each noticed locally:
 
-A captured target does not start an epoch: its group holds still (``Role.holding``) until the
-next epoch re-runs the SOM over the open targets (a new target, a membership change).
+- *start*: I have no epoch yet;
+- *target*: an open target the epoch does not assign (every robot learns targets at one tick);
+  a captured target does not: its group holds (``Role.holding``) until the next epoch;
+- *silent*: a neighbour fell silent (``silence_ticks``) while it was closer than
+  ``comm_radius_m - range_margin_m`` minus what both of us can drive in that time: it cannot
+  have left my range by moving, so it died, hung, or a partition cut us;
+- *arrival*: once my census is complete, I hear a robot that is not a member (an arrival, a
+  resumed robot, a healed partition), or I am not a member myself;
+- *beat*: a heartbeat stopped (below): a pilot or the root left my component, typically a split
+  by motion that no *silent* event sees (the last link broke at the edge of range);
+- *census stall*: my census is incomplete and no new record of it arrived for
+  ``census_stall_ticks`` ticks: a link it flooded over broke (the swarm split while it ran) or a
+  robot it lists died before answering. In a fixed graph records arrive at most 2 ticks apart;
+  after 2 ticks without one I ask my neighbours for the records I lack (``want``: a flood over a
+  graph that changes while it runs misses robots that link up after their neighbours forwarded).
 
-When the robot has every member's record at the epoch's snapshot tick it runs the core's
-deterministic SOM (``agent.core.som``) with the epoch's seed, so every member of a component
-computes the same grouping and pilots; until then it keeps the previous assignment (whose epoch
-its claims carry, so robots in the newer epoch ignore them). Each beacon carries a digest of the
-view; a neighbour whose digest differs for ``repair_after_ticks`` ticks gets the whole view once.
+An event is ignored when the epoch I hold already has a snapshot at or after it (someone else
+started the census for it). Concurrent starts resolve by ``key``.
 
-Steady-state cost per beacon: the digest (a few bytes), independent of N.
+**Heartbeats.** The epoch's *sources* are its pilots and its root (lowest member). Each source
+beats with its tick; every member forwards the freshest beat tick it knows of each of its sources
+as ``(source, age)`` in its beacon (at most targets + 1 pairs, not N). A beat is a fact about a
+robot ("alive at tick t"), valid in any epoch, so a source that stays a source across epochs
+(the root usually does) keeps being watched without a gap. A source whose beat has not advanced for
+``beat_silence_ticks`` ticks (counted from when its first beat can arrive: twice its hop distance
+in the census after my assignment) has left my component.
+
+Each beacon carries a digest of (epoch, census versions); a neighbour whose digest differs for
+``repair_after_ticks`` ticks gets the whole view once.
+
+Costs: steady state a digest plus one heartbeat age per source, independent of N; each event
+costs every robot one forward of each member's census record (O(N) bytes once, as any
+agreement on an N-member snapshot must).
+
+Limits (by design): a member that dies while every neighbour has it at the edge of range, and
+that is neither a pilot nor the root, is not noticed until the next epoch (its group goes on
+without it); the *silent* rule trusts ``comm_radius_m`` as the robot's model of its radio.
 """
 
 from __future__ import annotations
@@ -47,6 +76,8 @@ from agent.core.robot import Assignment
 
 EPOCH_SHIFT = 16
 _HISTORY_TICKS = 6000
+_AGE_UNKNOWN = 0xFFFF  # heartbeat age sent for a source whose beat I have not heard yet
+EVENT_CAUSES = ("start", "target", "silent", "arrival", "beat", "census_stall")
 
 
 class GossipFormatError(ValueError):
@@ -55,6 +86,8 @@ class GossipFormatError(ValueError):
 
 @dataclass(frozen=True)
 class MemberRecord:
+    """A robot's census answer for the snapshot ``snap_tick``: its adjacency then and its position."""
+
     robot: int
     version: int
     nbrs: tuple[int, ...]
@@ -70,7 +103,7 @@ class MemberRecord:
 class EpochRecord:
     epoch: int
     snapshot_tick: int
-    members: tuple[int, ...]
+    initiator: int
     targets: tuple[tuple[int, float, float], ...]
 
     @property
@@ -78,11 +111,11 @@ class EpochRecord:
         return self.epoch >> EPOCH_SHIFT
 
     def key(self) -> tuple:
-        """Total order: newer counter first, then earlier snapshot, then content."""
-        return (self.counter, -self.snapshot_tick, self.members, self.targets)
+        """Total order: newer counter first, then earlier snapshot, then initiator, then content."""
+        return (self.counter, -self.snapshot_tick, self.initiator, self.targets)
 
     def wire(self) -> list:
-        return [self.epoch, self.snapshot_tick, list(self.members), [list(t) for t in self.targets]]
+        return [self.epoch, self.snapshot_tick, self.initiator, [list(t) for t in self.targets]]
 
 
 @dataclass(frozen=True)
@@ -90,13 +123,18 @@ class GossipPayload:
     digest: int
     records: tuple[MemberRecord, ...]
     epoch: Optional[EpochRecord]
+    beats: tuple[tuple[int, int], ...] = ()  # (source robot, age in ticks of its freshest beat known)
+    want_snap: int = -1  # census records the sender lacks: robots ``want`` at snapshot ``want_snap``
+    want: tuple[int, ...] = ()
 
 
 # ---------------------------------------------------------------------------------------------
 # payload format: msgpack [digest:u64, records:[[robot, version, [nbrs], snap_tick, x, y]...],
-#                          epoch: null | [epoch, snapshot_tick, [members], [[id, x, y]...]]]
+#                          epoch: null | [epoch, snapshot_tick, initiator, [[id, x, y]...]],
+#                          beats: [[source, age:u16]...], want: null | [snap_tick, [robot...]]]
 
 _MAX_ID = 1 << 20
+_MAX_WANT = 16  # census records one beacon may ask for
 
 
 def _int(v, lo=0, hi=(1 << 63) - 1) -> int:
@@ -124,8 +162,9 @@ def _ids(v) -> tuple[int, ...]:
 
 
 def encode_payload(p: GossipPayload) -> bytes:
-    return msgpack.packb([p.digest, [r.wire() for r in p.records], p.epoch.wire() if p.epoch else None],
-                         use_bin_type=True)
+    want = [p.want_snap, list(p.want)] if p.want else None
+    return msgpack.packb([p.digest, [r.wire() for r in p.records], p.epoch.wire() if p.epoch else None,
+                          [list(b) for b in p.beats], want], use_bin_type=True)
 
 
 def parse_payload(blob: bytes) -> GossipPayload:
@@ -134,8 +173,8 @@ def parse_payload(blob: bytes) -> GossipPayload:
         raw = msgpack.unpackb(blob, raw=False, strict_map_key=True, max_array_len=1 << 20)
     except Exception as exc:  # msgpack raises several types
         raise GossipFormatError(f"not msgpack: {type(exc).__name__}") from None
-    if not isinstance(raw, list) or len(raw) != 3:
-        raise GossipFormatError("payload must be [digest, records, epoch]")
+    if not isinstance(raw, list) or len(raw) != 5:
+        raise GossipFormatError("payload must be [digest, records, epoch, beats, want]")
     digest = _int(raw[0], 0, (1 << 64) - 1)
     if not isinstance(raw[1], list):
         raise GossipFormatError("records must be a list")
@@ -149,17 +188,29 @@ def parse_payload(blob: bytes) -> GossipPayload:
     if raw[2] is not None:
         e = raw[2]
         if not isinstance(e, list) or len(e) != 4 or not isinstance(e[3], list):
-            raise GossipFormatError("epoch must be [epoch, snapshot_tick, members, targets]")
+            raise GossipFormatError("epoch must be [epoch, snapshot_tick, initiator, targets]")
         targets = []
         for t in e[3]:
             if not isinstance(t, list) or len(t) != 3:
                 raise GossipFormatError("target must be [id, x, y]")
             targets.append((_int(t[0], 0, _MAX_ID), _float(t[1]), _float(t[2])))
-        members = _ids(e[2])
-        epoch = EpochRecord(_int(e[0]), _int(e[1]), members, tuple(sorted(targets)))
-        if not members or (epoch.epoch & 0xFFFF) != (members[0] & 0xFFFF):
-            raise GossipFormatError("epoch id does not match its members")
-    return GossipPayload(digest, tuple(records), epoch)
+        epoch = EpochRecord(_int(e[0]), _int(e[1]), _int(e[2], 0, _MAX_ID), tuple(sorted(targets)))
+        if (epoch.epoch & 0xFFFF) != (epoch.initiator & 0xFFFF):
+            raise GossipFormatError("epoch id does not match its initiator")
+    if not isinstance(raw[3], list) or len(raw[3]) > 64:
+        raise GossipFormatError("beats must be a short list")
+    beats = []
+    for b in raw[3]:
+        if not isinstance(b, list) or len(b) != 2:
+            raise GossipFormatError("beat must be [source, age]")
+        beats.append((_int(b[0], 0, _MAX_ID), _int(b[1], 0, _AGE_UNKNOWN)))
+    want_snap, want = -1, ()
+    if raw[4] is not None:
+        w = raw[4]
+        if not isinstance(w, list) or len(w) != 2 or not isinstance(w[1], list) or len(w[1]) > _MAX_WANT:
+            raise GossipFormatError(f"want must be [snap_tick, [robot...]] with at most {_MAX_WANT} robots")
+        want_snap, want = _int(w[0]), _ids(w[1])
+    return GossipPayload(digest, tuple(records), epoch, tuple(beats), want_snap, want)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -167,38 +218,49 @@ def parse_payload(blob: bytes) -> GossipPayload:
 
 class GossipGrouping:
     """The per-robot state machine. Driven by ``RobotAgent``: ``outgoing`` when the robot
-    beacons at tick t, ``incoming`` with the tick-t beacons it heard, ``assignment`` any time."""
+    beacons at tick t, ``incoming`` with the tick-t beacons it heard (each with the sender's
+    position), ``assignment`` any time."""
 
     def __init__(self, robot_id: int, params: Params, run_seed: int, dt_s: float):
         self.robot_id = robot_id
         self.params = params
         self.run_seed = run_seed
+        g = params.gossip
+        # a neighbour silent closer than this cannot have driven out of range (module doc, *silent*)
+        self._stay_radius_m = (params.sensing.comm_radius_m - g.range_margin_m
+                               - 2.0 * params.force.V_max_mps * g.silence_ticks * dt_s)
         self.records: dict[int, MemberRecord] = {}
         self.epoch: Optional[EpochRecord] = None
+        self._census_moved = 0  # tick a record of my current census last arrived (or I adopted it)
         self._assignment: Optional[Assignment] = None
         self._assigned_epoch: Optional[int] = None
-        self._history: dict[int, tuple[float, float]] = {}
+        self._members: tuple[int, ...] = ()
+        self._history: dict[int, tuple[float, float, tuple[int, ...]]] = {}  # tick -> (x, y, nbrs)
         self._first_tick: Optional[int] = None
         self._last_heard: dict[int, int] = {}
+        self._last_xy: dict[int, tuple[float, float]] = {}
+        self._nbrs: tuple[int, ...] = ()
+        self._want: tuple[int, ...] = ()  # census records I lack and ask my neighbours for
+        self._pending: Optional[tuple[EpochRecord, int]] = None  # an offered epoch, when offered
+        self._foreign_counter = -1  # highest counter of an epoch offered to me that excluded me
         self._fresh: dict[int, MemberRecord] = {}  # records to forward in the next beacon
         self._fresh_epoch = False
         self._push_full = False
         self._mismatch: dict[int, tuple] = {}  # neighbour -> ((mine, theirs), ticks it lasted)
-        self._rev = 0  # bumped on every change of records or epoch: keys the caches below
+        # heartbeats of the assigned epoch's sources (pilots and root)
+        self._sources: tuple[int, ...] = ()
+        self._beat: dict[int, int] = {}  # source -> freshest beat tick known
+        self._beat_moved: dict[int, int] = {}  # source -> tick its beat last advanced here
+        self._watch_from: dict[int, int] = {}  # source -> tick from which its silence counts
+        self._rev = 0  # bumped on every change of records or epoch: keys the digest cache
         self._digest_cache: Optional[tuple[int, int]] = None
-        self._component_cache: Optional[tuple[int, tuple]] = None
         self.rejected = 0  # gossip payloads that failed validation (counted, dropped)
         self.bytes_out = 0
         self.epochs_started = 0
+        self.events: dict[str, int] = {c: 0 for c in EVENT_CAUSES}  # epochs I started, by cause
 
     # -- runtime hooks -------------------------------------------------------------------------
     def outgoing(self, sensed) -> bytes:
-        self._note_pose(sensed.tick, sensed.x_m, sensed.y_m)
-        if self.robot_id not in self.records:
-            rec = MemberRecord(self.robot_id, 0, (), sensed.tick, sensed.x_m, sensed.y_m)
-            self.records[self.robot_id] = rec
-            self._fresh[self.robot_id] = rec
-            self._rev += 1
         if self._push_full:
             records = tuple(self.records[r] for r in sorted(self.records))
             epoch = self.epoch
@@ -208,16 +270,24 @@ class GossipGrouping:
         self._fresh.clear()
         self._fresh_epoch = False
         self._push_full = False
-        blob = encode_payload(GossipPayload(self.digest(), records, epoch))
+        if self.robot_id in self._sources:
+            self._beat[self.robot_id] = sensed.tick
+        beats = tuple((s, min(max(sensed.tick - self._beat[s], 0), _AGE_UNKNOWN))
+                      for s in self._sources if s in self._beat)
+        want_snap = self.epoch.snapshot_tick if self._want else -1
+        blob = encode_payload(GossipPayload(self.digest(), records, epoch, beats, want_snap, self._want))
         self.bytes_out += len(blob)
         return blob
 
     def incoming(self, sensed, beacons: Sequence) -> None:
         tick = sensed.tick
-        self._note_pose(tick, sensed.x_m, sensed.y_m)
         my_digest = self.digest()
+        before = dict(self._beat)
+        best: Optional[EpochRecord] = None
+        new_snaps: set[int] = set()
         for b in beacons:
             self._last_heard[b.sender] = tick
+            self._last_xy[b.sender] = (b.x_m, b.y_m)
             payload = getattr(b, "gossip_payload", None)
             if payload is None and b.gossip:
                 try:
@@ -235,11 +305,23 @@ class GossipGrouping:
                     self.records[rec.robot] = rec
                     self._fresh[rec.robot] = rec
                     self._rev += 1
-            if payload.epoch is not None and (self.epoch is None or payload.epoch.key() > self.epoch.key()):
-                self._adopt(payload.epoch, tick)
-            if payload.digest != my_digest:
+                    new_snaps.add(rec.snap_tick)
+            e = payload.epoch
+            if e is not None and (self.epoch is None or e.key() > self.epoch.key()) and (
+                    best is None or e.key() > best.key()):
+                best = e
+            for r in payload.want:  # a neighbour's census is stuck without these: send mine
+                rec = self.records.get(r)
+                if rec is not None and rec.snap_tick == payload.want_snap:
+                    self._fresh[r] = rec
+            for s, age in payload.beats:  # "s was alive at tick b.tick - age": true in any epoch
+                if b.tick - age > self._beat.get(s, -1):
+                    self._beat[s] = b.tick - age
+            if payload.digest == my_digest:
+                self._mismatch.pop(b.sender, None)
+            else:
                 # repair only a *stuck* mismatch: the same pair of digests for repair_after_ticks
-                # ticks (in a moving swarm digests change while deltas still flow: no push then)
+                # ticks (while a census floods digests change: no push then)
                 pair = (my_digest, payload.digest)
                 seen_pair, count = self._mismatch.get(b.sender, (None, 0))
                 count = count + 1 if seen_pair == pair else 1
@@ -247,129 +329,208 @@ class GossipGrouping:
                 if count >= self.params.gossip.repair_after_ticks:
                     self._push_full = True
                     self._mismatch.clear()
-            else:
-                self._mismatch.pop(b.sender, None)
+        for s, t in self._beat.items():
+            if t > before.get(s, -1):
+                self._beat_moved[s] = tick
         silence = self.params.gossip.silence_ticks
         nbrs = tuple(sorted(j for j, t in self._last_heard.items() if tick - t < silence))
-        mine = self.records[self.robot_id]
-        if nbrs != mine.nbrs:
-            self._set_own(nbrs=nbrs)
-        self._maybe_new_epoch(tick, sensed.targets)
-        self._maybe_assign()
+        lost = [j for j in self._nbrs if j not in nbrs]
+        self._nbrs = nbrs
+        self._note(tick, sensed.x_m, sensed.y_m, tuple(sorted(b.sender for b in beacons)))
+        if best is not None and (self._pending is None or best.key() > self._pending[0].key()):
+            self._pending = (best, tick)
+        cause = None
+        if self._pending is not None:
+            offered, since = self._pending
+            if self.epoch is not None and offered.key() <= self.epoch.key():
+                self._pending = None
+            elif self.epoch is None or self._in_census(offered):
+                self._pending = None
+                self._adopt(offered, tick)
+            elif tick - since >= 2:
+                # an epoch whose snapshot does not include me: its robots and mine have met since
+                self._pending = None
+                self._foreign_counter = max(self._foreign_counter, offered.counter)
+                cause = "arrival"
+        if self.epoch is not None and self.epoch.snapshot_tick in new_snaps:
+            self._census_moved = tick
+        cause = cause or self._event(tick, sensed, beacons, lost)
+        if cause is not None:
+            self._start_epoch(tick, sensed.targets, cause)
+        self._maybe_assign(tick)
 
     def assignment(self) -> Optional[Assignment]:
         return self._assignment
 
-    # -- view ----------------------------------------------------------------------------------
-    def component(self) -> tuple[frozenset[int], bool]:
-        """(robots reachable from me over mutual edges, whether the link-state view is complete)."""
-        if self._component_cache is not None and self._component_cache[0] == self._rev:
-            return self._component_cache[1]
-        result = self._component()
-        self._component_cache = (self._rev, result)
-        return result
-
-    def _component(self) -> tuple[frozenset[int], bool]:
-        seen = {self.robot_id}
-        stack = [self.robot_id]
-        complete = True
-        while stack:
-            a = stack.pop()
-            ra = self.records.get(a)
-            if ra is None:
-                complete = False
-                continue
-            for b in ra.nbrs:
-                rb = self.records.get(b)
-                if rb is None or a not in rb.nbrs:
-                    complete = False  # a record missing or not yet mutual: the view is in transit
-                    continue
-                if b not in seen:
-                    seen.add(b)
-                    stack.append(b)
-        return frozenset(seen), complete
+    def members(self) -> tuple[int, ...]:
+        """The members of the epoch I last computed an assignment for (sorted)."""
+        return self._members
 
     def digest(self) -> int:
-        """64-bit digest of (epoch, versions of the records of my component)."""
+        """64-bit digest of (epoch, versions of its census records I hold)."""
         if self._digest_cache is not None and self._digest_cache[0] == self._rev:
             return self._digest_cache[1]
-        members, _ = self.component()
         h = hashlib.blake2b(digest_size=8)
         h.update(msgpack.packb(self.epoch.wire() if self.epoch else None))
-        for r in sorted(members):
-            rec = self.records.get(r)
-            h.update(struct.pack("<qq", r, rec.version if rec else -1))
+        if self.epoch is not None:
+            if self._assigned_current():
+                census = self._members
+            else:
+                snap = self.epoch.snapshot_tick
+                census = sorted(r for r, rec in self.records.items() if rec.snap_tick == snap)
+            for r in census:
+                h.update(struct.pack("<qq", r, self.records[r].version))
         value = int.from_bytes(h.digest(), "little")
         self._digest_cache = (self._rev, value)
         return value
 
     # -- internals -----------------------------------------------------------------------------
-    def _note_pose(self, tick: int, x: float, y: float) -> None:
+    def _assigned_current(self) -> bool:
+        return self.epoch is not None and self._assigned_epoch == self.epoch.epoch
+
+    def _note(self, tick: int, x: float, y: float, nbrs: tuple[int, ...]) -> None:
         if self._first_tick is None:
             self._first_tick = tick
-        self._history[tick] = (x, y)
-        old = tick - _HISTORY_TICKS
-        if old in self._history:
-            del self._history[old]
+        self._history[tick] = (x, y, nbrs)
+        self._history.pop(tick - _HISTORY_TICKS, None)
 
-    def _pose_at(self, tick: int) -> tuple[float, float]:
-        """My position at ``tick``: the latest pose I had at or before it, else my earliest."""
+    def _state_at(self, tick: int) -> tuple[float, float, tuple[int, ...]]:
+        """My (x, y, nbrs) at ``tick``: the latest I had at or before it; before my first tick my
+        earliest position and no neighbours (I was not there)."""
         if tick in self._history:
             return self._history[tick]
         earlier = [t for t in self._history if t <= tick]
-        return self._history[max(earlier)] if earlier else self._history[min(self._history)]
+        if earlier:
+            return self._history[max(earlier)]
+        x, y, _ = self._history[min(self._history)]
+        return x, y, ()
 
-    def _set_own(self, **changes) -> None:
-        mine = self.records[self.robot_id]
-        fields = dict(nbrs=mine.nbrs, snap_tick=mine.snap_tick, x_m=mine.x_m, y_m=mine.y_m)
-        fields.update(changes)
-        rec = MemberRecord(self.robot_id, mine.version + 1, **fields)
-        self.records[self.robot_id] = rec
-        self._fresh[self.robot_id] = rec
-        self._rev += 1
+    def _event(self, tick: int, sensed, beacons: Sequence, lost: list[int]) -> Optional[str]:
+        """The cause of a new epoch I must start now, or None (module doc, *what starts an epoch*)."""
+        e = self.epoch
+        if e is None:
+            return "start"
+        if e.snapshot_tick >= tick:
+            return None  # a census of this very tick is under way: it covers whatever I saw
+        assigned = {t[0] for t in e.targets}
+        if any(t[3] and t[0] not in assigned for t in sensed.targets):
+            return "target"
+        if lost:
+            mx, my = sensed.x_m, sensed.y_m
+            r2 = self._stay_radius_m ** 2
+            for j in lost:
+                x, y = self._last_xy[j]
+                if (x - mx) ** 2 + (y - my) ** 2 < r2:
+                    return "silent"
+        if not self._assigned_current():
+            if tick - self._census_moved >= self.params.gossip.census_stall_ticks:
+                return "census_stall"
+            return None
+        members = self._members
+        if beacons and (self.robot_id not in members or any(b.sender not in members for b in beacons)):
+            return "arrival"
+        limit = self.params.gossip.beat_silence_ticks
+        for s, since in self._watch_from.items():
+            if tick - max(since, self._beat_moved.get(s, -1)) >= limit:
+                return "beat"
+        return None
+
+    def _in_census(self, e: EpochRecord) -> bool:
+        """Whether my snapshot at ``e`` links me to a robot that answered ``e``'s census."""
+        if e.initiator == self.robot_id:
+            return True
+        snap = e.snapshot_tick
+        for j in self._state_at(snap)[2]:
+            rec = self.records.get(j)
+            if rec is not None and rec.snap_tick == snap and self.robot_id in rec.nbrs:
+                return True
+        return False
+
+    def _start_epoch(self, tick: int, targets, cause: str) -> None:
+        open_targets = tuple(sorted((t[0], float(t[1]), float(t[2])) for t in targets if t[3]))
+        counter = 0 if self.epoch is None else self.epoch.counter + 1
+        counter = max(counter, self._foreign_counter + 1)
+        epoch = EpochRecord((counter << EPOCH_SHIFT) | (self.robot_id & 0xFFFF), tick, self.robot_id,
+                            open_targets)
+        self.epochs_started += 1
+        self.events[cause] += 1
+        self._adopt(epoch, tick)
 
     def _adopt(self, epoch: EpochRecord, tick: int) -> None:
         self.epoch = epoch
+        self._census_moved = tick
         self._rev += 1
         self._fresh_epoch = True
-        mine = self.records[self.robot_id]
-        if self.robot_id in epoch.members and mine.snap_tick != epoch.snapshot_tick:
-            x, y = self._pose_at(epoch.snapshot_tick)
-            self._set_own(snap_tick=epoch.snapshot_tick, x_m=x, y_m=y)
+        mine = self.records.get(self.robot_id)
+        if mine is None or mine.snap_tick != epoch.snapshot_tick:
+            x, y, nbrs = self._state_at(epoch.snapshot_tick)
+            rec = MemberRecord(self.robot_id, mine.version + 1 if mine else 0, nbrs, epoch.snapshot_tick, x, y)
+            self.records[self.robot_id] = rec
+            self._fresh[self.robot_id] = rec
 
-    def _maybe_new_epoch(self, tick: int, targets) -> None:
-        open_targets = tuple(sorted((t[0], float(t[1]), float(t[2])) for t in targets if t[3]))
-        members, complete = self.component()
-        members_t = tuple(sorted(members))
-        if self.epoch is None:
-            if not complete:
-                return
-            snap = min(self.records[m].snap_tick for m in members_t)
-            counter = 0
-        else:
-            assigned = {t[0] for t in self.epoch.targets}
-            new_target = any(t[0] not in assigned for t in open_targets)
-            if not new_target and (not complete or members_t == self.epoch.members):
-                return
-            snap = tick
-            counter = self.epoch.counter + 1
-        epoch = EpochRecord((counter << EPOCH_SHIFT) | (members_t[0] & 0xFFFF), snap, members_t, open_targets)
-        if self.epoch is None or epoch.key() > self.epoch.key():
-            self.epochs_started += 1
-            self._adopt(epoch, tick)
+    def _census(self, e: EpochRecord) -> tuple[Optional[tuple[int, ...]], set[int]]:
+        """(the epoch's members if its census is complete here else None, the robots whose
+        census records I still lack as far as I can see)."""
+        snap = e.snapshot_tick
+        first = self.records.get(e.initiator)
+        if first is None or first.snap_tick != snap:
+            return None, {e.initiator}
+        seen = {e.initiator}
+        stack = [e.initiator]
+        missing: set[int] = set()
+        while stack:
+            a = stack.pop()
+            for b in self.records[a].nbrs:
+                rb = self.records.get(b)
+                if rb is None or rb.snap_tick != snap:
+                    missing.add(b)  # a listed robot has not answered this census (here) yet
+                elif a in rb.nbrs and b not in seen:
+                    seen.add(b)
+                    stack.append(b)
+        return (None if missing else tuple(sorted(seen))), missing
 
-    def _maybe_assign(self) -> None:
+    def _hops_from_me(self, snap: int, members: tuple[int, ...]) -> dict[int, int]:
+        """Hop distances from me over the mutual edges of the census of ``snap``."""
+        inside = set(members)
+        dist = {self.robot_id: 0}
+        frontier = [self.robot_id]
+        while frontier:
+            nxt = []
+            for a in frontier:
+                for b in self.records[a].nbrs:
+                    if b in inside and b not in dist and a in self.records[b].nbrs:
+                        dist[b] = dist[a] + 1
+                        nxt.append(b)
+            frontier = nxt
+        return dist
+
+    def _maybe_assign(self, tick: int) -> None:
         e = self.epoch
-        if e is None or self._assigned_epoch == e.epoch and self._assignment is not None:
+        self._want = ()
+        if e is None or self._assigned_current():
             return
-        positions = {}
-        for m in e.members:
-            rec = self.records.get(m)
-            if rec is None or rec.snap_tick != e.snapshot_tick:
-                return  # still gathering the snapshot
-            positions[m] = (rec.x_m, rec.y_m)
+        members, missing = self._census(e)
+        if members is None:
+            if tick - self._census_moved >= 2:  # no progress: ask my neighbours (pull repair)
+                self._want = tuple(sorted(missing))[:_MAX_WANT]
+            return
+        positions = {m: (self.records[m].x_m, self.records[m].y_m) for m in members}
         self._assignment = central_assignment(e, positions, self.params, self.run_seed)
         self._assigned_epoch = e.epoch
+        self._members = members
+        self._sources = tuple(sorted(set(self._assignment.pilot_of.values()) | {members[0]}))
+        if self.robot_id in self._sources:
+            self._beat[self.robot_id] = tick
+        # every source is watched from now on; a source that was not beating here already may take
+        # 2 d ticks for its first beat (it may complete the census up to d ticks after me, its beat
+        # travels d more: d = its hops from me in the census)
+        hops = self._hops_from_me(e.snapshot_tick, members)
+        self._watch_from = {}
+        for s in self._sources:
+            if s != self.robot_id:
+                beating = self._beat_moved.get(s, -1) >= tick - 2
+                self._watch_from[s] = tick if beating else tick + 2 * hops.get(s, 0)
+        self._rev += 1  # the digest now covers the members' records
 
 
 def central_assignment(epoch: EpochRecord, positions: dict[int, tuple[float, float]], params: Params,

@@ -111,9 +111,17 @@ class SensingParams:
 class GossipParams:
     """Gossip-based distributed SOM and pilot election [A: issue gossip]."""
 
-    silence_ticks: int = 3  # a neighbour silent this many ticks leaves my adjacency (link state)
+    silence_ticks: int = 3  # a neighbour silent this many ticks leaves my adjacency
     repair_after_ticks: int = 8  # a digest mismatch with a neighbour lasting this long (longer than
     # a flood over diameter 6) makes me push my whole view to it once
+    beat_silence_ticks: int = 10  # a pilot's or the root's heartbeat that stops advancing this long
+    # means it left my component (died, or a split took it away); well above silence_ticks so a
+    # route that gets several hops longer (sparse swarms: diameter up to ~17 measured) is no loss
+    range_margin_m: float = 1.0  # a neighbour that fell silent closer than comm_radius_m minus this
+    # (and minus both robots' travel during silence_ticks) cannot have driven out of range: it left
+    census_stall_ticks: int = 6  # an incomplete census that got no new record this long is blocked
+    # (a link it flooded over broke, a listed robot died before answering): start a new one. In a
+    # fixed graph records arrive at most 2 ticks apart (d(i,y) + d(y,me) moves by <= 2 per hop)
 
 
 @dataclass(frozen=True)
