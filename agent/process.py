@@ -230,8 +230,13 @@ class RobotProcess:
         counts.update(self.guard.snapshot())
         counts["rx_rejected"] = self.guard.rejected
         counts.update(self.latency.as_counts())
-        if self.agent.grouping is not None:
-            counts["gossip_rejected"] = self.agent.grouping.rejected
+        g = self.agent.grouping
+        if g is not None:
+            counts["gossip_rejected"] = g.rejected
+            counts["gossip_quiet_beacons"] = g.quiet_beacons
+            counts["gossip_quiet_bytes"] = g.quiet_bytes
+            counts["gossip_epochs_started"] = g.epochs_started
+            counts.update({f"gossip_ev_{cause}": n for cause, n in g.events.items()})
         try:
             self._publish(self.keys.report(self.robot_id),
                           codec.encode(Report(sender=self.robot_id, tick=max(self.tick, 0), counts=counts)))

@@ -58,12 +58,14 @@ from collections import Counter
 from pathlib import Path
 from typing import Optional
 
+from agent.core.gossip import quiet_payload_bound_bytes
 from coordinator import proc_stats
 from simworld.scenario import Scenario, load_scenario_text
 from wire.bus import Inbox
 
 WORLD_M = 200
 COMM_RADIUS_M = 25.0
+TARGETS = 4  # in the corners (scale_scenario)
 REPORT_EVERY = 20  # agent/process.py reports every 20 ticks
 
 
@@ -426,7 +428,12 @@ def _report_window(obs: RunObserver, warm_tick: int) -> Optional[dict]:
             "msgs_out": delta["tx_msgs"] / t, "bytes_out": delta["tx_bytes"] / t,
             "msgs_in": delta["rx_msgs"] / t, "bytes_in": delta["rx_bytes"] / t,
             "pose_received": delta["rx_pose"] / t, "gossip_bytes": delta["gossip_tx_bytes"] / t,
-            "beacons_used": delta["beacons_used"] / t, "beacon_timeouts": delta["beacon_timeouts"] / t}
+            "beacons_used": delta["beacons_used"] / t, "beacon_timeouts": delta["beacon_timeouts"] / t,
+            "gossip_quiet_fraction": delta["gossip_quiet_beacons"] / t,
+            "gossip_quiet_bytes_per_beacon": (delta["gossip_quiet_bytes"] / delta["gossip_quiet_beacons"]
+                                              if delta["gossip_quiet_beacons"] else None),
+            "gossip_census_bytes": (delta["gossip_tx_bytes"] - delta["gossip_quiet_bytes"]) / t,
+            "epochs_started_per_robot_s": delta["gossip_epochs_started"] / t * 10.0}
 
 
 def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Optional[Path] = None,
@@ -590,8 +597,11 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
         row[k] = round(v, 3) if isinstance(v, float) else v
     sw = _report_window(obs, warm_tick)
     for k in ("msgs_out", "bytes_out", "msgs_in", "bytes_in", "pose_received", "gossip_bytes",
-              "beacons_used", "beacon_timeouts"):
+              "beacons_used", "beacon_timeouts", "gossip_census_bytes"):
         row[f"steady_{k}_per_robot_tick"] = round(sw[k], 3) if sw else None
+    for k in ("gossip_quiet_fraction", "gossip_quiet_bytes_per_beacon", "epochs_started_per_robot_s"):
+        row[f"steady_{k}"] = round(sw[k], 3) if sw and sw[k] is not None else None
+    row["gossip_epochs_started_by_cause"] = m.get("gossip_epochs_started_by_cause")
     # robot processes that exited while the run still went on (a crash at import, a kill, ...)
     early = []
     for p in sorted(sampler.by_role("robot"), key=lambda p: p.robot):
@@ -621,6 +631,9 @@ COLUMNS = [("robots", "N", "{:>4}"), ("ticks", "ticks", "{:>5}"), ("ticks_per_s"
            ("pose_received_per_robot_tick", "rxPose", "{:>6.2f}"),
            ("in_range_per_robot_tick", "inRng", "{:>6.2f}"),
            ("steady_gossip_bytes_per_robot_tick", "gosB", "{:>6.0f}"),
+           ("steady_gossip_quiet_bytes_per_beacon", "gosQ", "{:>5.1f}"),
+           ("steady_gossip_quiet_fraction", "quiet", "{:>5.2f}"),
+           ("steady_epochs_started_per_robot_s", "ep/s", "{:>5.2f}"),
            ("robot_runqueue_wait_ms_per_tick", "rqWms", "{:>6.1f}"),
            ("deaths", "dead", "{:>4}"), ("machine_steal_pct", "steal", "{:>5.1f}")]
 
@@ -657,7 +670,9 @@ rCPU%/rMax% = robot process CPU (mean/max, % of one core, steady window); rRSS =
   rPSS = mean peak PSS (shared pages split: zenoh's shm pools inflate RSS once messages exceed 3 KB);
 rtr%/sim% = router/simworld CPU; mOut/bOut/bIn = messages out, bytes out/in per robot per tick (steady window);
 p50ms/p99ms = beacon age when taken by the receiver; rxPose/inRng = beacons received / robots in range per robot tick;
-gosB = gossip bytes per robot per tick (steady); rqWms = ms per tick a robot's main thread was runnable but
+gosB = gossip bytes per robot per tick (steady); gosQ = bytes of a steady-state gossip payload (nothing in
+  flight: digest + heartbeats); quiet = fraction of beacons that were steady-state; ep/s = census epochs
+  started per robot per second (each is a membership event: split, merge, death, new target); rqWms = ms per tick a robot's main thread was runnable but
   waiting for a CPU (/proc/<pid>/schedstat); dead = robots simworld dropped on lost liveliness (each came back
   unless killed); steal = % of the machine's CPU time the hypervisor took (/proc/stat)."""
 
@@ -675,6 +690,15 @@ def _targets(rows: list[dict], clock: str) -> dict:
         out["realtime_50_robots_10Hz_late<5%"] = {"measured": {"ticks_per_s": r.get("ticks_per_s"),
                                                                "late_tick_fraction": r.get("late_tick_fraction")},
                                                   "met": ok}
+    quiet = [(r["robots"], r.get("steady_gossip_quiet_bytes_per_beacon")) for r in rows]
+    quiet = [q for q in quiet if q[1] is not None]
+    if quiet:
+        bound = quiet_payload_bound_bytes(TARGETS)
+        out["gossip_steady_state_bytes_bounded_independent_of_N"] = {
+            "measured": {str(n): round(v, 1) for n, v in quiet}, "bound_bytes": bound,
+            "note": "a beacon's gossip with nothing in flight (digest + one heartbeat per pilot and the root); "
+                    "censuses (membership events) are counted in steady_gossip_census_bytes_per_robot_tick",
+            "met": all(v <= bound for _n, v in quiet)}
     vals = [(r["robots"], *_steady_or_run(r, "steady_bytes_out_per_robot_tick")) for r in rows]
     vals = [v for v in vals if v[1]]
     if len(vals) >= 2:

@@ -279,6 +279,11 @@ def message_metrics(run_dir: Path, reports: dict[int, dict]) -> dict:
         "bytes_in_per_robot_tick": total("rx_bytes") / robot_ticks,
         "msgs_in_per_robot_tick": total("rx_msgs") / robot_ticks,
         "gossip_bytes_per_robot_tick": total("gossip_tx_bytes") / robot_ticks,
+        "gossip_quiet_beacon_fraction": total("gossip_quiet_beacons") / robot_ticks,
+        "gossip_quiet_bytes_per_beacon": total("gossip_quiet_bytes") / max(total("gossip_quiet_beacons"), 1),
+        "gossip_epochs_started": total("gossip_epochs_started"),
+        "gossip_epochs_started_by_cause": {k[len("gossip_ev_"):]: total(k) for k in sorted(
+            {k for r in reports.values() for k in r if k.startswith("gossip_ev_")})},
         "beacon_timeouts": total("beacon_timeouts"),
         "late_beacons": total("rx_pose_late"),
         "late_commands": end.get("late_commands", 0),

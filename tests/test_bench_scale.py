@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from agent.core.gossip import quiet_payload_bound_bytes
 from coordinator.bench_reelect import nearest_rank, run_reelect
 from coordinator.bench_scale import format_table, run_scale, scale_scenario, summarise_stacks, tick_timeline
 
@@ -50,6 +51,8 @@ def test_run_scale_small(tmp_path):
         assert row["robot_cpu_pct_mean"] is not None and row["robot_cpu_pct_mean"] > 0
         assert row["robot_rss_mb"] > 5
         assert row["msgs_out_per_robot_tick"] >= 2  # a beacon and a command per tick, at least
+        quiet = row["steady_gossip_quiet_bytes_per_beacon"]
+        assert quiet is None or 0 < quiet <= quiet_payload_bound_bytes(4)
     assert (out / "scale.png").stat().st_size > 0
     assert (out / "profile.txt").read_text().startswith("Profile of the scale bench")
     assert result["rows"][0]["robots"] == 4

@@ -137,6 +137,13 @@ _MAX_ID = 1 << 20
 _MAX_WANT = 16  # census records one beacon may ask for
 
 
+def quiet_payload_bound_bytes(targets: int) -> int:
+    """Largest steady-state payload (nothing in flight) for robot ids < 2^16: msgpack array 1,
+    digest 9, empty records 1, nil epoch 1, nil want 1, beats array 3 + (targets + 1) pairs of at
+    most 1 + 3 + 1 bytes. Independent of N."""
+    return 16 + 5 * (targets + 1)
+
+
 def _int(v, lo=0, hi=(1 << 63) - 1) -> int:
     if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
         raise GossipFormatError("integer out of range")
@@ -256,6 +263,8 @@ class GossipGrouping:
         self._digest_cache: Optional[tuple[int, int]] = None
         self.rejected = 0  # gossip payloads that failed validation (counted, dropped)
         self.bytes_out = 0
+        self.quiet_beacons = 0  # beacons with nothing in flight (no record, epoch or want): steady state
+        self.quiet_bytes = 0
         self.epochs_started = 0
         self.events: dict[str, int] = {c: 0 for c in EVENT_CAUSES}  # epochs I started, by cause
 
@@ -277,6 +286,9 @@ class GossipGrouping:
         want_snap = self.epoch.snapshot_tick if self._want else -1
         blob = encode_payload(GossipPayload(self.digest(), records, epoch, beats, want_snap, self._want))
         self.bytes_out += len(blob)
+        if not records and epoch is None and not self._want:
+            self.quiet_beacons += 1
+            self.quiet_bytes += len(blob)
         return blob
 
     def incoming(self, sensed, beacons: Sequence) -> None:
