@@ -22,7 +22,7 @@ assignment (whose epoch its claims carry, so robots in the newer epoch ignore th
 
 **What starts an epoch** (counter + 1, snapshot = now, initiator = me), each noticed locally:
 
-- *start*: I have no epoch yet;
+- *start*: I have no epoch yet, and I heard someone or waited ``silence_ticks - 1`` ticks;
 - *target*: an open target the epoch does not assign (every robot learns targets at one tick);
   a captured target does not: its group holds (``Role.holding``) until the next epoch;
 - *silent*: a neighbour fell silent (``silence_ticks``) while it was closer than
@@ -421,7 +421,9 @@ class GossipGrouping:
         """The cause of a new epoch I must start now, or None (module doc, *what starts an epoch*)."""
         e = self.epoch
         if e is None:
-            return "start"
+            # not before I could hear anyone: in real time tick-t beacons may arrive after my tick t
+            waited = tick - self._first_tick >= self.params.gossip.silence_ticks - 1
+            return "start" if beacons or waited else None
         if e.snapshot_tick >= tick:
             return None  # a census of this very tick is under way: it covers whatever I saw
         assigned = {t[0] for t in e.targets}
