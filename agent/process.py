@@ -6,7 +6,9 @@ Per tick ``t`` (lockstep):
 2. move my pose subscriptions to the cells covering my hearing disc (radius R + margin),
    make-before-break; publish my beacon on ``pose/<cx>/<cy>/<me>``;
 3. wait, bounded by ``beacon_wait_s``, for the tick-``t`` beacons of exactly the robots
-   ``Sense(t).in_range`` names (beacons that arrive early are kept for their tick);
+   ``Sense(t).in_range`` names (beacons that arrive early are kept for their tick), except a
+   robot whose liveliness token is gone (killed, or paused past its lease): its beacon will not
+   come, and simworld drops it from the next ``Sense``;
 4. ``decide`` and publish ``Cmd(t)`` on ``cmd/<me>``.
 
 In the real-time clock the robot does not wait in step 3: it uses the latest beacon of each
@@ -69,11 +71,13 @@ class RobotProcess:
         self.guard = RejectCounter(f"r{robot_id}")
         self.counts = {"tx_msgs": 0, "tx_bytes": 0, "rx_msgs": 0, "rx_bytes": 0, "rx_pose": 0,
                        "rx_pose_outside_cells": 0, "rx_pose_late": 0, "beacon_timeouts": 0,
-                       "beacons_used": 0, "ticks": 0, "gossip_tx_bytes": 0}
+                       "beacons_used": 0, "ticks": 0, "gossip_tx_bytes": 0, "waits_cut_by_liveliness": 0}
         self.latency = LatencyHistogram()
         self.pose_subs = SubscriptionSet(bus, self.pose_inbox, remote_only=True)
+        self._gone: frozenset[int] = frozenset()  # robots whose liveliness token vanished (bus thread)
         self._subs = [bus.subscribe(self.keys.sense(robot_id), self.sense_inbox),
-                      bus.subscribe(self.keys.ctl(), self.ctl_inbox)]
+                      bus.subscribe(self.keys.ctl(), self.ctl_inbox),
+                      bus.watch_liveliness(self.keys.alive_all(), self._on_alive, history=False)]
         self._cells: frozenset = frozenset()
         self._previous_cells: frozenset = frozenset()
         self._early: dict[int, dict[int, BeaconOut]] = {}  # tick -> sender -> beacon
@@ -84,6 +88,14 @@ class RobotProcess:
         x0, y0 = sc.robots[robot_id]
         self._move_subscriptions(x0, y0)
         self.token = bus.declare_token(self.keys.alive(robot_id))
+
+    def _on_alive(self, key: str, alive: bool) -> None:  # bus thread: keep it trivial
+        try:
+            rid = self.keys.robot_of(key)
+        except ValueError:
+            return  # simworld's token, or garbage
+        # replace, never mutate: the main thread reads the set while this runs
+        self._gone = (self._gone - {rid}) if alive else (self._gone | {rid})
 
     # -- I/O helpers ---------------------------------------------------------------------------
     def _publish(self, key: str, payload: bytes) -> None:
@@ -202,6 +214,9 @@ class RobotProcess:
                 self._take_poses(t, item)
                 have = self._early.get(t, {})
                 if want <= have.keys():
+                    break
+                if want - self._gone <= have.keys():
+                    self.counts["waits_cut_by_liveliness"] += 1
                     break
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:

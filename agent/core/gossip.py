@@ -554,6 +554,9 @@ def central_assignment(epoch: EpochRecord, positions: dict[int, tuple[float, flo
 
     if not epoch.targets:
         return Assignment(epoch.epoch, {}, {})
+    # the SOM's seed is (counter, lowest member): the same for every member, and independent of
+    # which member happened to start the census (a race in real time)
+    seed = (epoch.counter << EPOCH_SHIFT) | (min(positions) & 0xFFFF)
     grouping = som_partition(positions, {t[0]: (t[1], t[2]) for t in epoch.targets}, params.som,
-                             params.sensing.capture_radius_m, som_rng(run_seed, epoch.epoch))
+                             params.sensing.capture_radius_m, som_rng(run_seed, seed))
     return Assignment(epoch.epoch, dict(grouping.group_of), dict(grouping.pilot_of))
