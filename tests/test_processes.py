@@ -120,6 +120,8 @@ def test_kill_a_robot_is_dropped_within_a_second_and_the_run_completes(tmp_path)
     # the wall-clock time is a bench number (shoal bench reelect), never a test assertion
     assert f["dropped_after_s"] is not None and f["dropped_after_s"] <= 1.0
     assert m["end_reason"] == "foraged"
+    # the neighbours stopped waiting for its beacon when its liveliness token vanished
+    assert m["messages"]["beacon_timeouts"] == 0
     _no_tracebacks(tmp_path / "kill")
 
 
