@@ -71,7 +71,8 @@ class RobotProcess:
         self.guard = RejectCounter(f"r{robot_id}")
         self.counts = {"tx_msgs": 0, "tx_bytes": 0, "rx_msgs": 0, "rx_bytes": 0, "rx_pose": 0,
                        "rx_pose_outside_cells": 0, "rx_pose_late": 0, "beacon_timeouts": 0,
-                       "beacons_used": 0, "ticks": 0, "gossip_tx_bytes": 0, "waits_cut_by_liveliness": 0}
+                       "beacons_used": 0, "ticks": 0, "gossip_tx_bytes": 0, "waits_cut_by_liveliness": 0,
+                       "gossip_backlog_used": 0}
         self.latency = LatencyHistogram()
         self.pose_subs = SubscriptionSet(bus, self.pose_inbox, remote_only=True)
         self._gone: frozenset[int] = frozenset()  # robots whose liveliness token vanished (bus thread)
@@ -82,6 +83,8 @@ class RobotProcess:
         self._previous_cells: frozenset = frozenset()
         self._early: dict[int, dict[int, BeaconOut]] = {}  # tick -> sender -> beacon
         self._latest: dict[int, BeaconOut] = {}  # realtime: latest beacon per sender
+        self._used: dict[int, int] = {}  # realtime: sender -> tick of its latest beacon I decided on
+        self._gossip_backlog: list[BeaconOut] = []  # realtime: superseded unused beacons with gossip
         self.tick = -1
         # hear the start neighbourhood before announcing myself: simworld starts tick 0 only once
         # every robot's token is up, and the router has these subscriptions by then
@@ -166,6 +169,12 @@ class RobotProcess:
                 old = self._latest.get(b.sender)
                 if old is None or b.tick > old.tick:
                     self._latest[b.sender] = b
+                    b, old = old, b  # the superseded one goes on below, if any
+                # a beacon superseded before I used it keeps its gossip (census records, epochs)
+                if b is not None and b.tick > self._used.get(b.sender, -1) and b.gossip_payload is not None:
+                    p = b.gossip_payload
+                    if p.records or p.epoch is not None or p.want:
+                        self._gossip_backlog.append(b)
 
     # -- the loop ------------------------------------------------------------------------------
     def run(self, start_timeout_s: float = 120.0) -> str:
@@ -230,8 +239,12 @@ class RobotProcess:
         else:
             self._take_poses(t)
             heard = [b for s, b in sorted(self._latest.items()) if s in want and b.tick >= t - 2]
+        backlog, self._gossip_backlog = self._gossip_backlog, []
+        for b in heard:
+            self._used[b.sender] = b.tick
         self.counts["beacons_used"] += len(heard)
-        d = self.agent.decide(sensed, heard)
+        self.counts["gossip_backlog_used"] += len(backlog)
+        d = self.agent.decide(sensed, heard, backlog)
         cmd = Cmd(sender=self.robot_id, tick=t, heading_rad=beacon_codec._wrap(d.command.heading_rad),
                   speed_mps=max(d.command.speed_mps, 0.0), epoch=d.epoch, group=d.group,
                   is_pilot=d.is_pilot, pilot_id=d.pilot_id, followed_epoch=d.followed_epoch)

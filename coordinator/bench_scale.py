@@ -22,7 +22,9 @@ Row keys (``scale.json`` ``rows``):
   ``warm_tick``; ``startup_wall_s``: wall seconds from simworld's start to tick 0's record;
 - ``late_tick_fraction``: ticks with at least one late command / ticks;
   ``late_command_fraction``: late commands / robot ticks;
-- ``robot_cpu_pct_mean`` / ``_max``, ``router_cpu_pct``, ``simworld_cpu_pct``: steady window;
+- ``robot_cpu_pct_mean`` / ``_max``, ``router_cpu_pct``, ``simworld_cpu_pct``: from tick
+  ``cpu_window_from_tick`` on (the steady window, or 0 for a short run); ``cpu_window_from_tick``
+  None: the ticks fit between two samples and the numbers cover each process's whole life;
   ``robot_rss_mb`` (mean VmHWM, MiB) / ``robot_rss_mb_max``;
 - whole-run per robot per tick (``metrics.json`` ``messages``): ``msgs_out``, ``bytes_out``,
   ``msgs_in``, ``bytes_in``, ``pose_received_per_robot_tick``, ``in_range_per_robot_tick``,
@@ -545,13 +547,19 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
         row["cpu_window_from_tick"] = warm_tick
     robot_cpu = [c for c in (proc_stats.window_cpu_pct(p, start, stop_) for p in sampler.by_role("robot"))
                  if c is not None]
+    if not robot_cpu:  # the ticks fit between two samples: each process's whole life, startup included
+        row["cpu_window_from_tick"] = None
+        robot_cpu = [c for c in map(proc_stats.lifetime_cpu_pct, sampler.by_role("robot")) if c is not None]
     row["robot_cpu_pct_mean"] = _pct(sum(robot_cpu) / len(robot_cpu)) if robot_cpu else None
     row["robot_cpu_pct_max"] = _pct(max(robot_cpu)) if robot_cpu else None
     row["robot_cpu_pct_total"] = _pct(sum(robot_cpu)) if robot_cpu else None
     row["robots_sampled"] = len(robot_cpu)
     for role in ("router", "simworld"):
         ps = sampler.by_role(role)
-        row[f"{role}_cpu_pct"] = _pct(proc_stats.window_cpu_pct(ps[0], start, stop_)) if ps else None
+        cpu = proc_stats.window_cpu_pct(ps[0], start, stop_) if ps else None
+        if ps and row["cpu_window_from_tick"] is None:
+            cpu = proc_stats.lifetime_cpu_pct(ps[0])
+        row[f"{role}_cpu_pct"] = _pct(cpu)
     def sched(p):
         w = proc_stats.window_samples(p, start, stop_)
         if w is None or w[1][2] <= w[0][2]:

@@ -303,7 +303,7 @@ class ChildSampler:
         last_discover = last_smaps = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
-            if now - last_discover > 1.0:
+            if now - last_discover > 0.2:  # a short run's children live about a second
                 last_discover = now
                 try:
                     self._discover()
@@ -335,6 +335,14 @@ def window_cpu_pct(p: Proc, start: Callable[[object], bool], end: Callable[[obje
     if len(inside) < 2 or inside[-1][0] - inside[0][0] <= 0:
         return None
     return 100.0 * (inside[-1][1] - inside[0][1]) / (inside[-1][0] - inside[0][0])
+
+
+def lifetime_cpu_pct(p: Proc) -> Optional[float]:
+    """CPU % of one core between the process's first and last sample, whatever its progress
+    (startup included): the fallback for a run too short to hold two samples in a window."""
+    if len(p.samples) < 2 or p.samples[-1][0] <= p.samples[0][0]:
+        return None
+    return 100.0 * (p.samples[-1][1] - p.samples[0][1]) / (p.samples[-1][0] - p.samples[0][0])
 
 
 def window_samples(p: Proc, start, end) -> Optional[tuple[tuple, tuple]]:

@@ -286,6 +286,7 @@ def message_metrics(run_dir: Path, reports: dict[int, dict]) -> dict:
             {k for r in reports.values() for k in r if k.startswith("gossip_ev_")})},
         "beacon_timeouts": total("beacon_timeouts"),
         "waits_cut_by_liveliness": total("waits_cut_by_liveliness"),
+        "gossip_backlog_used": total("gossip_backlog_used"),
         "late_beacons": total("rx_pose_late"),
         "late_commands": end.get("late_commands", 0),
         "robots_reporting": len(reports),

@@ -220,3 +220,20 @@ def test_malformed_gossip_is_counted_and_dropped(blob):
         valid = False
     node.incoming(s, [BeaconOut(1, 0, 2.0, 2.0, 0.0, -1, -1, False, None, blob)])
     assert node.rejected == (0 if valid or not blob else 1)
+
+
+def test_backlog_beacons_give_their_gossip_but_not_their_hearing():
+    """Real time: a beacon superseded before the robot decided still delivers its census records
+    and epoch, but does not make its sender heard (adjacency comes from this tick's beacons)."""
+    net = Net(chain(3), 5.5, [(5.0, 10.0)])
+    net.run_until_agreed(range(3))
+    far = GossipGrouping(9, net.params, 3, 0.1)
+    s = SensedInput(net.tick, 40.0, 10.0, 0.0, EMPTY, net.targets, ())
+    far.outgoing(s)
+    full = net.nodes[0]
+    full._push_full = True
+    blob = full.outgoing(SensedInput(net.tick, *net.points[0], 0.0, EMPTY, net.targets, ()))
+    old = BeaconOut(0, net.tick, *net.points[0], 0.0, -1, -1, False, None, blob, parse_payload(blob))
+    far.incoming(s, [], backlog=[old])
+    assert {0, 1, 2} <= set(far.records) and far.epoch is not None and far.epoch.key() >= full.epoch.key()
+    assert 0 not in far._last_heard  # heard nobody this tick

@@ -291,15 +291,21 @@ class GossipGrouping:
             self.quiet_bytes += len(blob)
         return blob
 
-    def incoming(self, sensed, beacons: Sequence) -> None:
+    def incoming(self, sensed, beacons: Sequence, backlog: Sequence = ()) -> None:
+        """``beacons``: this tick's, one per robot heard. ``backlog``: older beacons the runtime
+        received but superseded before this decision (real time): their gossip is taken, their
+        hearing is not (adjacency and liveness come from ``beacons`` only)."""
         tick = sensed.tick
         my_digest = self.digest()
         before = dict(self._beat)
         best: Optional[EpochRecord] = None
         new_snaps: set[int] = set()
-        for b in beacons:
-            self._last_heard[b.sender] = tick
-            self._last_xy[b.sender] = (b.x_m, b.y_m)
+        n_old = len(backlog)
+        for k, b in enumerate(list(backlog) + list(beacons)):
+            current = k >= n_old
+            if current:
+                self._last_heard[b.sender] = tick
+                self._last_xy[b.sender] = (b.x_m, b.y_m)
             payload = getattr(b, "gossip_payload", None)
             if payload is None and b.gossip:
                 try:
@@ -329,6 +335,8 @@ class GossipGrouping:
             for s, age in payload.beats:  # "s was alive at tick b.tick - age": true in any epoch
                 if b.tick - age > self._beat.get(s, -1):
                     self._beat[s] = b.tick - age
+            if not current:
+                continue
             if payload.digest == my_digest:
                 self._mismatch.pop(b.sender, None)
             else:

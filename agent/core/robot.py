@@ -128,9 +128,12 @@ class RobotAgent:
         return BeaconOut(self.robot_id, sensed.tick, sensed.x_m, sensed.y_m, sensed.heading_rad,
                          epoch, group, is_pilot, sighting, gossip)
 
-    def decide(self, sensed: SensedInput, beacons: Sequence[BeaconOut]) -> Decision:
+    def decide(self, sensed: SensedInput, beacons: Sequence[BeaconOut],
+               gossip_backlog: Sequence[BeaconOut] = ()) -> Decision:
+        """``gossip_backlog``: beacons superseded before this decision (real time); only their
+        gossip is used (``GossipGrouping.incoming``)."""
         if self.grouping is not None:
-            self.grouping.incoming(sensed, beacons)
+            self.grouping.incoming(sensed, beacons, gossip_backlog)
         a = self.current_assignment()
         epoch, group, is_pilot = self._claim(a)
         role = None
