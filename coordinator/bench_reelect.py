@@ -174,7 +174,7 @@ def run_reelect(out_dir: Path, trials: int = 20, runtime: str = "processes", clo
     print(f"  simulated: p50 {fmt(sim['p50'])} s  p99 {fmt(sim['p99'])} s  (min {fmt(sim['min'])}, max {fmt(sim['max'])})")
     print(f"  wall:      p50 {fmt(wall['p50'])} s  p99 {fmt(wall['p99'])} s  (min {fmt(wall['min'])}, max {fmt(wall['max'])})")
     print(f"  not recovered: {not_recovered or 'none'}; all foraged {summary['all_foraged']}/{trials}; "
-          f"check_run violations {summary['violations_total']} in {summary['runs_with_violations']} runs"
+          f"shoal check: {summary['runs_with_violations']} of {trials} runs with violations ({summary['violations_total']} in all)"
           + ("" if summary["check_available"] else " (coordinator.check not importable)"))
     print(f"  target within {TARGET_S:g} s: simulated {'MET' if ok_sim else 'NOT MET'}, wall "
           f"{'-' if not wall['n'] else ('MET' if ok_wall else 'NOT MET')}")

@@ -6,9 +6,11 @@ It owns a ``WorldSession`` (world model + tick log) and talks to the robots over
 
 Lockstep clock: tick ``t`` advances when every live robot's ``Cmd(t)`` has arrived or the tick
 deadline passed (missed robots are counted late for that tick; a late command arriving after is
-counted and ignored). Real-time clock: ticks at a fixed wall rate (``dt_s``), each robot's latest
-command applies; a command older than ``stale_ticks`` decays to a stop (speed halves each stale
-tick). simworld never relays one robot's pose to another.
+counted and ignored). Real-time clock: tick 0 is a lockstep tick (the mission clock starts once
+every robot has decided once: process boot and the first field warm-up are not mission time),
+then ticks run at a fixed wall rate (``dt_s``), each robot's latest command applies; a command
+older than ``stale_ticks`` decays to a stop (speed halves each stale tick).
+simworld never relays one robot's pose to another.
 """
 
 from __future__ import annotations
@@ -173,9 +175,14 @@ class SimworldProcess:
                 return self.session.close("interrupted", **self.counts, **self._reject_counts())
             tick = self.session.tick
             sensed = self._send_sense()
-            if self.clock == "lockstep":
+            if self.clock == "lockstep" or tick == 0:
+                # real time too starts with a lockstep tick: the mission clock runs from the moment
+                # every robot made its first decision (boot, first field warm-up), not before
                 cmds = self._collect(tick, set(sensed), time.monotonic() + self.deadline_s)
                 late = sorted(set(self.session.world.live_ids) - cmds.keys())
+                if self.clock == "realtime":
+                    self._latest_cmd.update({r: (tick, c) for r, c in cmds.items()})
+                    next_wall = time.monotonic()
             else:
                 # fixed wall rate; after an overrun, resynchronise instead of bursting to catch up
                 next_wall = max(next_wall + period, time.monotonic())

@@ -87,6 +87,28 @@ def test_lockstep_processes_reproduce_inproc_trajectories(name, tmp_path):
         assert again["trajectory_sha256"] == procs["trajectory_sha256"]
 
 
+def test_realtime_clock_starts_after_every_robot_decided_and_groups_form(tmp_path):
+    """Real time: tick 0 waits for every robot's first decision (boot is not mission time), then
+    ticks run on the wall clock; the robots still agree on one grouping and every invariant holds."""
+    from coordinator.metrics import load_run
+
+    scenario = load_scenario_text(RANDOM_A.replace("max_time_s = 40", "max_time_s = 4"), "rand-a-rt")
+    out = tmp_path / "rt"
+    m = run_scenario(scenario, "processes", "shoal", out, [], "realtime", quiet=True)[1]
+    header, ticks, end = load_run(out)
+    assert header["clock"] == "realtime" and m["end_reason"] == "max_time"
+    assert [r["t"] for r in ticks] == list(range(41))  # 40 ticks integrated and the final poses
+    assert ticks[0]["late"] == [] and len(ticks[0]["cmds"]) == 6  # the boot barrier
+    walls = [r["wall_s"] for r in ticks[:-1]]
+    assert walls == sorted(walls)
+    # every robot is in a group of the same epoch by the end (cmd: id, heading, speed, epoch, group, ...)
+    last = ticks[-2]["cmds"]
+    assert len({c[3] for c in last}) == 1 and all(c[3] >= 0 and c[4] >= 0 for c in last)
+    assert check_run(out) == []
+    _no_tracebacks(out)
+    _no_children_left(out)
+
+
 def test_neighbour_only_delivery_with_50_robots(tmp_path):
     scenario = load_scenario_text("""
 name = "spread-50"
