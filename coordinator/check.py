@@ -65,6 +65,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, shortest_path
 from scipy.spatial import cKDTree
 
+from agent.core.epoch import format_epoch
 from coordinator.metrics import load_run
 
 __all__ = ["check_run", "check_log", "agreement_bound_ticks", "comm_timeline", "TickGraph",
@@ -95,7 +96,7 @@ def _ep(e: int) -> str:
     """An epoch id as ``counter/r<initiator>`` (raw id in parentheses)."""
     if e < 0:
         return "none (-1)"
-    return f"{e >> 16}/r{e & 0xFFFF} ({e})"
+    return f"{format_epoch(e)} ({e})"
 
 
 def _robots(ids) -> str:

@@ -22,10 +22,7 @@ from __future__ import annotations
 
 from typing import Optional
 
-
-def _epoch_counter(e: int) -> int:
-    return e >> 16 if e >= 0 else -1
-
+from agent.core.epoch import epoch_counter
 
 def fault_outcomes(header: dict, ticks: list[dict]) -> list[dict]:
     faults = []
@@ -62,7 +59,7 @@ def fault_outcomes(header: dict, ticks: list[dict]) -> list[dict]:
 
         for r in after:
             deaths = [e for e in r["ev"] if e["kind"] == "death" and e.get("robot") in hit]
-            newer = any(_epoch_counter(c[3]) > _epoch_counter(base_epoch) for c in r["cmds"])
+            newer = any(epoch_counter(c[3]) > epoch_counter(base_epoch) for c in r["cmds"])
             if deaths or newer:
                 row["detected_after_s"] = round(r["s"] - at, 3)
                 row["detected_after_wall_s"] = wall_after(deaths[0] if deaths else r)
@@ -81,12 +78,12 @@ def fault_outcomes(header: dict, ticks: list[dict]) -> list[dict]:
             if hit_pilot and f["fault_kind"] in ("kill", "pause"):
                 members = [m for m in group_members if m in cmds]
                 ok = members and all(cmds[m][6] >= 0 and cmds[m][6] not in hit
-                                     and _epoch_counter(cmds[m][3]) > _epoch_counter(base_epoch)
+                                     and epoch_counter(cmds[m][3]) > epoch_counter(base_epoch)
                                      for m in members)
             else:
                 live = {p[0] for p in r["poses"]} - (hit if f["fault_kind"] == "kill" else set())
                 epochs = {cmds[m][3] for m in live if m in cmds}
-                ok = (len(epochs) == 1 and _epoch_counter(next(iter(epochs))) > _epoch_counter(base_epoch)
+                ok = (len(epochs) == 1 and epoch_counter(next(iter(epochs))) > epoch_counter(base_epoch)
                       and live <= set(cmds))
                 if ok and f["fault_kind"] == "partition":
                     started = _epoch_start(ticks, next(iter(epochs)))

@@ -28,6 +28,7 @@ from typing import Optional
 import numpy as np
 
 from agent.core.brain import ShoalBrain
+from agent.core.epoch import format_epoch
 from agent.core.params import (FieldParams, FiraParams, ForceParams, GossipParams, Params, SensingParams,
                                SomParams)
 from agent.core.percept import NeighbourPose, Observation, Role, TargetInfo
@@ -163,7 +164,7 @@ def run_fields(header: dict, ticks: list[dict], robot: int, tick: int
     if not fields:
         raise ValueError(f"robot {robot} has no field at tick {tick}")
     title = (f"{header['scenario']} r{robot} tick {tick} (t = {rec['s']:.1f} s)\n{role_name}, group {group}, "
-             f"epoch {epoch >> 16}/r{epoch & 0xFFFF}" + (" (target foraged: holds)" if holding else ""))
+             f"epoch {format_epoch(epoch)}" + (" (target foraged: holds)" if holding else ""))
     return fields, title
 
 

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
+from agent.core.epoch import format_epoch
 from coordinator.faults import FaultPlan
 from coordinator.metrics import compute_metrics, load_run
 from simworld.scenario import Scenario
@@ -33,7 +34,7 @@ def make_run_dir(out: Optional[Path], scenario: Scenario, base: Path = Path("run
 
 def print_progress(status: dict) -> None:
     line = (f"\r  tick {status['tick']:5d}  t={status['time_s']:7.1f}s  alive {status['alive']:3d}  "
-            f"groups {status['groups']}  epoch {status['epoch'] >> 16 if status['epoch'] >= 0 else '-'}  "
+            f"groups {status['groups']}  epoch {format_epoch(status['epoch'])}  "
             f"captures {status['captures']}/{status['targets']}")
     if "ticks_per_s" in status:
         line += f"  {status['ticks_per_s']:.0f} ticks/s"

@@ -6,7 +6,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.core.gossip import (EPOCH_SHIFT, GossipFormatError, GossipGrouping, central_assignment,
+from agent.core.epoch import epoch_counter
+from agent.core.gossip import (GossipFormatError, GossipGrouping, central_assignment,
                                parse_payload)
 from agent.core.params import Params
 from agent.core.robot import BeaconOut, SensedInput
@@ -153,7 +154,7 @@ def test_dead_pilot_is_replaced_in_a_newer_epoch():
         net.round()
     assert net.agreed(survivors)
     now = net.nodes[survivors[0]].assignment()
-    assert now.epoch >> EPOCH_SHIFT > first.epoch >> EPOCH_SHIFT
+    assert epoch_counter(now.epoch) > epoch_counter(first.epoch)
     assert now.pilot_of[0] != pilot and pilot not in now.group_of
 
 
@@ -237,3 +238,31 @@ def test_backlog_beacons_give_their_gossip_but_not_their_hearing():
     far.incoming(s, [], backlog=[old])
     assert {0, 1, 2} <= set(far.records) and far.epoch is not None and far.epoch.key() >= full.epoch.key()
     assert 0 not in far._last_heard  # heard nobody this tick
+
+
+def test_a_pilot_that_hears_a_newer_epoch_steps_down_until_it_catches_up():
+    """A pilot paused or cut off while the others regrouped must not lead on its superseded
+    grouping: hearing a neighbour claim an epoch with a higher counter, it claims no pilot (in
+    its decision and its next beacon); on the newer epoch it may be elected again."""
+    from agent.core.epoch import epoch_id
+    from agent.core.robot import Assignment, RobotAgent
+
+    old, new = epoch_id(1, 3), epoch_id(2, 5)
+    me = RobotAgent(3, Params(), (70, 70), 0.1, run_seed=1)
+    me.assign(Assignment(old, {3: 0, 4: 0}, {0: 3}))
+    targets = ((0, 60.0, 60.0, True),)
+
+    def tick(t, claims):
+        s = SensedInput(t, 10.0, 10.0, 0.0, EMPTY, targets, (4,))
+        heard = [BeaconOut(4, t, 12.0, 10.0, 0.0, e, 0, False) for e in claims]
+        return me.beacon(s), me.decide(s, heard)
+
+    beacon, d = tick(0, [old])
+    assert beacon.is_pilot and d.is_pilot and d.epoch == old
+    beacon, d = tick(1, [new])  # a neighbour already runs on a newer epoch
+    assert beacon.is_pilot and not d.is_pilot and d.epoch == old
+    beacon, d = tick(2, [new])
+    assert not beacon.is_pilot and not d.is_pilot
+    me.assign(Assignment(new, {3: 0, 4: 0}, {0: 3}))  # caught up, elected again in the new epoch
+    beacon, d = tick(3, [new])
+    assert beacon.is_pilot and d.is_pilot and d.epoch == new

@@ -71,10 +71,10 @@ from typing import Optional, Sequence
 
 import msgpack
 
+from agent.core.epoch import epoch_counter, epoch_id
 from agent.core.params import Params
 from agent.core.robot import Assignment
 
-EPOCH_SHIFT = 16
 _HISTORY_TICKS = 6000
 _AGE_UNKNOWN = 0xFFFF  # heartbeat age sent for a source whose beat I have not heard yet
 EVENT_CAUSES = ("start", "target", "silent", "arrival", "beat", "census_stall")
@@ -108,7 +108,7 @@ class EpochRecord:
 
     @property
     def counter(self) -> int:
-        return self.epoch >> EPOCH_SHIFT
+        return epoch_counter(self.epoch)
 
     def key(self) -> tuple:
         """Total order: newer counter first, then earlier snapshot, then initiator, then content."""
@@ -202,7 +202,7 @@ def parse_payload(blob: bytes) -> GossipPayload:
                 raise GossipFormatError("target must be [id, x, y]")
             targets.append((_int(t[0], 0, _MAX_ID), _float(t[1]), _float(t[2])))
         epoch = EpochRecord(_int(e[0]), _int(e[1]), _int(e[2], 0, _MAX_ID), tuple(sorted(targets)))
-        if (epoch.epoch & 0xFFFF) != (epoch.initiator & 0xFFFF):
+        if epoch.epoch != epoch_id(epoch_counter(epoch.epoch), epoch.initiator):
             raise GossipFormatError("epoch id does not match its initiator")
     if not isinstance(raw[3], list) or len(raw[3]) > 64:
         raise GossipFormatError("beats must be a short list")
@@ -472,7 +472,7 @@ class GossipGrouping:
         open_targets = tuple(sorted((t[0], float(t[1]), float(t[2])) for t in targets if t[3]))
         counter = 0 if self.epoch is None else self.epoch.counter + 1
         counter = max(counter, self._foreign_counter + 1)
-        epoch = EpochRecord((counter << EPOCH_SHIFT) | (self.robot_id & 0xFFFF), tick, self.robot_id,
+        epoch = EpochRecord(epoch_id(counter, self.robot_id), tick, self.robot_id,
                             open_targets)
         self.epochs_started += 1
         self.events[cause] += 1
@@ -564,7 +564,7 @@ def central_assignment(epoch: EpochRecord, positions: dict[int, tuple[float, flo
         return Assignment(epoch.epoch, {}, {})
     # the SOM's seed is (counter, lowest member): the same for every member, and independent of
     # which member happened to start the census (a race in real time)
-    seed = (epoch.counter << EPOCH_SHIFT) | (min(positions) & 0xFFFF)
+    seed = epoch_id(epoch.counter, min(positions))
     grouping = som_partition(positions, {t[0]: (t[1], t[2]) for t in epoch.targets}, params.som,
                              params.sensing.capture_radius_m, som_rng(run_seed, seed))
     return Assignment(epoch.epoch, dict(grouping.group_of), dict(grouping.pilot_of))

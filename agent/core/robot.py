@@ -19,6 +19,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from agent.core.epoch import epoch_counter
 from agent.core.params import Params
 from agent.core.percept import Command, NeighbourPose, Observation, Role, TargetInfo
 
@@ -111,6 +112,8 @@ class RobotAgent:
         self.assignment: Optional[Assignment] = None
         self.sighting: Optional[PilotSighting] = None
         self._last_heard: dict[int, BeaconOut] = {}
+        # the epoch in which I last heard a neighbour claim a newer epoch: a pilot of it steps down
+        self._superseded_epoch = -1
 
     # -- central path (tests, oracle) ----------------------------------------------------------
     def assign(self, assignment: Assignment) -> None:
@@ -135,6 +138,8 @@ class RobotAgent:
         if self.grouping is not None:
             self.grouping.incoming(sensed, beacons, gossip_backlog)
         a = self.current_assignment()
+        mine = a.epoch if a is not None else -1
+        self._superseded_epoch = mine if self._newer_epoch_heard(mine, beacons) else -1
         epoch, group, is_pilot = self._claim(a)
         role = None
         pilot_id = -1
@@ -180,10 +185,19 @@ class RobotAgent:
         return self.assignment
 
     def _claim(self, a: Optional[Assignment]) -> tuple[int, int, bool]:
+        """(epoch, group, is_pilot) I claim. A pilot steps down (claims no pilot) while its epoch
+        is one in which it last heard a neighbour claim a newer epoch: a pilot paused or cut off
+        while the others regrouped must not lead on a superseded grouping until it catches up."""
         if a is None or self.robot_id not in a.group_of:
             return (a.epoch if a else -1), -1, False
         group = a.group_of[self.robot_id]
-        return a.epoch, group, a.pilot_of.get(group) == self.robot_id
+        return a.epoch, group, a.pilot_of.get(group) == self.robot_id and self._superseded_epoch != a.epoch
+
+    @staticmethod
+    def _newer_epoch_heard(epoch: int, beacons: Sequence[BeaconOut]) -> bool:
+        """Did a neighbour claim an epoch with a higher counter than ``epoch`` this tick?"""
+        mine = epoch_counter(epoch)
+        return any(epoch_counter(b.epoch) > mine for b in beacons)
 
     def _update_sighting(self, epoch: int, pilot_id: int, sensed: SensedInput,
                          beacons: Sequence[BeaconOut]) -> None:
