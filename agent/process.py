@@ -85,6 +85,7 @@ class RobotProcess:
         self._latest: dict[int, BeaconOut] = {}  # realtime: latest beacon per sender
         self._used: dict[int, int] = {}  # realtime: sender -> tick of its latest beacon I decided on
         self._gossip_backlog: list[BeaconOut] = []  # realtime: superseded unused beacons with gossip
+        self._in_range_at: dict[int, frozenset] = {}  # realtime: tick -> whom simworld had in my range
         self.tick = -1
         # hear the start neighbourhood before announcing myself: simworld starts tick 0 only once
         # every robot's token is up, and the router has these subscriptions by then
@@ -239,7 +240,13 @@ class RobotProcess:
         else:
             self._take_poses(t)
             heard = [b for s, b in sorted(self._latest.items()) if s in want and b.tick >= t - 2]
-        backlog, self._gossip_backlog = self._gossip_backlog, []
+        # a superseded beacon counts only if its sender was in my range at its tick: zenoh delivers
+        # whatever my cells hold, the radio model (range, partitions) is simworld's in_range
+        self._in_range_at[t] = frozenset(want)
+        for old in [k for k in self._in_range_at if k < t - 8]:
+            del self._in_range_at[old]
+        backlog = [b for b in self._gossip_backlog if b.sender in self._in_range_at.get(b.tick, want)]
+        self._gossip_backlog = []
         for b in heard:
             self._used[b.sender] = b.tick
         self.counts["beacons_used"] += len(heard)

@@ -109,6 +109,22 @@ def test_realtime_clock_starts_after_every_robot_decided_and_groups_form(tmp_pat
     _no_children_left(out)
 
 
+def test_realtime_partition_keeps_gossip_on_its_side_and_check_passes(tmp_path):
+    """Real time, partition x < 35 for 6 s: zenoh still delivers the other side's beacons to the
+    robot processes (the radio model is simworld's in_range), so no beacon of a robot out of
+    range at its tick may feed the gossip, not even one superseded before the decision. A leak
+    made each side merge with the other's epochs and re-split every few ticks (agreement violations)."""
+    import dataclasses
+
+    scenario = dataclasses.replace(load_scenario("paper-4.2"), max_time_s=12.0)
+    out = tmp_path / "rtp"
+    m = run_scenario(scenario, "processes", "shoal", out, ["partition:x<35@3+6"], "realtime", quiet=True)[1]
+    f = m["faults"][0]
+    assert f["kind"] == "partition" and f["one_grouping_after_heal_s"] is not None
+    assert check_run(out) == []
+    _no_tracebacks(out)
+
+
 def test_neighbour_only_delivery_with_50_robots(tmp_path):
     scenario = load_scenario_text("""
 name = "spread-50"
