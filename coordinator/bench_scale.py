@@ -863,7 +863,7 @@ def run_scale(out_dir: Path, robots_list: list[int] = (10, 25, 50, 100), clock: 
     for k, v in targets.items():
         print(f"target {k}: {'MET' if v['met'] else 'NOT MET'} (measured {v['measured']})")
     result = {"clock": clock, "seconds": seconds, "world_m": WORLD_M, "comm_radius_m": COMM_RADIUS_M,
-              "rows": rows, "targets": targets, "table": table}
+              "profiled": profile, "rows": rows, "targets": targets, "table": table}
     (out_dir / "scale.json").write_text(json.dumps(result, indent=2) + "\n")
     try:
         plot_scale(rows, out_dir / "scale.png", clock)

@@ -82,7 +82,8 @@ def cmd_bench(args) -> int:
         from coordinator.bench_scale import run_scale
 
         result = run_scale(out or Path("runs/bench-scale"), [int(n) for n in args.robots_list.split(",")],
-                           clock=args.clock, seconds=args.seconds)
+                           clock=args.clock, seconds=args.seconds,
+                           profile=args.profile if args.profile is not None else args.clock == "lockstep")
     elif args.bench == "gossip":
         from coordinator.bench_gossip import run_gossip_bench
 
@@ -142,6 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--targets", type=int, default=2)
     b.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
     b.add_argument("--seconds", type=float, default=10.0, help="scale: seconds per size")
+    b.add_argument("--profile", action=argparse.BooleanOptionalAction, default=None,
+                   help="scale: py-spy profile of the largest size (default: lockstep only; py-spy's "
+                        "sampling and write-out load the machine and would count as late real-time ticks)")
     b.add_argument("--trials", type=int, default=20)
     b.add_argument("--runtime", choices=["processes", "inproc"], default="processes")
     b.set_defaults(fn=cmd_bench)
