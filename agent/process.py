@@ -251,7 +251,7 @@ class RobotProcess:
             self._used[b.sender] = b.tick
         self.counts["beacons_used"] += len(heard)
         self.counts["gossip_backlog_used"] += len(backlog)
-        d = self.agent.decide(sensed, heard, backlog)
+        d = self.agent.decide(sensed, heard, backlog, self._gone)
         cmd = Cmd(sender=self.robot_id, tick=t, heading_rad=beacon_codec._wrap(d.command.heading_rad),
                   speed_mps=max(d.command.speed_mps, 0.0), epoch=d.epoch, group=d.group,
                   is_pilot=d.is_pilot, pilot_id=d.pilot_id, followed_epoch=d.followed_epoch)

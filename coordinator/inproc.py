@@ -43,18 +43,20 @@ def run_inproc(scenario: Scenario, run_dir: Path, method: str = "shoal",
               for rid in world.live_ids}
     faults = faults or FaultPlan([])
     paused: set[int] = set()
+    started = frozenset(world.live_ids)
     try:
         while session.finished is None:
             paused = faults.apply_inproc(session, agents, paused)
             sensed = session.sense_all()
             inputs = {rid: sensed_input(s) for rid, s in sensed.items()}
             active = [rid for rid in inputs if rid not in paused]
+            gone = started - set(world.live_ids)  # liveliness: the world dropped them (killed)
             wire_beacons = {rid: beacon_codec.encode(agents[rid].beacon(inputs[rid])) for rid in active}
             commands = {}
             for rid in active:
                 heard = [beacon_codec.decode(wire_beacons[o]) for o in inputs[rid].in_range
                          if o in wire_beacons]
-                d = agents[rid].decide(inputs[rid], heard)
+                d = agents[rid].decide(inputs[rid], heard, gone=gone)
                 commands[rid] = (d.command.heading_rad, d.command.speed_mps, d.epoch, d.group,
                                  d.is_pilot, d.pilot_id, d.followed_epoch)
             session.advance(commands)

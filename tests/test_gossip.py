@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -18,7 +20,9 @@ EMPTY = np.zeros((0, 2), np.int64)
 class Net:
     """Static robots; ``hears(i, j)`` decides who hears whom; a round is one tick."""
 
-    def __init__(self, points, radius_m, targets, seed=3):
+    def __init__(self, points, radius_m, targets, seed=3, liveliness=False):
+        """``liveliness``: robots learn of deaths as robot processes do from zenoh liveliness."""
+        self.liveliness = liveliness
         self.points = points
         self.radius = radius_m
         self.targets = tuple((k, x, y, True) for k, (x, y) in enumerate(targets))
@@ -41,8 +45,9 @@ class Net:
                   for i in active}
         beacons = {i: BeaconOut(i, self.tick, *self.points[i], 0.0, -1, -1, False, None,
                                 self.nodes[i].outgoing(sensed[i])) for i in active}
+        gone = frozenset(self.dead) if self.liveliness else frozenset()
         for i in active:
-            self.nodes[i].incoming(sensed[i], [beacons[j] for j in sensed[i].in_range if j in beacons])
+            self.nodes[i].incoming(sensed[i], [beacons[j] for j in sensed[i].in_range if j in beacons], gone=gone)
         self.tick += 1
 
     def assignments(self, ids):
@@ -158,6 +163,24 @@ def test_dead_pilot_is_replaced_in_a_newer_epoch():
     assert now.pilot_of[0] != pilot and pilot not in now.group_of
 
 
+def test_a_forager_dying_at_the_edge_of_range_is_noticed_through_liveliness_only():
+    """No neighbour has it well within range (no *silent*), it is neither pilot nor root (no
+    *beat*): only the runtime's liveliness tells the others it died."""
+    pts = [(10.0, 10.0), (14.0, 10.0), (18.0, 10.0), (22.5, 10.0)]  # r3 is 4.5 m from r2 only
+    for liveliness in (False, True):
+        net = Net(pts, 5.0, [(0.0, 10.0)], liveliness=liveliness)
+        net.run_until_agreed(range(4))
+        first = net.nodes[0].assignment()
+        assert first.pilot_of[0] != 3 and min(first.group_of) == 0 and 3 in first.group_of
+        net.dead.add(3)
+        for _ in range(3 + 2):  # D = 2 for the survivors, plus the event's tick and slack
+            net.round()
+        now = net.nodes[0].assignment()
+        assert net.agreed([0, 1, 2])
+        assert (3 in now.group_of) is (not liveliness)
+        assert (net.nodes[2].events["gone"] >= 1) is liveliness
+
+
 def test_paused_pilot_resumes_sees_newer_epoch_and_steps_down():
     pts = [(10.0 + 3 * (i % 3), 10.0 + 3 * (i // 3)) for i in range(9)]
     net = Net(pts, 20.0, [(40.0, 40.0)])
@@ -266,3 +289,75 @@ def test_a_pilot_that_hears_a_newer_epoch_steps_down_until_it_catches_up():
     me.assign(Assignment(new, {3: 0, 4: 0}, {0: 3}))  # caught up, elected again in the new epoch
     beacon, d = tick(3, [new])
     assert beacon.is_pilot and d.is_pilot and d.epoch == new
+
+
+def _components(net):
+    """Connected components (of mutual hearing) among the live, unpaused robots, with hop diameters."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components, shortest_path
+
+    live = sorted(i for i in net.nodes if i not in net.dead and i not in net.paused)
+    index = {r: k for k, r in enumerate(live)}
+    edges = [(index[i], index[j]) for i in live for j in net.in_range(i) if j in index and i in net.in_range(j)]
+    rows, cols = zip(*edges) if edges else ((), ())
+    adj = coo_matrix(([1] * len(rows), (rows, cols)), shape=(len(live), len(live))).tocsr()
+    _, labels = connected_components(adj, directed=False)
+    hops = shortest_path(adj, unweighted=True, directed=False)
+    out = []
+    for lab in sorted(set(labels)):
+        ks = [k for k in range(len(live)) if labels[k] == lab]
+        out.append(([live[k] for k in ks], int(max(hops[a][b] for a in ks for b in ks))))
+    return out
+
+
+EVENTS = st.lists(st.tuples(st.integers(0, 8),  # rounds before the event
+                            st.sampled_from(["kill", "pause", "resume", "cut", "heal", "target"]),
+                            st.floats(0.0, 1.0)), max_size=8)
+
+
+@settings(max_examples=int(os.environ.get("SHOAL_GOSSIP_EXAMPLES", "100")), deadline=None)
+@given(n=st.integers(4, 16), spread=st.floats(8.0, 30.0), radius=st.floats(6.0, 14.0),
+       n_targets=st.integers(1, 3), seed=st.integers(0, 2**16), events=EVENTS)
+def test_after_any_fault_sequence_every_component_agrees_with_the_central_som(
+        n, spread, radius, n_targets, seed, events):
+    """Property: whatever kills, pauses, resumes, partitions, heals and new targets happen, once
+    the network is still again every connected component converges to one grouping, equal to
+    the central SOM over its members' snapshot positions, within shoal check's bound
+    2D + max(silence, beat silence) + 1 rounds."""
+    rng = np.random.default_rng(seed)
+    pts = [tuple(p) for p in rng.uniform(10.0, 10.0 + spread, (n, 2))]
+    targets = [tuple(t) for t in rng.uniform(0.0, 20.0 + spread, (n_targets, 2))]
+    net = Net(pts, radius, targets, seed=seed, liveliness=True)
+    for wait, kind, u in events:
+        for _ in range(wait):
+            net.round()
+        robot = int(u * n) % n
+        if kind == "kill" and len(net.dead) < n - 1:
+            net.dead.add(robot)
+        elif kind == "pause":
+            net.paused.add(robot)
+        elif kind == "resume":
+            net.paused.discard(robot)
+        elif kind == "cut":
+            x_cut = 10.0 + u * spread
+            net.cut = lambda i, j, x=x_cut: (pts[i][0] < x) != (pts[j][0] < x)
+        elif kind == "heal":
+            net.cut = None
+        elif kind == "target":
+            net.targets = net.targets + ((len(net.targets), 5.0 + u * spread, 40.0, True),)
+    net.paused.clear()  # everything but the kills ends; the network is still from here on
+    net.cut = None
+    comps = _components(net)
+    g = net.params.gossip
+    bound = 2 * max(d for _, d in comps) + max(g.silence_ticks, g.beat_silence_ticks) + 1  # shoal check's
+    for _ in range(bound):
+        net.round()
+    for members, _diameter in comps:
+        assert net.agreed(members), f"component {members} did not agree within {bound} rounds"
+        node = net.nodes[members[0]]
+        assert set(node.members()) == set(members)
+        e = node.epoch
+        snap = {r: (node.records[r].x_m, node.records[r].y_m) for r in node.members()}
+        oracle = central_assignment(e, snap, net.params, seed)
+        a = node.assignment()
+        assert (a.group_of, a.pilot_of) == (oracle.group_of, oracle.pilot_of)

@@ -28,6 +28,8 @@ assignment (whose epoch its claims carry, so robots in the newer epoch ignore th
 - *silent*: a neighbour fell silent (``silence_ticks``) while it was closer than
   ``comm_radius_m - range_margin_m`` minus what both of us can drive in that time: it cannot
   have left my range by moving, so it died, hung, or a partition cut us;
+- *gone*: the runtime reports that a member's liveliness was lost (its process died, or hung
+  past its lease) after my epoch's snapshot: wherever it was, even at the edge of range;
 - *arrival*: once my census is complete, I hear a robot that is not a member (an arrival, a
   resumed robot, a healed partition), or I am not a member myself;
 - *beat*: a heartbeat stopped (below): a pilot or the root left my component, typically a split
@@ -56,9 +58,10 @@ Costs: steady state a digest plus one heartbeat age per source, independent of N
 costs every robot one forward of each member's census record (O(N) bytes once, as any
 agreement on an N-member snapshot must).
 
-Limits (by design): a member that dies while every neighbour has it at the edge of range, and
-that is neither a pilot nor the root, is not noticed until the next epoch (its group goes on
-without it); the *silent* rule trusts ``comm_radius_m`` as the robot's model of its radio.
+Limits (by design): without liveliness (*gone*), a member that dies while every neighbour has it
+at the edge of range, and that is neither a pilot nor the root, is not noticed until the next
+epoch (its group goes on without it); the *silent* rule trusts ``comm_radius_m`` as the robot's
+model of its radio.
 """
 
 from __future__ import annotations
@@ -67,7 +70,7 @@ import hashlib
 import math
 import struct
 from dataclasses import dataclass
-from typing import Optional, Sequence
+from typing import Collection, Optional, Sequence
 
 import msgpack
 
@@ -77,7 +80,7 @@ from agent.core.robot import Assignment
 
 _HISTORY_TICKS = 6000
 _AGE_UNKNOWN = 0xFFFF  # heartbeat age sent for a source whose beat I have not heard yet
-EVENT_CAUSES = ("start", "target", "silent", "arrival", "beat", "census_stall")
+EVENT_CAUSES = ("start", "target", "silent", "gone", "arrival", "beat", "census_stall")
 
 
 class GossipFormatError(ValueError):
@@ -259,6 +262,7 @@ class GossipGrouping:
         self._beat: dict[int, int] = {}  # source -> freshest beat tick known
         self._beat_moved: dict[int, int] = {}  # source -> tick its beat last advanced here
         self._watch_from: dict[int, int] = {}  # source -> tick from which its silence counts
+        self._gone_since: dict[int, int] = {}  # robot whose liveliness is lost -> tick I was told
         self._rev = 0  # bumped on every change of records or epoch: keys the digest cache
         self._digest_cache: Optional[tuple[int, int]] = None
         self.rejected = 0  # gossip payloads that failed validation (counted, dropped)
@@ -291,11 +295,14 @@ class GossipGrouping:
             self.quiet_bytes += len(blob)
         return blob
 
-    def incoming(self, sensed, beacons: Sequence, backlog: Sequence = ()) -> None:
+    def incoming(self, sensed, beacons: Sequence, backlog: Sequence = (), gone: Collection[int] = ()) -> None:
         """``beacons``: this tick's, one per robot heard. ``backlog``: older beacons the runtime
         received but superseded before this decision (real time): their gossip is taken, their
-        hearing is not (adjacency and liveness come from ``beacons`` only)."""
+        hearing is not (adjacency and liveness come from ``beacons`` only). ``gone``: the robots
+        whose liveliness the runtime sees lost now (all of them, not only new ones; a robot that
+        comes back leaves the set)."""
         tick = sensed.tick
+        self._gone_since = {r: self._gone_since.get(r, tick) for r in gone if r != self.robot_id}
         my_digest = self.digest()
         before = dict(self._beat)
         best: Optional[EpochRecord] = None
@@ -444,6 +451,8 @@ class GossipGrouping:
                 x, y = self._last_xy[j]
                 if (x - mx) ** 2 + (y - my) ** 2 < r2:
                     return "silent"
+        if self._assigned_current() and any(self._gone_since.get(r, -1) >= e.snapshot_tick for r in self._members):
+            return "gone"  # my grouping's census may hold a robot that died since
         if not self._assigned_current():
             if tick - self._census_moved >= self.params.gossip.census_stall_ticks:
                 return "census_stall"

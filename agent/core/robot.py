@@ -15,7 +15,7 @@ Determinism: the output is a pure function of the constructor arguments and the 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional, Sequence
+from typing import Collection, Optional, Sequence
 
 import numpy as np
 
@@ -132,11 +132,12 @@ class RobotAgent:
                          epoch, group, is_pilot, sighting, gossip)
 
     def decide(self, sensed: SensedInput, beacons: Sequence[BeaconOut],
-               gossip_backlog: Sequence[BeaconOut] = ()) -> Decision:
+               gossip_backlog: Sequence[BeaconOut] = (), gone: Collection[int] = ()) -> Decision:
         """``gossip_backlog``: beacons superseded before this decision (real time); only their
-        gossip is used (``GossipGrouping.incoming``)."""
+        gossip is used. ``gone``: robots whose liveliness the runtime sees lost (see
+        ``GossipGrouping.incoming``)."""
         if self.grouping is not None:
-            self.grouping.incoming(sensed, beacons, gossip_backlog)
+            self.grouping.incoming(sensed, beacons, gossip_backlog, gone)
         a = self.current_assignment()
         mine = a.epoch if a is not None else -1
         self._superseded_epoch = mine if self._newer_epoch_heard(mine, beacons) else -1
