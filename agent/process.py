@@ -130,9 +130,14 @@ class RobotProcess:
                 msg = self.guard.decode(payload, key, expect=Sense, tick_window=(max(lo, 0), max(lo, 0) + 50))
                 if msg is None or msg.robot != self.robot_id:
                     continue
-                if self.clock == "realtime":  # keep only the newest
-                    newer = [m for m in (self.guard.decode(p, k, expect=Sense) for k, p in self.sense_inbox.drain())
-                             if m is not None and m.tick > msg.tick]
+                if self.clock == "realtime":  # keep only the newest (same window: none far ahead)
+                    newer = []
+                    for k, p in self.sense_inbox.drain():
+                        self.counts["rx_msgs"] += 1
+                        self.counts["rx_bytes"] += len(p)
+                        m = self.guard.decode(p, k, expect=Sense, tick_window=(max(lo, 0), max(lo, 0) + 50))
+                        if m is not None and m.robot == self.robot_id and m.tick > msg.tick:
+                            newer.append(m)
                     if newer:
                         msg = max(newer, key=lambda m: m.tick)
                 return msg
@@ -241,11 +246,12 @@ class RobotProcess:
             self._take_poses(t)
             heard = [b for s, b in sorted(self._latest.items()) if s in want and b.tick >= t - 2]
         # a superseded beacon counts only if its sender was in my range at its tick: zenoh delivers
-        # whatever my cells hold, the radio model (range, partitions) is simworld's in_range
+        # whatever my cells hold, the radio model (range, partitions) is simworld's in_range; a
+        # tick I skipped or forgot (older than 8 ticks) gives no range, so its beacons do not count
         self._in_range_at[t] = frozenset(want)
         for old in [k for k in self._in_range_at if k < t - 8]:
             del self._in_range_at[old]
-        backlog = [b for b in self._gossip_backlog if b.sender in self._in_range_at.get(b.tick, want)]
+        backlog = [b for b in self._gossip_backlog if b.sender in self._in_range_at.get(b.tick, ())]
         self._gossip_backlog = []
         for b in heard:
             self._used[b.sender] = b.tick

@@ -87,8 +87,16 @@ class FaultPlan:
         self.faults = faults
 
     @classmethod
-    def parse(cls, specs: list[str]) -> "FaultPlan":
-        return cls([parse_fault(s) for s in specs])
+    def parse(cls, specs: list[str], robot_ids=None) -> "FaultPlan":
+        """``robot_ids``: the scenario's robots; a fault naming another robot fails here, at start."""
+        plan = cls([parse_fault(s) for s in specs])
+        if robot_ids is not None:
+            ids = sorted(robot_ids)
+            for f in plan.faults:
+                if f.target.startswith("r") and int(f.target[1:]) not in ids:
+                    raise FaultSpecError(f"--fault {f.spec!r}: robot {f.target[1:]} does not exist "
+                                         f"(the scenario has robots {ids[0]}..{ids[-1]})")
+        return plan
 
     def apply_inproc(self, session, agents: dict, paused: set[int]) -> set[int]:
         """Start and end faults due at the session's current time; returns the paused set."""

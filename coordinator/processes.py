@@ -168,7 +168,9 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
             sim_time, last_tick = msg.time_s, msg.tick
             stats["alive"] = len(msg.live)
             stats["captures"] = msg.captures
-        for key, msg in guard.decode_all(cmds.drain(), expect=Cmd):
+        # claims name the pilot a fault hits: none from a tick simworld has not reached
+        window = (0, (last_tick if last_tick is not None else 0) + 1)
+        for key, msg in guard.decode_all(cmds.drain(), expect=Cmd, tick_window=window):
             claims[msg.sender] = (msg.epoch, msg.group, msg.is_pilot)
         for key, msg in guard.decode_all(reports.drain(), expect=Report):
             latest_reports[msg.sender] = dict(msg.counts)

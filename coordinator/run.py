@@ -70,9 +70,9 @@ def summary_line(metrics: dict) -> str:
 def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "shoal",
                  out: Optional[Path] = None, faults: Optional[list[str]] = None, clock: str = "lockstep",
                  quiet: bool = False, argv: Optional[list[str]] = None) -> tuple[Path, dict]:
+    plan = FaultPlan.parse(faults or [], robot_ids=range(len(scenario.robots)))
     run_dir = make_run_dir(out, scenario)
     (run_dir / "scenario.toml").write_text(scenario.to_toml())
-    plan = FaultPlan.parse(faults or [])
     progress = None if quiet else print_progress
     started = time.time()
     extra: dict = {}

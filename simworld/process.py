@@ -123,8 +123,8 @@ class SimworldProcess:
             if self.stop_requested:
                 return False
             if want <= self.alive_now():
-                with self._alive_lock:
-                    self._liveliness_events.clear()
+                with self._alive_lock:  # the start-up "alive" events are moot; a loss since is not
+                    self._liveliness_events = [e for e in self._liveliness_events if not e[1]]
                 return True
             time.sleep(0.01)
         return False
@@ -198,7 +198,9 @@ class SimworldProcess:
     def _realtime_commands(self, tick: int, wall_deadline: float) -> tuple[dict, list]:
         while True:
             for key, payload in self.cmd_inbox.drain():
-                msg = self.guard.decode(payload, key, expect=Cmd)
+                # never a command for a tick not yet sensed: a far-future one would outrank every
+                # genuine command from then on and steer the robot for the rest of the run
+                msg = self.guard.decode(payload, key, expect=Cmd, tick_window=(0, tick))
                 if msg is None:
                     continue
                 old = self._latest_cmd.get(msg.sender)

@@ -222,6 +222,32 @@ def test_ctrl_c_stops_every_child_and_records_how_the_run_ended(tmp_path):
     _no_children_left(out)
 
 
+def test_a_killed_coordinator_leaves_no_child_behind_not_even_a_paused_one(tmp_path):
+    """A SIGSTOPped robot cannot run its parent-watch thread; the kernel's parent-death SIGCONT
+    (``wire.lifecycle``) wakes it, and it then sees the parent gone and stops."""
+    out = tmp_path / "orphan"
+    p = subprocess.Popen([str(REPO / ".venv" / "bin" / "shoal"), "run", "paper-4.2", "--fault", "pause:r0@1+60",
+                          "--out", str(out), "--quiet"], cwd=tmp_path)
+    log = out / "ticks.log"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (log.exists() and b"pause:r0@1+60" in log.read_bytes()):
+        time.sleep(0.2)
+    assert b"pause:r0@1+60" in log.read_bytes(), "the pause was never applied"
+    p.kill()
+    p.wait(timeout=10)
+    pids = json.loads((out / "logs" / "pids.json").read_text())
+    every = [pids["router"], pids["simworld"], *pids["robots"].values(), *pids["extra"]]
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and any(_alive(q) for q in every):
+        time.sleep(0.2)
+    try:
+        _no_children_left(out)
+    finally:  # never leave a stopped orphan on the machine, pass or fail
+        for q in (q for q in every if _alive(q)):
+            os.kill(q, signal.SIGCONT)
+            os.kill(q, signal.SIGKILL)
+
+
 def test_readme_quick_start(tmp_path):
     """The README's first command, as written there (the venv already exists here)."""
     readme = (REPO / "README.md").read_text()

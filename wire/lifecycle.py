@@ -3,6 +3,8 @@
 A parent that starts a child sets ``SHOAL_PARENT_PID``; ``watch_parent()`` in the child turns the
 parent's disappearance into a SIGTERM to itself, which the child handles as a clean shutdown
 (close the zenoh session, flush the log). So a coordinator killed with SIGKILL leaves no orphans.
+A stopped child (a pause fault's SIGSTOP) cannot run its watch thread: on Linux it also asks the
+kernel for a SIGCONT when its parent dies (``PR_SET_PDEATHSIG``); resumed, it notices and stops.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ def watch_parent(period_s: float = 0.5) -> None:
     if not parent:
         return
     pid = int(parent)
+    _continue_when_parent_dies()
 
     def loop() -> None:
         while True:
@@ -31,6 +34,17 @@ def watch_parent(period_s: float = 0.5) -> None:
                 pass
 
     threading.Thread(target=loop, name="parent-watch", daemon=True).start()
+
+
+def _continue_when_parent_dies() -> None:
+    """``prctl(PR_SET_PDEATHSIG, SIGCONT)``: harmless to a running process, wakes a stopped one."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGCONT), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the watch thread alone
+        pass
 
 
 def sigterm_as_keyboard_interrupt() -> None:

@@ -87,6 +87,14 @@ class GossipFormatError(ValueError):
     """A gossip payload that does not follow the format below."""
 
 
+POSITION_QUANTUM_M = 0.01  # census positions are whole centimetres (the SOM needs no finer)
+
+
+def quantise_m(v: float) -> float:
+    """``v`` rounded to the census position quantum; ``quantise_m(k * q) == k * q`` on the wire."""
+    return round(v / POSITION_QUANTUM_M) * POSITION_QUANTUM_M
+
+
 @dataclass(frozen=True)
 class MemberRecord:
     """A robot's census answer for the snapshot ``snap_tick``: its adjacency then and its position."""
@@ -99,7 +107,10 @@ class MemberRecord:
     y_m: float
 
     def wire(self) -> list:
-        return [self.robot, self.version, list(self.nbrs), self.snap_tick, self.x_m, self.y_m]
+        """Positions go as integer centimetres (3 bytes each instead of 9): a record's position is
+        quantised to ``POSITION_QUANTUM_M`` when it is made, so the wire form is exact."""
+        return [self.robot, self.version, list(self.nbrs), self.snap_tick,
+                round(self.x_m / POSITION_QUANTUM_M), round(self.y_m / POSITION_QUANTUM_M)]
 
 
 @dataclass(frozen=True)
@@ -132,11 +143,12 @@ class GossipPayload:
 
 
 # ---------------------------------------------------------------------------------------------
-# payload format: msgpack [digest:u64, records:[[robot, version, [nbrs], snap_tick, x, y]...],
+# payload format: msgpack [digest:u64, records:[[robot, version, [nbrs], snap_tick, x_cm, y_cm]...],
 #                          epoch: null | [epoch, snapshot_tick, initiator, [[id, x, y]...]],
 #                          beats: [[source, age:u16]...], want: null | [snap_tick, [robot...]]]
 
 _MAX_ID = 1 << 20
+_MAX_CM = 10**9  # positions within +-10,000 km
 _MAX_WANT = 16  # census records one beacon may ask for
 
 
@@ -193,7 +205,8 @@ def parse_payload(blob: bytes) -> GossipPayload:
         if not isinstance(r, list) or len(r) != 6:
             raise GossipFormatError("record must have 6 fields")
         records.append(MemberRecord(_int(r[0], 0, _MAX_ID), _int(r[1]), _ids(r[2]), _int(r[3]),
-                                    _float(r[4]), _float(r[5])))
+                                    _int(r[4], -_MAX_CM, _MAX_CM) * POSITION_QUANTUM_M,
+                                    _int(r[5], -_MAX_CM, _MAX_CM) * POSITION_QUANTUM_M))
     epoch = None
     if raw[2] is not None:
         e = raw[2]
@@ -495,7 +508,8 @@ class GossipGrouping:
         mine = self.records.get(self.robot_id)
         if mine is None or mine.snap_tick != epoch.snapshot_tick:
             x, y, nbrs = self._state_at(epoch.snapshot_tick)
-            rec = MemberRecord(self.robot_id, mine.version + 1 if mine else 0, nbrs, epoch.snapshot_tick, x, y)
+            rec = MemberRecord(self.robot_id, mine.version + 1 if mine else 0, nbrs, epoch.snapshot_tick,
+                               quantise_m(x), quantise_m(y))
             self.records[self.robot_id] = rec
             self._fresh[self.robot_id] = rec
 
