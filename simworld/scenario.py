@@ -34,7 +34,7 @@ from typing import Any, Optional
 
 import numpy as np
 
-from agent.core.params import Params
+from agent.core.params import MAX_TARGETS, Params
 
 
 class ScenarioError(ValueError):
@@ -228,6 +228,8 @@ def load_scenario_text(text: str, source: str = "<memory>") -> Scenario:
     raw_targets = data["targets"]
     if not isinstance(raw_targets, list) or not raw_targets:
         raise r.fail("targets", "a non-empty array of tables [[targets]]")
+    if len(raw_targets) > MAX_TARGETS:  # one gossip heartbeat per pilot rides on every beacon
+        raise r.fail("targets", f"at most {MAX_TARGETS} targets", f"{len(raw_targets)} targets")
     for i, raw in enumerate(raw_targets):
         key = f"targets[{i}]"
         if not isinstance(raw, dict):

@@ -361,3 +361,28 @@ def test_after_any_fault_sequence_every_component_agrees_with_the_central_som(
         oracle = central_assignment(e, snap, net.params, seed)
         a = node.assignment()
         assert (a.group_of, a.pilot_of) == (oracle.group_of, oracle.pilot_of)
+
+
+def test_a_clamped_heartbeat_age_is_no_beat():
+    """Ages are clamped below 0xFFFF on the wire; a clamped age must not count as a fresh beat
+    (two robots passing it back and forth would otherwise keep a dead source alive)."""
+    from agent.core.gossip import GossipPayload, encode_payload
+
+    node = GossipGrouping(0, Params(), 3, 0.1)
+    s = SensedInput(100_000, 10.0, 10.0, 0.0, EMPTY, ((0, 40.0, 40.0, True),), (1,))
+    node.outgoing(s)
+    blob = encode_payload(GossipPayload(0, (), None, ((7, 0xFFFE), (8, 5)), -1, ()))
+    node.incoming(s, [BeaconOut(1, s.tick, 12.0, 10.0, 0.0, -1, -1, False, None, blob)])
+    assert 7 not in node._beat and node._beat[8] == s.tick - 5
+
+
+def test_history_stays_bounded_when_ticks_are_skipped(monkeypatch):
+    import agent.core.gossip as gossip
+
+    monkeypatch.setattr(gossip, "_HISTORY_TICKS", 50)
+    node = GossipGrouping(0, Params(), 3, 0.1)
+    for tick in range(0, 2000, 3):  # a robot that misses two ticks in three (paused, lagging)
+        s = SensedInput(tick, 10.0, 10.0, 0.0, EMPTY, ((0, 40.0, 40.0, True),), ())
+        node.outgoing(s)
+        node.incoming(s, [])
+    assert len(node._history) <= 50 and min(node._history) > 1999 - 50

@@ -235,3 +235,11 @@ def test_to_toml_round_trips_a_bool_override():
     s = load_scenario_text(GOOD + "[params]\nrobot_guard = false\n", "orig")
     again = load_scenario_text(s.to_toml(), "again")
     assert again.params().force.robot_guard is False
+
+
+def test_too_many_targets_fail_with_the_limit():
+    """Every beacon carries one gossip heartbeat per pilot: the target count is bounded."""
+    text = ('name = "many"\n[world]\nsize_m = [50, 50]\n[robots]\ncount = 3\nregion = [1, 1, 10, 10]\n'
+            + "[[targets]]\nposition = [20, 20]\n" * 256)
+    with pytest.raises(ScenarioError, match=r"many.toml: key 'targets': expected at most 255 targets"):
+        load_scenario_text(text, "many.toml")

@@ -61,7 +61,10 @@ agreement on an N-member snapshot must).
 Limits (by design): without liveliness (*gone*), a member that dies while every neighbour has it
 at the edge of range, and that is neither a pilot nor the root, is not noticed until the next
 epoch (its group goes on without it); the *silent* rule trusts ``comm_radius_m`` as the robot's
-model of its radio.
+model of its radio. A split by motion right after an assignment is noticed up to 2·hops (in the
+old component) later than ``shoal check``'s bound assumes: a new source's first beat is waited for
+that long. Hearing is assumed symmetric: a one-way link (a custom hearing filter) makes the robot
+that is listed but never heard restart its census every ``census_stall_ticks``.
 """
 
 from __future__ import annotations
@@ -75,11 +78,11 @@ from typing import Collection, Optional, Sequence
 import msgpack
 
 from agent.core.epoch import epoch_counter, epoch_id
-from agent.core.params import Params
+from agent.core.params import MAX_TARGETS, Params
 from agent.core.robot import Assignment
 
 _HISTORY_TICKS = 6000
-_AGE_UNKNOWN = 0xFFFF  # heartbeat age sent for a source whose beat I have not heard yet
+_AGE_UNKNOWN = 0xFFFF  # heartbeat ages are clamped below this; a clamped age is no beat
 EVENT_CAUSES = ("start", "target", "silent", "gone", "arrival", "beat", "census_stall")
 
 
@@ -220,7 +223,7 @@ def parse_payload(blob: bytes) -> GossipPayload:
         epoch = EpochRecord(_int(e[0]), _int(e[1]), _int(e[2], 0, _MAX_ID), tuple(sorted(targets)))
         if epoch.epoch != epoch_id(epoch_counter(epoch.epoch), epoch.initiator):
             raise GossipFormatError("epoch id does not match its initiator")
-    if not isinstance(raw[3], list) or len(raw[3]) > 64:
+    if not isinstance(raw[3], list) or len(raw[3]) > MAX_TARGETS + 1:
         raise GossipFormatError("beats must be a short list")
     beats = []
     for b in raw[3]:
@@ -298,7 +301,7 @@ class GossipGrouping:
         self._push_full = False
         if self.robot_id in self._sources:
             self._beat[self.robot_id] = sensed.tick
-        beats = tuple((s, min(max(sensed.tick - self._beat[s], 0), _AGE_UNKNOWN))
+        beats = tuple((s, min(max(sensed.tick - self._beat[s], 0), _AGE_UNKNOWN - 1))
                       for s in self._sources if s in self._beat)
         want_snap = self.epoch.snapshot_tick if self._want else -1
         blob = encode_payload(GossipPayload(self.digest(), records, epoch, beats, want_snap, self._want))
@@ -353,6 +356,8 @@ class GossipGrouping:
                 if rec is not None and rec.snap_tick == payload.want_snap:
                     self._fresh[r] = rec
             for s, age in payload.beats:  # "s was alive at tick b.tick - age": true in any epoch
+                if age >= _AGE_UNKNOWN - 1:  # clamped: too old to be a beat (never "advances" one)
+                    continue
                 if b.tick - age > self._beat.get(s, -1):
                     self._beat[s] = b.tick - age
             if not current:
@@ -432,7 +437,11 @@ class GossipGrouping:
         if self._first_tick is None:
             self._first_tick = tick
         self._history[tick] = (x, y, nbrs)
-        self._history.pop(tick - _HISTORY_TICKS, None)
+        while self._history:  # ticks in insertion order; a paused robot skips some
+            oldest = next(iter(self._history))
+            if oldest > tick - _HISTORY_TICKS:
+                break
+            del self._history[oldest]
 
     def _state_at(self, tick: int) -> tuple[float, float, tuple[int, ...]]:
         """My (x, y, nbrs) at ``tick``: the latest I had at or before it; before my first tick my

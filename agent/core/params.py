@@ -107,6 +107,10 @@ class SensingParams:
     robot_collision_m: float = 0.5  # two robots closer than this collide [issue core]
 
 
+# a beacon carries one gossip heartbeat per pilot and the root: scenarios hold at most this many
+MAX_TARGETS = 255
+
+
 @dataclass(frozen=True)
 class GossipParams:
     """Gossip-based distributed SOM and pilot election [A: issue gossip]."""

@@ -211,9 +211,9 @@ class RobotAgent:
             best = PilotSighting(pilot_id, epoch, sensed.tick, sensed.x_m, sensed.y_m)
         for b in beacons:
             cand = None
-            if b.sender == pilot_id and b.is_pilot and b.epoch >= epoch:
+            if b.sender == pilot_id and b.is_pilot and b.epoch == epoch:
                 cand = PilotSighting(pilot_id, b.epoch, b.tick, b.x_m, b.y_m)
-            elif b.pilot is not None and b.pilot.pilot_id == pilot_id and b.pilot.epoch >= epoch:
+            elif b.pilot is not None and b.pilot.pilot_id == pilot_id and b.pilot.epoch == epoch:
                 cand = b.pilot
             if cand is not None and (best is None or cand.tick > best.tick):
                 best = cand
