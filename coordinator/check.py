@@ -50,8 +50,11 @@ So all members report the new epoch at the latest at ``t0 + max(s, h) - 1 + 2D``
 ticks of slack (a one-tick skew between a runtime's poses and its hearing on either end of the
 change): ``agreement_bound_ticks(D, s, h) = 2D + max(s, h) + 1``; with the paper's comm radius (the
 star topology, D = 1), s = 3 and h = 10 that is 13 ticks (1.3 s). D is the largest diameter seen
-since t0 to stay on the safe side. Not covered (``agent.core.gossip``, *limits*): a member that
-dies unseen at the edge of everyone's range, and the census timeout that recovers from it.
+since t0 to stay on the safe side. A robot waits up to 2·hops after an assignment for a new
+source's first beat before it counts that source's silence: a change within that long of the
+previous component's grouping (its clock + its bound + 2·its D) gets 2·D of that component more.
+Not covered (``agent.core.gossip``, *limits*): without liveliness, a member that dies unseen at
+the edge of everyone's range, and the census timeout that recovers from it.
 """
 
 from __future__ import annotations
@@ -275,10 +278,23 @@ def target_appear_ticks(header: dict, ticks: list[dict]) -> set[int]:
 class _Episode:
     t0: int
     diameter: int
+    grace: int = 0  # extra ticks: the change fell in a new source's first-beat wait (module doc)
     bad_first: Optional[int] = None
     bad_last: int = -1
     bad_ticks: int = 0
     detail: str = ""
+
+
+def _first_beat_grace(t: int, members: frozenset, before: dict, silence: int, beat_silence: int) -> int:
+    """2·D of a component these robots were in, if its grouping may be so recent that its new
+    sources' first beats were still awaited at ``t`` (up to ``2 * hops`` after the assignment,
+    which comes at most ``agreement_bound_ticks`` after that component's clock); else 0."""
+    grace = 0
+    for old_members, old in before.items():
+        if old_members & members and t - old.t0 < agreement_bound_ticks(old.diameter, silence, beat_silence) + \
+                old.grace + 2 * old.diameter:
+            grace = max(grace, 2 * old.diameter)
+    return grace
 
 
 def check_agreement(header: dict, ticks: list[dict]) -> list[str]:
@@ -298,6 +314,8 @@ def check_agreement(header: dict, ticks: list[dict]) -> list[str]:
                 if ep is not None:
                     closed.append((members, ep))
                 ep = _Episode(t, diameter)
+                if t not in appear:
+                    ep.grace = _first_beat_grace(t, members, episodes, silence, beat_silence)
             ep.diameter = max(ep.diameter, diameter)
             current[members] = ep
         for members, ep in episodes.items():
@@ -308,7 +326,7 @@ def check_agreement(header: dict, ticks: list[dict]) -> list[str]:
             continue
         ripe: dict[int, list[frozenset[int]]] = {}  # epoch -> ripe components reporting it
         for members, ep in episodes.items():
-            bound = agreement_bound_ticks(ep.diameter, silence, beat_silence)
+            bound = agreement_bound_ticks(ep.diameter, silence, beat_silence) + ep.grace
             if t - ep.t0 < bound:
                 continue
             by_epoch: dict[int, list[int]] = {}

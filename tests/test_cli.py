@@ -303,3 +303,15 @@ def test_bench_params_shows_the_papers_trail_and_saturation(tmp_path, capsys):
     assert rows["(a) A = 10"]["trail_rel"] > 3 * default["trail_rel"] > 3 * rows["(b) A = 50"]["trail_rel"]
     assert rows["(f) μ = 10"]["saturation"] > 0.9 and rows["(c) A = 0.2"]["saturation"] > 0.9
     assert rows["(d) μ = 0.1"]["saturation"] < 0.01
+
+
+def test_a_split_soon_after_a_grouping_gets_the_first_beat_grace():
+    """A robot waits up to 2·hops after an assignment for a new source's first beat: a split
+    within that long of the previous grouping may be noticed 2·D(previous) later."""
+    from coordinator.check import _Episode, _first_beat_grace
+
+    before = {frozenset(range(10)): _Episode(t0=0, diameter=9)}  # a chain: bound 29, + 18 of grace
+    assert _first_beat_grace(20, frozenset({7, 8, 9}), before, 3, 10) == 18
+    assert _first_beat_grace(46, frozenset({7, 8, 9}), before, 3, 10) == 18
+    assert _first_beat_grace(47, frozenset({7, 8, 9}), before, 3, 10) == 0
+    assert _first_beat_grace(20, frozenset({11, 12}), before, 3, 10) == 0  # not its robots
