@@ -53,6 +53,9 @@ def parse_fault(spec: str) -> Fault:
     duration = float(dur) if dur is not None else None
     if kind in ("pause", "garbage", "partition") and duration is None:
         raise FaultSpecError(f"--fault {spec!r}: {kind} needs a duration: {kind}:{target}@{at:g}+D")
+    if kind == "kill" and duration is not None:
+        raise FaultSpecError(f"--fault {spec!r}: a kill has no duration: kill:{target}@{at:g} "
+                             f"(pause:{target}@{at:g}+{duration:g} stops and resumes)")
     if kind in ("kill", "pause") and not (re.fullmatch(r"r\d+", target) or target in ("pilot", "pilot:all")):
         raise FaultSpecError(f"--fault {spec!r}: target must be rN, pilot or pilot:all")
     if kind == "garbage" and target != "all":

@@ -85,9 +85,13 @@ def test_bad_scenario_path_exits_2_with_the_error_on_stderr(tmp_path, capsys):
     assert str(bad) in err and "'world.speed'" in err
 
 
-def test_bad_fault_spec_exits_2(tmp_path, capsys):
-    code = main(["run", "paper-4.1", "--runtime", "inproc", "--out", str(tmp_path / "o"), "--fault", "explode:r1@3"])
-    assert code == 2 and "--fault" in capsys.readouterr().err
+@pytest.mark.parametrize("spec, says", [("explode:r1@3", "expected KIND:TARGET@T"),
+                                         ("kill:r3@5+3", "a kill has no duration"),
+                                         ("kill:r99@1", "robot 99 does not exist")])
+def test_bad_fault_spec_exits_2_before_anything_runs(tmp_path, capsys, spec, says):
+    code = main(["run", "paper-4.1", "--runtime", "inproc", "--out", str(tmp_path / "o"), "--fault", spec])
+    assert code == 2 and says in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 # -- shoal check -------------------------------------------------------------------------------
