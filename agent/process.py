@@ -126,8 +126,9 @@ class RobotProcess:
                 self.counts["rx_bytes"] += len(payload)
                 # lockstep: the next tick (a few more if I missed some); real time: anything newer
                 # than mine; never far ahead (a far-future tick is hostile)
-                lo = self.tick + 1
-                msg = self.guard.decode(payload, key, expect=Sense, tick_window=(max(lo, 0), max(lo, 0) + 50))
+                lo = max(self.tick + 1, 0)
+                window = (lo, lo + 50)
+                msg = self.guard.decode(payload, key, expect=Sense, tick_window=window)
                 if msg is None or msg.robot != self.robot_id:
                     continue
                 if self.clock == "realtime":  # keep only the newest (same window: none far ahead)
@@ -135,7 +136,7 @@ class RobotProcess:
                     for k, p in self.sense_inbox.drain():
                         self.counts["rx_msgs"] += 1
                         self.counts["rx_bytes"] += len(p)
-                        m = self.guard.decode(p, k, expect=Sense, tick_window=(max(lo, 0), max(lo, 0) + 50))
+                        m = self.guard.decode(p, k, expect=Sense, tick_window=window)
                         if m is not None and m.robot == self.robot_id and m.tick > msg.tick:
                             newer.append(m)
                     if newer:

@@ -24,6 +24,7 @@ from typing import Optional
 
 from agent.core.epoch import epoch_counter
 
+
 def fault_outcomes(header: dict, ticks: list[dict]) -> list[dict]:
     faults = []
     for i, rec in enumerate(ticks):

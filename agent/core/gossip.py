@@ -323,9 +323,7 @@ class GossipGrouping:
         before = dict(self._beat)
         best: Optional[EpochRecord] = None
         new_snaps: set[int] = set()
-        n_old = len(backlog)
-        for k, b in enumerate(list(backlog) + list(beacons)):
-            current = k >= n_old
+        for b, current in [(b, False) for b in backlog] + [(b, True) for b in beacons]:
             if current:
                 self._last_heard[b.sender] = tick
                 self._last_xy[b.sender] = (b.x_m, b.y_m)
@@ -473,13 +471,13 @@ class GossipGrouping:
                 x, y = self._last_xy[j]
                 if (x - mx) ** 2 + (y - my) ** 2 < r2:
                     return "silent"
-        if self._assigned_current() and any(self._gone_since.get(r, -1) >= e.snapshot_tick for r in self._members):
-            return "gone"  # my grouping's census may hold a robot that died since
         if not self._assigned_current():
             if tick - self._census_moved >= self.params.gossip.census_stall_ticks:
                 return "census_stall"
             return None
         members = self._members
+        if any(self._gone_since.get(r, -1) >= e.snapshot_tick for r in members):
+            return "gone"  # my grouping's census may hold a robot that died since
         if beacons and (self.robot_id not in members or any(b.sender not in members for b in beacons)):
             return "arrival"
         limit = self.params.gossip.beat_silence_ticks
