@@ -9,8 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.core.epoch import epoch_counter
-from agent.core.gossip import (GossipFormatError, GossipGrouping, central_assignment,
-                               parse_payload)
+from agent.core.gossip import (GossipFormatError, GossipGrouping, GossipPayload, central_assignment,
+                               encode_payload, parse_payload, quantise_m)
+from agent.core.presence import PresenceBlock, View
 from agent.core.params import Params
 from agent.core.robot import BeaconOut, SensedInput
 
@@ -357,7 +358,9 @@ def test_after_any_fault_sequence_every_component_agrees_with_the_central_som(
         node = net.nodes[members[0]]
         assert set(node.members()) == set(members)
         e = node.epoch
-        snap = {r: (node.records[r].x_m, node.records[r].y_m) for r in node.members()}
+        # robots do not move here, so a presence census's base-view positions are the snapshot's
+        snap = {r: (quantise_m(net.points[r][0]), quantise_m(net.points[r][1])) for r in node.members()}
+        assert node.view().position_of() == snap
         oracle = central_assignment(e, snap, net.params, seed)
         a = node.assignment()
         assert (a.group_of, a.pilot_of) == (oracle.group_of, oracle.pilot_of)
@@ -386,3 +389,122 @@ def test_history_stays_bounded_when_ticks_are_skipped(monkeypatch):
         node.outgoing(s)
         node.incoming(s, [])
     assert len(node._history) <= 50 and min(node._history) > 1999 - 50
+
+
+class _Wire:
+    """Counts what each robot's beacons carry (wraps ``outgoing``)."""
+
+    def __init__(self, net):
+        self.records = {i: 0 for i in net.nodes}
+        self.record_bytes = {i: 0 for i in net.nodes}  # what census records add to the beacons
+        self.presence_bytes = {i: 0 for i in net.nodes}  # what presence blocks add
+        for i, node in net.nodes.items():
+            node.outgoing = self._wrap(i, node.outgoing)
+
+    def _wrap(self, i, outgoing):
+        def counted(sensed):
+            blob = outgoing(sensed)
+            p = parse_payload(blob)
+            self.records[i] += len(p.records)
+            quiet = len(encode_payload(GossipPayload(p.digest, (), None, p.beats)))
+            self.record_bytes[i] += len(encode_payload(GossipPayload(p.digest, p.records, None, p.beats))) - quiet
+            if p.presence is not None:
+                self.presence_bytes[i] += len(encode_payload(GossipPayload(p.digest, (), None, p.beats,
+                                                                           presence=p.presence))) - quiet
+            return blob
+        return counted
+
+    def reset(self):
+        for d in (self.records, self.record_bytes, self.presence_bytes):
+            for i in d:
+                d[i] = 0
+
+
+def test_a_death_is_settled_by_a_presence_census_that_ships_no_records():
+    """A forager dies (liveliness): the survivors regroup over the base view. Each robot floods
+    ids (present, done) instead of census records: under half the bytes the start's census
+    records cost each robot, and the grouping is the central SOM over the survivors."""
+    n = 20
+    net = Net(grid(n, gap=3.0), 4.0, [(5.0, 10.0), (40.0, 30.0)], liveliness=True)
+    wire = _Wire(net)
+    net.run_until_agreed(range(n))
+    for _ in range(5):
+        net.round()
+    start_bytes = dict(wire.record_bytes)
+    first = net.nodes[0].assignment()
+    victim = max(i for i in range(n) if i not in first.pilot_of.values())
+    net.dead.add(victim)
+    survivors = [i for i in range(n) if i != victim]
+    wire.reset()
+    rounds = net.run_until_agreed(survivors, newer_than=first.epoch)
+    for _ in range(5):
+        net.round()
+    node = net.nodes[survivors[0]]
+    assert node.epoch.base == first.epoch and node.events["gone"] + sum(
+        net.nodes[i].events["gone"] for i in survivors[1:]) >= 1
+    assert rounds <= 2 * 8 + 2  # hop diameter of the survivors' grid is at most 8
+    assert sum(wire.records.values()) == 0
+    assert max(wire.presence_bytes[i] for i in survivors) < 0.5 * min(start_bytes[i] for i in survivors)
+    snap = {r: (quantise_m(net.points[r][0]), quantise_m(net.points[r][1])) for r in survivors}
+    oracle = central_assignment(node.epoch, snap, net.params, 3)
+    a = node.assignment()
+    assert set(node.members()) == set(survivors) and (a.group_of, a.pilot_of) == (oracle.group_of, oracle.pilot_of)
+
+
+def test_an_arrival_gets_the_base_view_pushed_and_joins_the_presence_census():
+    """A robot that was alone drives into range: the swarm settles the arrival over its view,
+    pushes that view to the newcomer (which lacks it) and everyone, newcomer included, agrees on
+    the central SOM over the swarm's base positions plus the newcomer's own."""
+    n = 12
+    pts = grid(n, gap=3.0) + [(80.0, 80.0)]
+    net = Net(pts, 4.0, [(5.0, 10.0), (40.0, 30.0)])
+    net.run_until_agreed(range(n))
+    net.run_until_agreed([n])
+    base = net.nodes[0].assignment().epoch
+    net.points[n] = (10.0 + 3.0 * 4 + 3.0, 10.0)  # 3 m right of robot 4
+    net.run_until_agreed(range(n + 1), newer_than=base)
+    newcomer = net.nodes[n]
+    assert newcomer.epoch.base == base and base in newcomer._views
+    assert set(newcomer.members()) == set(range(n + 1))
+    snap = {r: (quantise_m(net.points[r][0]), quantise_m(net.points[r][1])) for r in range(n + 1)}
+    assert newcomer.view().position_of() == snap
+    oracle = central_assignment(newcomer.epoch, snap, net.params, 3)
+    a = newcomer.assignment()
+    assert (a.group_of, a.pilot_of) == (oracle.group_of, oracle.pilot_of)
+
+
+def test_a_stale_base_view_takes_a_full_census():
+    """Base positions are reused only while younger than view_refresh_ticks."""
+    n = 9
+    net = Net(grid(n, gap=3.0, cols=3), 4.0, [(40.0, 40.0)], liveliness=True)
+    net.params = net.params.with_overrides({"view_refresh_ticks": 5})
+    for node in net.nodes.values():
+        node.params = net.params
+    net.run_until_agreed(range(n))
+    for _ in range(10):
+        net.round()
+    first = net.nodes[0].assignment()
+    victim = max(i for i in range(n) if i not in first.pilot_of.values())
+    net.dead.add(victim)
+    net.run_until_agreed([i for i in range(n) if i != victim], newer_than=first.epoch)
+    assert net.nodes[0].epoch.base == -1  # a full census: fresh positions
+
+
+def test_presence_and_view_blocks_round_trip_and_reject_bad_shapes():
+    block = PresenceBlock(40, 5 << 16 | 3, ((1, None), (7, (12.34, -5.0))), (1,), (7, 9))
+    view = View(4 << 16 | 3, (1, 2, 7), ((1.0, 2.0), (3.5, 4.25), (0.0, -1.0)), 17)
+    p = parse_payload(encode_payload(GossipPayload(1, (), None, (), presence=block, view=view, want_view=9)))
+    assert p.presence == block and p.view == view and p.want_view == 9
+    quiet = parse_payload(encode_payload(GossipPayload(1, (), None, ())))
+    assert quiet.presence is None and quiet.view is None and quiet.want_view == -1
+    import msgpack
+
+    for ext in ([None, None], [[1, 2, [[2, 3]], [], []], None, -1], [None, [1, 0, [[3, 0, 0], [2, 0, 0]]], -1],
+                [None, [1, 0, []], -1], [[1, 2, ["x"], [], []], None, -1], [None, None, "e"], [[1, [], []], None, -1],
+                [[1, 2, [], []], None, -1]):
+        blob = msgpack.packb([1, [], None, [], None, ext])
+        try:
+            parse_payload(blob)
+        except GossipFormatError:
+            continue
+        raise AssertionError(f"accepted {ext}")

@@ -79,11 +79,15 @@ import msgpack
 
 from agent.core.epoch import epoch_counter, epoch_id
 from agent.core.params import MAX_TARGETS, Params
+from agent.core.presence import PresenceBlock, PresenceCensus, View
 from agent.core.robot import Assignment
 
 _HISTORY_TICKS = 6000
 _AGE_UNKNOWN = 0xFFFF  # heartbeat ages are clamped below this; a clamped age is no beat
 EVENT_CAUSES = ("start", "target", "silent", "gone", "arrival", "beat", "census_stall")
+# events a presence census over my grouping's view can settle (the others need fresh positions)
+PRESENCE_CAUSES = ("silent", "gone", "arrival", "beat", "census_stall")
+_VIEWS_KEPT = 4  # views of the last assigned epochs kept as bases of presence censuses
 
 
 class GossipFormatError(ValueError):
@@ -118,10 +122,14 @@ class MemberRecord:
 
 @dataclass(frozen=True)
 class EpochRecord:
+    """``base`` < 0: a full census settles the epoch; else a presence census over the view of
+    epoch ``base`` (``agent.core.presence``)."""
+
     epoch: int
     snapshot_tick: int
     initiator: int
     targets: tuple[tuple[int, float, float], ...]
+    base: int = -1
 
     @property
     def counter(self) -> int:
@@ -129,10 +137,23 @@ class EpochRecord:
 
     def key(self) -> tuple:
         """Total order: newer counter first, then earlier snapshot, then initiator, then content."""
-        return (self.counter, -self.snapshot_tick, self.initiator, self.targets)
+        return (self.counter, -self.snapshot_tick, self.initiator, self.targets, self.base)
 
     def wire(self) -> list:
-        return [self.epoch, self.snapshot_tick, self.initiator, [list(t) for t in self.targets]]
+        out = [self.epoch, self.snapshot_tick, self.initiator,
+               [[k, _coordinate_wire(x), _coordinate_wire(y)] for k, x, y in self.targets]]
+        return out + [self.base] if self.base >= 0 else out
+
+
+def _coordinate_wire(v: float):
+    """A target coordinate as integer centimetres when that is exact (``k / 100 == v``: 3 bytes
+    instead of 9), else the float itself. ``_coordinate`` inverts it bit for bit."""
+    k = round(v * 100)
+    return k if abs(k) < _MAX_CM and k / 100 == v else v
+
+
+def _coordinate(v) -> float:
+    return _int(v, -_MAX_CM, _MAX_CM) / 100 if isinstance(v, int) and not isinstance(v, bool) else _float(v)
 
 
 @dataclass(frozen=True)
@@ -143,12 +164,21 @@ class GossipPayload:
     beats: tuple[tuple[int, int], ...] = ()  # (source robot, age in ticks of its freshest beat known)
     want_snap: int = -1  # census records the sender lacks: robots ``want`` at snapshot ``want_snap``
     want: tuple[int, ...] = ()
+    presence: Optional[PresenceBlock] = None  # present / done ids of the sender's presence census
+    view: Optional[View] = None  # a base view pushed to a neighbour that asked for it
+    want_view: int = -1  # the epoch whose view the sender lacks (-1: none)
 
 
 # ---------------------------------------------------------------------------------------------
 # payload format: msgpack [digest:u64, records:[[robot, version, [nbrs], snap_tick, x_cm, y_cm]...],
-#                          epoch: null | [epoch, snapshot_tick, initiator, [[id, x, y]...]],
-#                          beats: [[source, age:u16]...], want: null | [snap_tick, [robot...]]]
+#                          epoch: null | [epoch, snapshot_tick, initiator, [[id, x, y]...] (, base)],
+#                                 (a target coordinate is an int in cm when that is exact, else a float)
+#                          beats: [[source, age:u16]...], want: null | [snap_tick, [robot...]]
+#                          (, [presence: null | [snap_tick, base, [robot | [robot, x_cm, y_cm]...], [done robot...],
+#                                                [invited robot...]],
+#                              view: null | [epoch, born_tick, [[robot, x_cm, y_cm]...]],
+#                              want_view: epoch | -1])]
+# the sixth element is left out when it would be [null, null, -1] (a quiet beacon stays small)
 
 _MAX_ID = 1 << 20
 _MAX_CM = 10**9  # positions within +-10,000 km
@@ -186,10 +216,65 @@ def _ids(v) -> tuple[int, ...]:
     return tuple(v)
 
 
+def _cm(v: float) -> int:
+    return round(v / POSITION_QUANTUM_M)
+
+
 def encode_payload(p: GossipPayload) -> bytes:
     want = [p.want_snap, list(p.want)] if p.want else None
-    return msgpack.packb([p.digest, [r.wire() for r in p.records], p.epoch.wire() if p.epoch else None,
-                          [list(b) for b in p.beats], want], use_bin_type=True)
+    out = [p.digest, [r.wire() for r in p.records], p.epoch.wire() if p.epoch else None,
+           [list(b) for b in p.beats], want]
+    if p.presence is not None or p.view is not None or p.want_view >= 0:
+        presence = None
+        if p.presence is not None:
+            presence = [p.presence.snap, p.presence.base,
+                        [r if xy is None else [r, _cm(xy[0]), _cm(xy[1])] for r, xy in p.presence.present],
+                        list(p.presence.done), list(p.presence.invite)]
+        view = None
+        if p.view is not None:
+            view = [p.view.epoch, p.view.born_tick,
+                    [[r, _cm(x), _cm(y)] for r, (x, y) in zip(p.view.members, p.view.positions)]]
+        out.append([presence, view, p.want_view])
+    return msgpack.packb(out, use_bin_type=True)
+
+
+def _position(x_cm, y_cm) -> tuple[float, float]:
+    return (_int(x_cm, -_MAX_CM, _MAX_CM) * POSITION_QUANTUM_M, _int(y_cm, -_MAX_CM, _MAX_CM) * POSITION_QUANTUM_M)
+
+
+def _parse_presence(v) -> Optional[PresenceBlock]:
+    if v is None:
+        return None
+    if not isinstance(v, list) or len(v) != 5 or not all(isinstance(x, list) for x in v[2:]):
+        raise GossipFormatError("presence must be [snap_tick, base, [robot | [robot, x_cm, y_cm]...], [robot...], "
+                                "[robot...]]")
+    present = []
+    for e in v[2]:
+        if isinstance(e, list):
+            if len(e) != 3:
+                raise GossipFormatError("a present entry with a position must be [robot, x_cm, y_cm]")
+            present.append((_int(e[0], 0, _MAX_ID), _position(e[1], e[2])))
+        else:
+            present.append((_int(e, 0, _MAX_ID), None))
+    done = tuple(_int(r, 0, _MAX_ID) for r in v[3])
+    invite = tuple(_int(r, 0, _MAX_ID) for r in v[4])
+    return PresenceBlock(_int(v[0]), _int(v[1]), tuple(present), done, invite)
+
+
+def _parse_view(v) -> Optional[View]:
+    if v is None:
+        return None
+    if not isinstance(v, list) or len(v) != 3 or not isinstance(v[2], list) or not v[2]:
+        raise GossipFormatError("view must be [epoch, born_tick, [[robot, x_cm, y_cm]...]] (not empty)")
+    members, positions = [], []
+    for e in v[2]:
+        if not isinstance(e, list) or len(e) != 3:
+            raise GossipFormatError("a view entry must be [robot, x_cm, y_cm]")
+        members.append(_int(e[0], 0, _MAX_ID))
+        positions.append(_position(e[1], e[2]))
+    if any(a >= b for a, b in zip(members, members[1:])):
+        raise GossipFormatError("view members not sorted and unique")
+    return View(_int(v[0]), tuple(members), tuple(positions), _int(v[1]))
 
 
 def parse_payload(blob: bytes) -> GossipPayload:
@@ -198,8 +283,8 @@ def parse_payload(blob: bytes) -> GossipPayload:
         raw = msgpack.unpackb(blob, raw=False, strict_map_key=True, max_array_len=1 << 20)
     except Exception as exc:  # msgpack raises several types
         raise GossipFormatError(f"not msgpack: {type(exc).__name__}") from None
-    if not isinstance(raw, list) or len(raw) != 5:
-        raise GossipFormatError("payload must be [digest, records, epoch, beats, want]")
+    if not isinstance(raw, list) or len(raw) not in (5, 6):
+        raise GossipFormatError("payload must be [digest, records, epoch, beats, want(, census ext)]")
     digest = _int(raw[0], 0, (1 << 64) - 1)
     if not isinstance(raw[1], list):
         raise GossipFormatError("records must be a list")
@@ -213,14 +298,15 @@ def parse_payload(blob: bytes) -> GossipPayload:
     epoch = None
     if raw[2] is not None:
         e = raw[2]
-        if not isinstance(e, list) or len(e) != 4 or not isinstance(e[3], list):
-            raise GossipFormatError("epoch must be [epoch, snapshot_tick, initiator, targets]")
+        if not isinstance(e, list) or len(e) not in (4, 5) or not isinstance(e[3], list):
+            raise GossipFormatError("epoch must be [epoch, snapshot_tick, initiator, targets(, base)]")
         targets = []
         for t in e[3]:
             if not isinstance(t, list) or len(t) != 3:
                 raise GossipFormatError("target must be [id, x, y]")
-            targets.append((_int(t[0], 0, _MAX_ID), _float(t[1]), _float(t[2])))
-        epoch = EpochRecord(_int(e[0]), _int(e[1]), _int(e[2], 0, _MAX_ID), tuple(sorted(targets)))
+            targets.append((_int(t[0], 0, _MAX_ID), _coordinate(t[1]), _coordinate(t[2])))
+        epoch = EpochRecord(_int(e[0]), _int(e[1]), _int(e[2], 0, _MAX_ID), tuple(sorted(targets)),
+                            _int(e[4]) if len(e) == 5 else -1)
         if epoch.epoch != epoch_id(epoch_counter(epoch.epoch), epoch.initiator):
             raise GossipFormatError("epoch id does not match its initiator")
     if not isinstance(raw[3], list) or len(raw[3]) > MAX_TARGETS + 1:
@@ -236,7 +322,14 @@ def parse_payload(blob: bytes) -> GossipPayload:
         if not isinstance(w, list) or len(w) != 2 or not isinstance(w[1], list) or len(w[1]) > _MAX_WANT:
             raise GossipFormatError(f"want must be [snap_tick, [robot...]] with at most {_MAX_WANT} robots")
         want_snap, want = _int(w[0]), _ids(w[1])
-    return GossipPayload(digest, tuple(records), epoch, tuple(beats), want_snap, want)
+    presence, view, want_view = None, None, -1
+    if len(raw) == 6:
+        x = raw[5]
+        if not isinstance(x, list) or len(x) != 3:
+            raise GossipFormatError("census ext must be [presence, view, want_view]")
+        presence, view = _parse_presence(x[0]), _parse_view(x[1])
+        want_view = -1 if x[2] == -1 else _int(x[2])
+    return GossipPayload(digest, tuple(records), epoch, tuple(beats), want_snap, want, presence, view, want_view)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -279,6 +372,12 @@ class GossipGrouping:
         self._beat_moved: dict[int, int] = {}  # source -> tick its beat last advanced here
         self._watch_from: dict[int, int] = {}  # source -> tick from which its silence counts
         self._gone_since: dict[int, int] = {}  # robot whose liveliness is lost -> tick I was told
+        self._views: dict[int, View] = {}  # SOM inputs of my last assigned epochs (bases)
+        self._presence: dict[tuple[int, int], PresenceCensus] = {}  # (snap, base) -> census: mine, offered
+        self._want_view = -1  # the base view I lack and ask my neighbours for
+        self._push_view = -1  # a view a neighbour asked for, sent in my next beacon
+        self._invite = False  # invite my snapshot neighbours (not yet present) in my next beacon
+        self._lone_since: Optional[int] = None  # alone in my grouping, I have heard others since
         self._rev = 0  # bumped on every change of records or epoch: keys the digest cache
         self._digest_cache: Optional[tuple[int, int]] = None
         self.rejected = 0  # gossip payloads that failed validation (counted, dropped)
@@ -296,6 +395,16 @@ class GossipGrouping:
         else:
             records = tuple(self._fresh[r] for r in sorted(self._fresh))
             epoch = self.epoch if self._fresh_epoch else None
+        presence = None
+        st = self._my_presence()
+        if st is not None:
+            invite = ()
+            if self._invite or self._push_full:
+                invite = tuple(j for j in self._state_at(self.epoch.snapshot_tick)[2] if j not in st.present)
+            presence = st.take_fresh(everything=self._push_full, invite=invite)
+        self._invite = False
+        view = self._views.get(self._push_view)
+        self._push_view = -1
         self._fresh.clear()
         self._fresh_epoch = False
         self._push_full = False
@@ -304,9 +413,11 @@ class GossipGrouping:
         beats = tuple((s, min(max(sensed.tick - self._beat[s], 0), _AGE_UNKNOWN - 1))
                       for s in self._sources if s in self._beat)
         want_snap = self.epoch.snapshot_tick if self._want else -1
-        blob = encode_payload(GossipPayload(self.digest(), records, epoch, beats, want_snap, self._want))
+        blob = encode_payload(GossipPayload(self.digest(), records, epoch, beats, want_snap, self._want,
+                                            presence, view, self._want_view))
         self.bytes_out += len(blob)
-        if not records and epoch is None and not self._want:
+        if not records and epoch is None and not self._want and presence is None and view is None \
+                and self._want_view < 0:
             self.quiet_beacons += 1
             self.quiet_bytes += len(blob)
         return blob
@@ -323,6 +434,9 @@ class GossipGrouping:
         before = dict(self._beat)
         best: Optional[EpochRecord] = None
         new_snaps: set[int] = set()
+        blocks: list[PresenceBlock] = []
+        wants: list[tuple[int, tuple[int, ...]]] = []
+        views: list[View] = []
         for b, current in [(b, False) for b in backlog] + [(b, True) for b in beacons]:
             if current:
                 self._last_heard[b.sender] = tick
@@ -353,6 +467,14 @@ class GossipGrouping:
                 rec = self.records.get(r)
                 if rec is not None and rec.snap_tick == payload.want_snap:
                     self._fresh[r] = rec
+            if payload.want:
+                wants.append((payload.want_snap, payload.want))
+            if payload.presence is not None:
+                blocks.append(payload.presence)
+            if payload.view is not None:
+                views.append(payload.view)
+            if payload.want_view >= 0 and payload.want_view in self._views:
+                self._push_view = payload.want_view
             for s, age in payload.beats:  # "s was alive at tick b.tick - age": true in any epoch
                 if age >= _AGE_UNKNOWN - 1:  # clamped: too old to be a beat (never "advances" one)
                     continue
@@ -382,6 +504,7 @@ class GossipGrouping:
         self._note(tick, sensed.x_m, sensed.y_m, tuple(sorted(b.sender for b in beacons)))
         if best is not None and (self._pending is None or best.key() > self._pending[0].key()):
             self._pending = (best, tick)
+        self._take_presence(tick, blocks, views)
         cause = None
         if self._pending is not None:
             offered, since = self._pending
@@ -397,6 +520,11 @@ class GossipGrouping:
                 cause = "arrival"
         if self.epoch is not None and self.epoch.snapshot_tick in new_snaps:
             self._census_moved = tick
+        st = self._my_presence()
+        if st is not None:
+            for snap, robots in wants:  # a neighbour's presence census is stuck without these
+                if snap == self.epoch.snapshot_tick:
+                    st.resend(robots)
         cause = cause or self._event(tick, sensed, beacons, lost)
         if cause is not None:
             self._start_epoch(tick, sensed.targets, cause)
@@ -404,6 +532,10 @@ class GossipGrouping:
 
     def assignment(self) -> Optional[Assignment]:
         return self._assignment
+
+    def view(self) -> Optional[View]:
+        """The SOM input of the epoch I last computed an assignment for (members and positions)."""
+        return self._views.get(self._assigned_epoch) if self._assigned_epoch is not None else None
 
     def members(self) -> tuple[int, ...]:
         """The members of the epoch I last computed an assignment for (sorted)."""
@@ -415,7 +547,13 @@ class GossipGrouping:
             return self._digest_cache[1]
         h = hashlib.blake2b(digest_size=8)
         h.update(msgpack.packb(self.epoch.wire() if self.epoch else None))
-        if self.epoch is not None:
+        if self.epoch is not None and self.epoch.base >= 0:
+            if self._assigned_current():
+                h.update(msgpack.packb(list(self._members)))
+            elif self._my_presence() is not None:
+                st = self._my_presence()
+                h.update(msgpack.packb([sorted(st.present), sorted(st.done)]))
+        elif self.epoch is not None:
             if self._assigned_current():
                 census = self._members
             else:
@@ -472,14 +610,23 @@ class GossipGrouping:
                 if (x - mx) ** 2 + (y - my) ** 2 < r2:
                     return "silent"
         if not self._assigned_current():
-            if tick - self._census_moved >= self.params.gossip.census_stall_ticks:
+            stall = self.params.gossip.census_stall_ticks
+            if e.base >= 0 and e.base not in self._views:
+                stall *= 3  # the base view floods in from the side that holds it, one hop a tick
+            if tick - self._census_moved >= stall:
                 return "census_stall"
             return None
         members = self._members
         if any(self._gone_since.get(r, -1) >= e.snapshot_tick for r in members):
             return "gone"  # my grouping's census may hold a robot that died since
         if beacons and (self.robot_id not in members or any(b.sender not in members for b in beacons)):
+            # alone, I let the others add me to their census over their (larger) view
+            if members == (self.robot_id,):
+                self._lone_since = tick if self._lone_since is None else self._lone_since
+                if tick - self._lone_since < self.params.gossip.census_stall_ticks:
+                    return None
             return "arrival"
+        self._lone_since = None
         limit = self.params.gossip.beat_silence_ticks
         for s, since in self._watch_from.items():
             if tick - max(since, self._beat_moved.get(s, -1)) >= limit:
@@ -490,6 +637,9 @@ class GossipGrouping:
         """Whether my snapshot at ``e`` links me to a robot that answered ``e``'s census."""
         if e.initiator == self.robot_id:
             return True
+        if e.base >= 0:
+            st = self._presence.get((e.snapshot_tick, e.base))
+            return st is not None and st.invited
         snap = e.snapshot_tick
         for j in self._state_at(snap)[2]:
             rec = self.records.get(j)
@@ -501,8 +651,18 @@ class GossipGrouping:
         open_targets = tuple(sorted((t[0], float(t[1]), float(t[2])) for t in targets if t[3]))
         counter = 0 if self.epoch is None else self.epoch.counter + 1
         counter = max(counter, self._foreign_counter + 1)
-        epoch = EpochRecord(epoch_id(counter, self.robot_id), tick, self.robot_id,
-                            open_targets)
+        base = -1
+        view = None  # the base: my grouping's view, else the one the census I am in runs over
+        if self._assigned_current():
+            view = self._views.get(self._assigned_epoch)
+        elif self.epoch is not None and self.epoch.base >= 0:
+            view = self._views.get(self.epoch.base)
+        if (cause in PRESENCE_CAUSES and view is not None and open_targets == self.epoch.targets
+                and tick - view.born_tick <= self.params.gossip.view_refresh_ticks):
+            base = view.epoch
+            if cause == "arrival":
+                self._push_view = base  # the robots I heard arrive lack my view
+        epoch = EpochRecord(epoch_id(counter, self.robot_id), tick, self.robot_id, open_targets, base)
         self.epochs_started += 1
         self.events[cause] += 1
         self._adopt(epoch, tick)
@@ -512,6 +672,17 @@ class GossipGrouping:
         self._census_moved = tick
         self._rev += 1
         self._fresh_epoch = True
+        keep = {(e.snapshot_tick, e.base) for e in (epoch, self._pending[0] if self._pending else None) if e}
+        self._presence = {k: v for k, v in self._presence.items() if k in keep}
+        if epoch.base >= 0:
+            key = (epoch.snapshot_tick, epoch.base)
+            st = self._presence.setdefault(key, PresenceCensus(key))
+            base = self._views.get(epoch.base)
+            x, y, _ = self._state_at(epoch.snapshot_tick)
+            in_base = base is not None and self.robot_id in base.position_of()
+            st.add_present(self.robot_id, None if in_base else (quantise_m(x), quantise_m(y)), tick)
+            self._invite = True
+            return
         mine = self.records.get(self.robot_id)
         if mine is None or mine.snap_tick != epoch.snapshot_tick:
             x, y, nbrs = self._state_at(epoch.snapshot_tick)
@@ -556,10 +727,41 @@ class GossipGrouping:
             frontier = nxt
         return dist
 
+    def _take_presence(self, tick: int, blocks: list[PresenceBlock], views: list[View]) -> None:
+        """Merge this tick's presence blocks into the censuses I am in or am offered, and cache a
+        pushed view that one of them is based on."""
+        offered = [e for e in (self.epoch, self._pending[0] if self._pending else None)
+                   if e is not None and e.base >= 0]
+        for e in offered:
+            if e.base not in self._views:
+                v = next((v for v in views if v.epoch == e.base), None)
+                if v is not None:
+                    self._keep_view(v)
+                    self._push_view = v.epoch  # my neighbours on this side likely lack it too
+        keys = {(e.snapshot_tick, e.base) for e in offered}
+        mine = (self.epoch.snapshot_tick, self.epoch.base) if self.epoch is not None else None
+        for blk in blocks:
+            key = (blk.snap, blk.base)
+            if key in keys:
+                st = self._presence.setdefault(key, PresenceCensus(key))
+                st.note_invites(blk, self.robot_id)
+                if st.merge(blk, tick) and key == mine:
+                    self._census_moved = tick
+                    self._rev += 1
+
+    def _keep_view(self, view: View) -> None:
+        self._views[view.epoch] = view
+        while len(self._views) > _VIEWS_KEPT:
+            del self._views[next(iter(self._views))]
+
     def _maybe_assign(self, tick: int) -> None:
         e = self.epoch
         self._want = ()
+        self._want_view = -1
         if e is None or self._assigned_current():
+            return
+        if e.base >= 0:
+            self._maybe_assign_presence(e, tick)
             return
         members, missing = self._census(e)
         if members is None:
@@ -567,16 +769,49 @@ class GossipGrouping:
                 self._want = tuple(sorted(missing))[:_MAX_WANT]
             return
         positions = {m: (self.records[m].x_m, self.records[m].y_m) for m in members}
+        self._assign(e, members, positions, self._hops_from_me(e.snapshot_tick, members), tick, e.snapshot_tick)
+
+    def _my_presence(self) -> Optional[PresenceCensus]:
+        """The presence census my epoch is settled by, if it is one."""
+        if self.epoch is None or self.epoch.base < 0:
+            return None
+        return self._presence.get((self.epoch.snapshot_tick, self.epoch.base))
+
+    def _maybe_assign_presence(self, e: EpochRecord, tick: int) -> None:
+        st = self._my_presence()
+        nbrs = self._state_at(e.snapshot_tick)[2]
+        if self.robot_id not in st.done and all(j in st.present for j in nbrs):
+            st.add_done(self.robot_id)
+            self._rev += 1
+        base = self._views.get(e.base)
+        if base is None:
+            self._want_view = e.base
+            return
+        positions = st.positions(base) if st.complete() else None
+        if positions is None:
+            if tick - self._census_moved >= 2:
+                self._want = tuple(sorted(st.missing(nbrs)))[:_MAX_WANT]
+                self._invite = True  # a neighbour may have missed my invitation
+            return
+        members = tuple(sorted(positions))
+        # hop distances are bounded by when each member's presence reached me
+        hops = {m: st.seen_tick.get(m, tick) - e.snapshot_tick for m in members}
+        self._assign(e, members, positions, hops, tick, base.born_tick)
+
+    def _assign(self, e: EpochRecord, members: tuple[int, ...], positions: dict[int, tuple[float, float]],
+                hops: dict[int, int], tick: int, born_tick: int) -> None:
+        """Compute and hold the grouping of ``e`` over ``positions`` (every member computes the same)."""
         self._assignment = central_assignment(e, positions, self.params, self.run_seed)
         self._assigned_epoch = e.epoch
         self._members = members
+        self._lone_since = None
+        self._keep_view(View(e.epoch, members, tuple(positions[m] for m in members), born_tick))
         self._sources = tuple(sorted(set(self._assignment.pilot_of.values()) | {members[0]}))
         if self.robot_id in self._sources:
             self._beat[self.robot_id] = tick
         # every source is watched from now on; a source that was not beating here already may take
         # 2 d ticks for its first beat (it may complete the census up to d ticks after me, its beat
         # travels d more: d = its hops from me in the census)
-        hops = self._hops_from_me(e.snapshot_tick, members)
         self._watch_from = {}
         for s in self._sources:
             if s != self.robot_id:
