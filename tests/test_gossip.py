@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from agent.core.epoch import epoch_counter
@@ -317,6 +317,13 @@ EVENTS = st.lists(st.tuples(st.integers(0, 8),  # rounds before the event
 
 
 @settings(max_examples=int(os.environ.get("SHOAL_GOSSIP_EXAMPLES", "100")), deadline=None)
+# cases the search found against the presence census (each failed once; kept as regressions):
+# sibling censuses of two sides merging after a heal, a census of a robot paused at its snapshot,
+# a robot that resumed with no epoch adopting a census it was not invited to
+@example(n=10, spread=26.0, radius=12.0, n_targets=1, seed=3266, events=[(3, "cut", 0.25), (4, "pause", 0.0)])
+@example(n=14, spread=16.0, radius=6.0, n_targets=1, seed=203,
+         events=[(0, "kill", 0.875), (0, "pause", 0.75), (3, "kill", 0.0)])
+@example(n=4, spread=8.0, radius=6.0, n_targets=1, seed=3, events=[(0, "pause", 0.5), (2, "kill", 0.0), (1, "kill", 0.0)])
 @given(n=st.integers(4, 16), spread=st.floats(8.0, 30.0), radius=st.floats(6.0, 14.0),
        n_targets=st.integers(1, 3), seed=st.integers(0, 2**16), events=EVENTS)
 def test_after_any_fault_sequence_every_component_agrees_with_the_central_som(

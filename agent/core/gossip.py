@@ -27,7 +27,8 @@ assignment (whose epoch its claims carry, so robots in the newer epoch ignore th
   a captured target does not: its group holds (``Role.holding``) until the next epoch;
 - *silent*: a neighbour fell silent (``silence_ticks``) while it was closer than
   ``comm_radius_m - range_margin_m`` minus what both of us can drive in that time: it cannot
-  have left my range by moving, so it died, hung, or a partition cut us;
+  have left my range by moving, so it died, hung, or a partition cut us (unless I last heard it
+  before my epoch's snapshot: that census already goes without it);
 - *gone*: the runtime reports that a member's liveliness was lost (its process died, or hung
   past its lease) after my epoch's snapshot: wherever it was, even at the edge of range;
 - *arrival*: once my census is complete, I hear a robot that is not a member (an arrival, a
@@ -88,6 +89,7 @@ EVENT_CAUSES = ("start", "target", "silent", "gone", "arrival", "beat", "census_
 # events a presence census over my grouping's view can settle (the others need fresh positions)
 PRESENCE_CAUSES = ("silent", "gone", "arrival", "beat", "census_stall")
 _VIEWS_KEPT = 4  # views of the last assigned epochs kept as bases of presence censuses
+_PRESENCE_KEPT = 6  # presence censuses kept (mine and the last offered ones: I may adopt them later)
 
 
 class GossipFormatError(ValueError):
@@ -400,7 +402,7 @@ class GossipGrouping:
         if st is not None:
             invite = ()
             if self._invite or self._push_full:
-                invite = tuple(j for j in self._state_at(self.epoch.snapshot_tick)[2] if j not in st.present)
+                invite = tuple(j for j in self._heard_at(self.epoch.snapshot_tick) if j not in st.present)
             presence = st.take_fresh(everything=self._push_full, invite=invite)
         self._invite = False
         view = self._views.get(self._push_view)
@@ -434,7 +436,7 @@ class GossipGrouping:
         before = dict(self._beat)
         best: Optional[EpochRecord] = None
         new_snaps: set[int] = set()
-        blocks: list[PresenceBlock] = []
+        blocks: list[tuple[int, PresenceBlock]] = []  # (sender, block)
         wants: list[tuple[int, tuple[int, ...]]] = []
         views: list[View] = []
         for b, current in [(b, False) for b in backlog] + [(b, True) for b in beacons]:
@@ -470,7 +472,7 @@ class GossipGrouping:
             if payload.want:
                 wants.append((payload.want_snap, payload.want))
             if payload.presence is not None:
-                blocks.append(payload.presence)
+                blocks.append((b.sender, payload.presence))
             if payload.view is not None:
                 views.append(payload.view)
             if payload.want_view >= 0 and payload.want_view in self._views:
@@ -510,7 +512,7 @@ class GossipGrouping:
             offered, since = self._pending
             if self.epoch is not None and offered.key() <= self.epoch.key():
                 self._pending = None
-            elif self.epoch is None or self._in_census(offered):
+            elif (self.epoch is None and offered.base < 0) or self._in_census(offered):
                 self._pending = None
                 self._adopt(offered, tick)
             elif tick - since >= 2:
@@ -590,6 +592,11 @@ class GossipGrouping:
         x, y, _ = self._history[min(self._history)]
         return x, y, ()
 
+    def _heard_at(self, tick: int) -> tuple[int, ...]:
+        """Whom I heard at ``tick`` exactly (nobody if I did not run then: paused, or a skipped tick)."""
+        h = self._history.get(tick)
+        return h[2] if h is not None else ()
+
     def _event(self, tick: int, sensed, beacons: Sequence, lost: list[int]) -> Optional[str]:
         """The cause of a new epoch I must start now, or None (module doc, *what starts an epoch*)."""
         e = self.epoch
@@ -606,6 +613,8 @@ class GossipGrouping:
             mx, my = sensed.x_m, sensed.y_m
             r2 = self._stay_radius_m ** 2
             for j in lost:
+                if self._last_heard[j] < e.snapshot_tick:
+                    continue  # not heard at my epoch's snapshot: its census already goes without j
                 x, y = self._last_xy[j]
                 if (x - mx) ** 2 + (y - my) ** 2 < r2:
                     return "silent"
@@ -638,8 +647,10 @@ class GossipGrouping:
         if e.initiator == self.robot_id:
             return True
         if e.base >= 0:
+            # invited into the census, and its initiator in it: the census of a sibling epoch is
+            # shared, and this ties the epoch id to the initiator's component at the snapshot
             st = self._presence.get((e.snapshot_tick, e.base))
-            return st is not None and st.invited
+            return st is not None and st.invited and e.initiator in st.present
         snap = e.snapshot_tick
         for j in self._state_at(snap)[2]:
             rec = self.records.get(j)
@@ -672,11 +683,9 @@ class GossipGrouping:
         self._census_moved = tick
         self._rev += 1
         self._fresh_epoch = True
-        keep = {(e.snapshot_tick, e.base) for e in (epoch, self._pending[0] if self._pending else None) if e}
-        self._presence = {k: v for k, v in self._presence.items() if k in keep}
         if epoch.base >= 0:
             key = (epoch.snapshot_tick, epoch.base)
-            st = self._presence.setdefault(key, PresenceCensus(key))
+            st = self._presence_census(key)
             base = self._views.get(epoch.base)
             x, y, _ = self._state_at(epoch.snapshot_tick)
             in_base = base is not None and self.robot_id in base.position_of()
@@ -727,9 +736,14 @@ class GossipGrouping:
             frontier = nxt
         return dist
 
-    def _take_presence(self, tick: int, blocks: list[PresenceBlock], views: list[View]) -> None:
+    def _take_presence(self, tick: int, blocks: list[tuple[int, PresenceBlock]], views: list[View]) -> None:
         """Merge this tick's presence blocks into the censuses I am in or am offered, and cache a
-        pushed view that one of them is based on."""
+        pushed view that one of them is based on.
+
+        A block is taken only from a sender known to have been in my component at the snapshot:
+        one I heard then, one my census already holds as present, or one that invites me (it
+        heard me then). Sibling epochs share a census by (snapshot, base); without this rule the
+        censuses of two sides that were apart at the snapshot would merge once they meet again."""
         offered = [e for e in (self.epoch, self._pending[0] if self._pending else None)
                    if e is not None and e.base >= 0]
         for e in offered:
@@ -738,16 +752,31 @@ class GossipGrouping:
                 if v is not None:
                     self._keep_view(v)
                     self._push_view = v.epoch  # my neighbours on this side likely lack it too
-        keys = {(e.snapshot_tick, e.base) for e in offered}
         mine = (self.epoch.snapshot_tick, self.epoch.base) if self.epoch is not None else None
-        for blk in blocks:
+        for sender, blk in blocks:  # every census's, not only my epoch's: I may adopt one of them
             key = (blk.snap, blk.base)
-            if key in keys:
-                st = self._presence.setdefault(key, PresenceCensus(key))
-                st.note_invites(blk, self.robot_id)
-                if st.merge(blk, tick) and key == mine:
-                    self._census_moved = tick
-                    self._rev += 1
+            st = self._presence.get(key)
+            if not ((st is not None and sender in st.present) or self.robot_id in blk.invite
+                    or sender in self._heard_at(blk.snap)):
+                continue
+            st = self._presence_census(key)
+            st.note_invites(blk, self.robot_id)
+            if st.merge(blk, tick) and key == mine:
+                self._census_moved = tick
+                self._rev += 1
+
+    def _presence_census(self, key: tuple[int, int]) -> PresenceCensus:
+        """My state of the presence census ``key``, made if new (the oldest others are dropped,
+        never my own epoch's)."""
+        st = self._presence.get(key)
+        if st is None:
+            st = self._presence[key] = PresenceCensus(key)
+            keep = {key} | {(e.snapshot_tick, e.base) for e in (self.epoch, self._pending and self._pending[0])
+                            if e and e.base >= 0}
+            for k in list(self._presence)[:-_PRESENCE_KEPT]:
+                if k not in keep:
+                    del self._presence[k]
+        return st
 
     def _keep_view(self, view: View) -> None:
         self._views[view.epoch] = view
@@ -779,7 +808,7 @@ class GossipGrouping:
 
     def _maybe_assign_presence(self, e: EpochRecord, tick: int) -> None:
         st = self._my_presence()
-        nbrs = self._state_at(e.snapshot_tick)[2]
+        nbrs = self._heard_at(e.snapshot_tick)
         if self.robot_id not in st.done and all(j in st.present for j in nbrs):
             st.add_done(self.robot_id)
             self._rev += 1
