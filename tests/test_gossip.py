@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from agent.core.epoch import epoch_counter
 from agent.core.gossip import (GossipFormatError, GossipGrouping, GossipPayload, central_assignment,
                                encode_payload, parse_payload, quantise_m)
-from agent.core.presence import PresenceBlock, View
+from agent.core.delta_census import DeltaBlock, DeltaEntry, View
 from agent.core.params import Params
 from agent.core.robot import BeaconOut, SensedInput
 
@@ -317,13 +317,21 @@ EVENTS = st.lists(st.tuples(st.integers(0, 8),  # rounds before the event
 
 
 @settings(max_examples=int(os.environ.get("SHOAL_GOSSIP_EXAMPLES", "100")), deadline=None)
-# cases the search found against the presence census (each failed once; kept as regressions):
-# sibling censuses of two sides merging after a heal, a census of a robot paused at its snapshot,
-# a robot that resumed with no epoch adopting a census it was not invited to
+# cases the search found against earlier versions of the delta census (each failed once; kept as
+# regressions): sibling censuses of two sides merging after a heal, a robot paused at its
+# snapshot, a robot that resumed with no epoch, entries lost in a pause or a cut, a newcomer
+# that could not read the entries of the census it was offered, a base view no neighbour kept
 @example(n=10, spread=26.0, radius=12.0, n_targets=1, seed=3266, events=[(3, "cut", 0.25), (4, "pause", 0.0)])
 @example(n=14, spread=16.0, radius=6.0, n_targets=1, seed=203,
          events=[(0, "kill", 0.875), (0, "pause", 0.75), (3, "kill", 0.0)])
 @example(n=4, spread=8.0, radius=6.0, n_targets=1, seed=3, events=[(0, "pause", 0.5), (2, "kill", 0.0), (1, "kill", 0.0)])
+@example(n=4, spread=16.0, radius=8.0, n_targets=1, seed=2910, events=[(2, "kill", 0.0), (2, "pause", 0.5), (2, "kill", 0.0)])
+@example(n=4, spread=16.0, radius=8.0, n_targets=1, seed=2910, events=[(2, "kill", 0.0), (2, "cut", 0.5), (3, "kill", 0.0)])
+@example(n=4, spread=22.0, radius=11.0, n_targets=1, seed=2908, events=[(2, "kill", 0.0), (3, "cut", 0.5), (1, "kill", 0.0)])
+@example(n=4, spread=15.0, radius=8.0, n_targets=1, seed=17222,
+         events=[(0, "pause", 0.5), (3, "pause", 0.25), (1, "resume", 0.0), (8, "pause", 0.0)])
+@example(n=6, spread=18.0, radius=7.0, n_targets=1, seed=78,
+         events=[(0, "kill", 0.0), (3, "pause", 0.75), (5, "cut", 0.375), (4, "cut", 0.0), (5, "kill", 0.0)])
 @given(n=st.integers(4, 16), spread=st.floats(8.0, 30.0), radius=st.floats(6.0, 14.0),
        n_targets=st.integers(1, 3), seed=st.integers(0, 2**16), events=EVENTS)
 def test_after_any_fault_sequence_every_component_agrees_with_the_central_som(
@@ -365,7 +373,7 @@ def test_after_any_fault_sequence_every_component_agrees_with_the_central_som(
         node = net.nodes[members[0]]
         assert set(node.members()) == set(members)
         e = node.epoch
-        # robots do not move here, so a presence census's base-view positions are the snapshot's
+        # robots do not move here, so a delta census's base-view positions are the snapshot's
         snap = {r: (quantise_m(net.points[r][0]), quantise_m(net.points[r][1])) for r in node.members()}
         assert node.view().position_of() == snap
         oracle = central_assignment(e, snap, net.params, seed)
@@ -404,7 +412,7 @@ class _Wire:
     def __init__(self, net):
         self.records = {i: 0 for i in net.nodes}
         self.record_bytes = {i: 0 for i in net.nodes}  # what census records add to the beacons
-        self.presence_bytes = {i: 0 for i in net.nodes}  # what presence blocks add
+        self.delta_bytes = {i: 0 for i in net.nodes}  # what delta census entries add
         for i, node in net.nodes.items():
             node.outgoing = self._wrap(i, node.outgoing)
 
@@ -415,22 +423,22 @@ class _Wire:
             self.records[i] += len(p.records)
             quiet = len(encode_payload(GossipPayload(p.digest, (), None, p.beats)))
             self.record_bytes[i] += len(encode_payload(GossipPayload(p.digest, p.records, None, p.beats))) - quiet
-            if p.presence is not None:
-                self.presence_bytes[i] += len(encode_payload(GossipPayload(p.digest, (), None, p.beats,
-                                                                           presence=p.presence))) - quiet
+            if p.delta is not None:
+                self.delta_bytes[i] += len(encode_payload(GossipPayload(p.digest, (), None, p.beats,
+                                                                        delta=p.delta))) - quiet
             return blob
         return counted
 
     def reset(self):
-        for d in (self.records, self.record_bytes, self.presence_bytes):
+        for d in (self.records, self.record_bytes, self.delta_bytes):
             for i in d:
                 d[i] = 0
 
 
-def test_a_death_is_settled_by_a_presence_census_that_ships_no_records():
+def test_a_death_is_settled_by_a_delta_census_that_ships_no_records():
     """A forager dies (liveliness): the survivors regroup over the base view. Each robot floods
-    ids (present, done) instead of census records: under half the bytes the start's census
-    records cost each robot, and the grouping is the central SOM over the survivors."""
+    adjacency diffs instead of census records: under half the bytes the start's census records
+    cost each robot, and the grouping is the central SOM over the survivors."""
     n = 20
     net = Net(grid(n, gap=3.0), 4.0, [(5.0, 10.0), (40.0, 30.0)], liveliness=True)
     wire = _Wire(net)
@@ -439,6 +447,7 @@ def test_a_death_is_settled_by_a_presence_census_that_ships_no_records():
         net.round()
     start_bytes = dict(wire.record_bytes)
     first = net.nodes[0].assignment()
+    base_view = net.nodes[0].view().view_id
     victim = max(i for i in range(n) if i not in first.pilot_of.values())
     net.dead.add(victim)
     survivors = [i for i in range(n) if i != victim]
@@ -447,18 +456,18 @@ def test_a_death_is_settled_by_a_presence_census_that_ships_no_records():
     for _ in range(5):
         net.round()
     node = net.nodes[survivors[0]]
-    assert node.epoch.base == first.epoch and node.events["gone"] + sum(
+    assert node.epoch.base == base_view and node.events["gone"] + sum(
         net.nodes[i].events["gone"] for i in survivors[1:]) >= 1
     assert rounds <= 2 * 8 + 2  # hop diameter of the survivors' grid is at most 8
     assert sum(wire.records.values()) == 0
-    assert max(wire.presence_bytes[i] for i in survivors) < 0.5 * min(start_bytes[i] for i in survivors)
+    assert max(wire.delta_bytes[i] for i in survivors) < 0.5 * min(start_bytes[i] for i in survivors)
     snap = {r: (quantise_m(net.points[r][0]), quantise_m(net.points[r][1])) for r in survivors}
     oracle = central_assignment(node.epoch, snap, net.params, 3)
     a = node.assignment()
     assert set(node.members()) == set(survivors) and (a.group_of, a.pilot_of) == (oracle.group_of, oracle.pilot_of)
 
 
-def test_an_arrival_gets_the_base_view_pushed_and_joins_the_presence_census():
+def test_an_arrival_gets_the_base_view_pushed_and_joins_the_delta_census():
     """A robot that was alone drives into range: the swarm settles the arrival over its view,
     pushes that view to the newcomer (which lacks it) and everyone, newcomer included, agrees on
     the central SOM over the swarm's base positions plus the newcomer's own."""
@@ -468,10 +477,11 @@ def test_an_arrival_gets_the_base_view_pushed_and_joins_the_presence_census():
     net.run_until_agreed(range(n))
     net.run_until_agreed([n])
     base = net.nodes[0].assignment().epoch
+    base_view = net.nodes[0].view().view_id
     net.points[n] = (10.0 + 3.0 * 4 + 3.0, 10.0)  # 3 m right of robot 4
     net.run_until_agreed(range(n + 1), newer_than=base)
     newcomer = net.nodes[n]
-    assert newcomer.epoch.base == base and base in newcomer._views
+    assert newcomer.epoch.base == base_view and base_view in newcomer._views
     assert set(newcomer.members()) == set(range(n + 1))
     snap = {r: (quantise_m(net.points[r][0]), quantise_m(net.points[r][1])) for r in range(n + 1)}
     assert newcomer.view().position_of() == snap
@@ -497,18 +507,19 @@ def test_a_stale_base_view_takes_a_full_census():
     assert net.nodes[0].epoch.base == -1  # a full census: fresh positions
 
 
-def test_presence_and_view_blocks_round_trip_and_reject_bad_shapes():
-    block = PresenceBlock(40, 5 << 16 | 3, ((1, None), (7, (12.34, -5.0))), (1,), (7, 9))
-    view = View(4 << 16 | 3, (1, 2, 7), ((1.0, 2.0), (3.5, 4.25), (0.0, -1.0)), 17)
-    p = parse_payload(encode_payload(GossipPayload(1, (), None, (), presence=block, view=view, want_view=9)))
-    assert p.presence == block and p.view == view and p.want_view == 9
+def test_delta_and_view_blocks_round_trip_and_reject_bad_shapes():
+    block = DeltaBlock(40, 5 << 16 | 3, (DeltaEntry(1, (2,), (7,)), DeltaEntry(9, (1, 2), (), (12.34, -5.0))))
+    view = View(4 << 16 | 3, (1, 2, 7), ((1.0, 2.0), (3.5, 4.25), (0.0, -1.0)), ((2, 7), (1,), (1,)), 17)
+    p = parse_payload(encode_payload(GossipPayload(1, (), None, (), delta=block, view=view, want_view=9)))
+    assert p.delta == block and p.view == view and p.want_view == 9
     quiet = parse_payload(encode_payload(GossipPayload(1, (), None, ())))
-    assert quiet.presence is None and quiet.view is None and quiet.want_view == -1
+    assert quiet.delta is None and quiet.view is None and quiet.want_view == -1
     import msgpack
 
-    for ext in ([None, None], [[1, 2, [[2, 3]], [], []], None, -1], [None, [1, 0, [[3, 0, 0], [2, 0, 0]]], -1],
-                [None, [1, 0, []], -1], [[1, 2, ["x"], [], []], None, -1], [None, None, "e"], [[1, [], []], None, -1],
-                [[1, 2, [], []], None, -1]):
+    for ext in ([None, None], [[1, 2, [[2, [3]]]], None, -1], [None, [1, 0, [[3, 0, 0, []], [2, 0, 0, []]]], -1],
+                [None, [1, 0, []], -1], [[1, 2, ["x"]], None, -1], [None, None, "e"], [[1, [], []], None, -1],
+                [[1, 2, [[2, [3], [1], 5, 5]]], None, -1], [[1, 2, [[2, [3, 1], []]]], None, -1],
+                [None, [1, 0, [[3, 0, 0]]], -1]):
         blob = msgpack.packb([1, [], None, [], None, ext])
         try:
             parse_payload(blob)

@@ -20,6 +20,19 @@ deterministic SOM (``agent.core.som``) over the members' snapshot positions with
 seed: every member computes the same grouping and pilots. Until then it keeps the previous
 assignment (whose epoch its claims carry, so robots in the newer epoch ignore them).
 
+**Delta censuses.** A *full* census (above) ships every member's record: O(N) records per robot
+per event. Deaths, arrivals and splits (*silent*, *gone*, *arrival*, *beat* below) are settled by a
+*delta census* instead (``agent.core.delta_census``): the epoch names the **view** of the
+grouping its initiator held (members, positions, adjacency: the same at every robot that computed
+it), and each robot answers with its adjacency as a diff against that view, 3-8 bytes. Members
+and completeness are the full census's (closure over mutual edges); the base view's members keep
+their positions there, others send theirs. A robot that lacks the view asks for it (``want_view``)
+and a neighbour pushes it; the initiator of an arrival pushes it at once. New targets, a census
+that stalled, and views older than ``view_refresh_ticks`` take a full census (fresh positions).
+Two components that meet start delta censuses over their own views; the epoch key prefers the
+larger base, so the smaller side joins the larger one's census. A robot alone in its grouping
+does not start the arrival census itself: it waits ``census_stall_ticks`` for the others to add it.
+
 **What starts an epoch** (counter + 1, snapshot = now, initiator = me), each noticed locally:
 
 - *start*: I have no epoch yet, and I heard someone or waited ``silence_ticks - 1`` ticks;
@@ -53,11 +66,13 @@ robot ("alive at tick t"), valid in any epoch, so a source that stays a source a
 in the census after my assignment) has left my component.
 
 Each beacon carries a digest of (epoch, census versions); a neighbour whose digest differs for
-``repair_after_ticks`` ticks gets the whole view once.
+2 ticks gets my epoch record again (concurrent epochs of one census: the higher one may not have
+reached it), and for ``repair_after_ticks`` ticks the whole view once.
 
 Costs: steady state a digest plus one heartbeat age per source, independent of N; each event
-costs every robot one forward of each member's census record (O(N) bytes once, as any
-agreement on an N-member snapshot must).
+costs every robot one forward of each member's entry: a 20-byte record for a full census, a
+3-8 byte adjacency diff for a delta census (O(N) bytes once, as any agreement on an N-member
+snapshot must; the delta census shrinks the constant).
 
 Limits (by design): without liveliness (*gone*), a member that dies while every neighbour has it
 at the edge of range, and that is neither a pilot nor the root, is not noticed until the next
@@ -80,16 +95,16 @@ import msgpack
 
 from agent.core.epoch import epoch_counter, epoch_id
 from agent.core.params import MAX_TARGETS, Params
-from agent.core.presence import PresenceBlock, PresenceCensus, View
+from agent.core.delta_census import DeltaBlock, DeltaCensus, DeltaEntry, View, view_id
 from agent.core.robot import Assignment
 
 _HISTORY_TICKS = 6000
 _AGE_UNKNOWN = 0xFFFF  # heartbeat ages are clamped below this; a clamped age is no beat
 EVENT_CAUSES = ("start", "target", "silent", "gone", "arrival", "beat", "census_stall")
-# events a presence census over my grouping's view can settle (the others need fresh positions)
-PRESENCE_CAUSES = ("silent", "gone", "arrival", "beat", "census_stall")
-_VIEWS_KEPT = 4  # views of the last assigned epochs kept as bases of presence censuses
-_PRESENCE_KEPT = 6  # presence censuses kept (mine and the last offered ones: I may adopt them later)
+# events a delta census over my grouping's view can settle (the others need fresh positions)
+DELTA_CAUSES = ("silent", "gone", "arrival", "beat")  # a stalled census takes a full one: it always completes
+_VIEWS_KEPT = 4  # views of the last assigned epochs kept as bases of delta censuses
+_DELTAS_KEPT = 6  # delta censuses kept (mine and the last offered ones: I may adopt them later)
 
 
 class GossipFormatError(ValueError):
@@ -124,27 +139,30 @@ class MemberRecord:
 
 @dataclass(frozen=True)
 class EpochRecord:
-    """``base`` < 0: a full census settles the epoch; else a presence census over the view of
-    epoch ``base`` (``agent.core.presence``)."""
+    """``base`` < 0: a full census settles the epoch; else a delta census over the view with id
+    ``base`` (``agent.core.delta_census``)."""
 
     epoch: int
     snapshot_tick: int
     initiator: int
     targets: tuple[tuple[int, float, float], ...]
     base: int = -1
+    base_size: int = 0  # members of the base view: of two concurrent merges the larger base wins
 
     @property
     def counter(self) -> int:
         return epoch_counter(self.epoch)
 
     def key(self) -> tuple:
-        """Total order: newer counter first, then earlier snapshot, then initiator, then content."""
-        return (self.counter, -self.snapshot_tick, self.initiator, self.targets, self.base)
+        """Total order: newer counter first, then the larger base view (when two components meet,
+        the smaller one joins the larger one's delta census, not the other way round), then
+        earlier snapshot, then initiator, then content."""
+        return (self.counter, self.base_size, -self.snapshot_tick, self.initiator, self.targets, self.base)
 
     def wire(self) -> list:
         out = [self.epoch, self.snapshot_tick, self.initiator,
                [[k, _coordinate_wire(x), _coordinate_wire(y)] for k, x, y in self.targets]]
-        return out + [self.base] if self.base >= 0 else out
+        return out + [self.base, self.base_size] if self.base >= 0 else out
 
 
 def _coordinate_wire(v: float):
@@ -166,18 +184,19 @@ class GossipPayload:
     beats: tuple[tuple[int, int], ...] = ()  # (source robot, age in ticks of its freshest beat known)
     want_snap: int = -1  # census records the sender lacks: robots ``want`` at snapshot ``want_snap``
     want: tuple[int, ...] = ()
-    presence: Optional[PresenceBlock] = None  # present / done ids of the sender's presence census
+    delta: Optional[DeltaBlock] = None  # entries of the sender's delta census
     view: Optional[View] = None  # a base view pushed to a neighbour that asked for it
     want_view: int = -1  # the epoch whose view the sender lacks (-1: none)
 
 
 # ---------------------------------------------------------------------------------------------
 # payload format: msgpack [digest:u64, records:[[robot, version, [nbrs], snap_tick, x_cm, y_cm]...],
-#                          epoch: null | [epoch, snapshot_tick, initiator, [[id, x, y]...] (, base)],
+#                          epoch: null | [epoch, snapshot_tick, initiator, [[id, x, y]...] (, base, base_size)],
 #                                 (a target coordinate is an int in cm when that is exact, else a float)
-#                          beats: [[source, age:u16]...], want: null | [snap_tick, [robot...]]
-#                          (, [presence: null | [snap_tick, base, [robot | [robot, x_cm, y_cm]...], [done robot...],
-#                                                [invited robot...]],
+#                          beats: [source, age:u16, source, age...], want: null | [snap_tick, [robot...]]
+#                          (, [delta: null | [snap_tick, base, [[robot, added..., ~removed...]
+#                                                              | [[robot, x_cm, y_cm], nbrs...]...]],
+#                                 (~r = -1 - r: a removed id is stored negative, one flat list an entry)
 #                              view: null | [epoch, born_tick, [[robot, x_cm, y_cm]...]],
 #                              want_view: epoch | -1])]
 # the sixth element is left out when it would be [null, null, -1] (a quiet beacon stays small)
@@ -190,8 +209,8 @@ _MAX_WANT = 16  # census records one beacon may ask for
 def quiet_payload_bound_bytes(targets: int) -> int:
     """Largest steady-state payload (nothing in flight) for robot ids < 2^16: msgpack array 1,
     digest 9, empty records 1, nil epoch 1, nil want 1, beats array 3 + (targets + 1) pairs of at
-    most 1 + 3 + 1 bytes. Independent of N."""
-    return 16 + 5 * (targets + 1)
+    most 3 + 1 bytes (an id, an age below 128). Independent of N."""
+    return 16 + 4 * (targets + 1)
 
 
 def _int(v, lo=0, hi=(1 << 63) - 1) -> int:
@@ -225,18 +244,20 @@ def _cm(v: float) -> int:
 def encode_payload(p: GossipPayload) -> bytes:
     want = [p.want_snap, list(p.want)] if p.want else None
     out = [p.digest, [r.wire() for r in p.records], p.epoch.wire() if p.epoch else None,
-           [list(b) for b in p.beats], want]
-    if p.presence is not None or p.view is not None or p.want_view >= 0:
-        presence = None
-        if p.presence is not None:
-            presence = [p.presence.snap, p.presence.base,
-                        [r if xy is None else [r, _cm(xy[0]), _cm(xy[1])] for r, xy in p.presence.present],
-                        list(p.presence.done), list(p.presence.invite)]
+           [v for b in p.beats for v in b], want]
+    if p.delta is not None or p.view is not None or p.want_view >= 0:
+        delta = None
+        if p.delta is not None:
+            delta = [p.delta.snap, p.delta.base,
+                     [[e.robot, *e.added, *(-1 - r for r in e.removed)] if e.position is None
+                      else [[e.robot, _cm(e.position[0]), _cm(e.position[1])], *e.added]
+                      for e in p.delta.entries]]
         view = None
         if p.view is not None:
-            view = [p.view.epoch, p.view.born_tick,
-                    [[r, _cm(x), _cm(y)] for r, (x, y) in zip(p.view.members, p.view.positions)]]
-        out.append([presence, view, p.want_view])
+            view = [p.view.view_id, p.view.born_tick,
+                    [[r, _cm(x), _cm(y), list(n)] for r, (x, y), n in zip(p.view.members, p.view.positions,
+                                                                          p.view.nbrs)]]
+        out.append([delta, view, p.want_view])
     return msgpack.packb(out, use_bin_type=True)
 
 
@@ -244,39 +265,42 @@ def _position(x_cm, y_cm) -> tuple[float, float]:
     return (_int(x_cm, -_MAX_CM, _MAX_CM) * POSITION_QUANTUM_M, _int(y_cm, -_MAX_CM, _MAX_CM) * POSITION_QUANTUM_M)
 
 
-def _parse_presence(v) -> Optional[PresenceBlock]:
+def _parse_delta(v) -> Optional[DeltaBlock]:
     if v is None:
         return None
-    if not isinstance(v, list) or len(v) != 5 or not all(isinstance(x, list) for x in v[2:]):
-        raise GossipFormatError("presence must be [snap_tick, base, [robot | [robot, x_cm, y_cm]...], [robot...], "
-                                "[robot...]]")
-    present = []
+    if not isinstance(v, list) or len(v) != 3 or not isinstance(v[2], list):
+        raise GossipFormatError("delta must be [snap_tick, base, [entry...]]")
+    entries = []
     for e in v[2]:
-        if isinstance(e, list):
-            if len(e) != 3:
-                raise GossipFormatError("a present entry with a position must be [robot, x_cm, y_cm]")
-            present.append((_int(e[0], 0, _MAX_ID), _position(e[1], e[2])))
-        else:
-            present.append((_int(e, 0, _MAX_ID), None))
-    done = tuple(_int(r, 0, _MAX_ID) for r in v[3])
-    invite = tuple(_int(r, 0, _MAX_ID) for r in v[4])
-    return PresenceBlock(_int(v[0]), _int(v[1]), tuple(present), done, invite)
+        if not isinstance(e, list) or not e:
+            raise GossipFormatError("a delta entry must be [robot, added..., ~removed...] or [[robot, x_cm, y_cm], nbrs...]")
+        if isinstance(e[0], list):
+            if len(e[0]) != 3:
+                raise GossipFormatError("a full-form delta entry starts with [robot, x_cm, y_cm]")
+            entries.append(DeltaEntry(_int(e[0][0], 0, _MAX_ID), _ids(e[1:]), (), _position(e[0][1], e[0][2])))
+            continue
+        ids = [_int(r, -_MAX_ID - 1, _MAX_ID) for r in e[1:]]
+        added = _ids([r for r in ids if r >= 0])  # in order, no repeats
+        removed = _ids(sorted(-1 - r for r in ids if r < 0))
+        entries.append(DeltaEntry(_int(e[0], 0, _MAX_ID), added, removed))
+    return DeltaBlock(_int(v[0]), _int(v[1]), tuple(entries))
 
 
 def _parse_view(v) -> Optional[View]:
     if v is None:
         return None
     if not isinstance(v, list) or len(v) != 3 or not isinstance(v[2], list) or not v[2]:
-        raise GossipFormatError("view must be [epoch, born_tick, [[robot, x_cm, y_cm]...]] (not empty)")
-    members, positions = [], []
+        raise GossipFormatError("view must be [epoch, born_tick, [[robot, x_cm, y_cm, [nbrs]]...]] (not empty)")
+    members, positions, nbrs = [], [], []
     for e in v[2]:
-        if not isinstance(e, list) or len(e) != 3:
-            raise GossipFormatError("a view entry must be [robot, x_cm, y_cm]")
+        if not isinstance(e, list) or len(e) != 4:
+            raise GossipFormatError("a view entry must be [robot, x_cm, y_cm, [nbrs]]")
         members.append(_int(e[0], 0, _MAX_ID))
         positions.append(_position(e[1], e[2]))
+        nbrs.append(_ids(e[3]))
     if any(a >= b for a, b in zip(members, members[1:])):
         raise GossipFormatError("view members not sorted and unique")
-    return View(_int(v[0]), tuple(members), tuple(positions), _int(v[1]))
+    return View(_int(v[0]), tuple(members), tuple(positions), tuple(nbrs), _int(v[1]))
 
 
 def parse_payload(blob: bytes) -> GossipPayload:
@@ -300,7 +324,7 @@ def parse_payload(blob: bytes) -> GossipPayload:
     epoch = None
     if raw[2] is not None:
         e = raw[2]
-        if not isinstance(e, list) or len(e) not in (4, 5) or not isinstance(e[3], list):
+        if not isinstance(e, list) or len(e) not in (4, 6) or not isinstance(e[3], list):
             raise GossipFormatError("epoch must be [epoch, snapshot_tick, initiator, targets(, base)]")
         targets = []
         for t in e[3]:
@@ -308,30 +332,28 @@ def parse_payload(blob: bytes) -> GossipPayload:
                 raise GossipFormatError("target must be [id, x, y]")
             targets.append((_int(t[0], 0, _MAX_ID), _coordinate(t[1]), _coordinate(t[2])))
         epoch = EpochRecord(_int(e[0]), _int(e[1]), _int(e[2], 0, _MAX_ID), tuple(sorted(targets)),
-                            _int(e[4]) if len(e) == 5 else -1)
+                            _int(e[4]) if len(e) == 6 else -1, _int(e[5], 1, _MAX_ID) if len(e) == 6 else 0)
         if epoch.epoch != epoch_id(epoch_counter(epoch.epoch), epoch.initiator):
             raise GossipFormatError("epoch id does not match its initiator")
-    if not isinstance(raw[3], list) or len(raw[3]) > MAX_TARGETS + 1:
-        raise GossipFormatError("beats must be a short list")
+    if not isinstance(raw[3], list) or len(raw[3]) > 2 * (MAX_TARGETS + 1) or len(raw[3]) % 2:
+        raise GossipFormatError("beats must be a short list of (source, age) pairs")
     beats = []
-    for b in raw[3]:
-        if not isinstance(b, list) or len(b) != 2:
-            raise GossipFormatError("beat must be [source, age]")
-        beats.append((_int(b[0], 0, _MAX_ID), _int(b[1], 0, _AGE_UNKNOWN)))
+    for source, age in zip(raw[3][0::2], raw[3][1::2]):
+        beats.append((_int(source, 0, _MAX_ID), _int(age, 0, _AGE_UNKNOWN)))
     want_snap, want = -1, ()
     if raw[4] is not None:
         w = raw[4]
         if not isinstance(w, list) or len(w) != 2 or not isinstance(w[1], list) or len(w[1]) > _MAX_WANT:
             raise GossipFormatError(f"want must be [snap_tick, [robot...]] with at most {_MAX_WANT} robots")
         want_snap, want = _int(w[0]), _ids(w[1])
-    presence, view, want_view = None, None, -1
+    delta, view, want_view = None, None, -1
     if len(raw) == 6:
         x = raw[5]
         if not isinstance(x, list) or len(x) != 3:
-            raise GossipFormatError("census ext must be [presence, view, want_view]")
-        presence, view = _parse_presence(x[0]), _parse_view(x[1])
+            raise GossipFormatError("census ext must be [delta, view, want_view]")
+        delta, view = _parse_delta(x[0]), _parse_view(x[1])
         want_view = -1 if x[2] == -1 else _int(x[2])
-    return GossipPayload(digest, tuple(records), epoch, tuple(beats), want_snap, want, presence, view, want_view)
+    return GossipPayload(digest, tuple(records), epoch, tuple(beats), want_snap, want, delta, view, want_view)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -374,11 +396,12 @@ class GossipGrouping:
         self._beat_moved: dict[int, int] = {}  # source -> tick its beat last advanced here
         self._watch_from: dict[int, int] = {}  # source -> tick from which its silence counts
         self._gone_since: dict[int, int] = {}  # robot whose liveliness is lost -> tick I was told
-        self._views: dict[int, View] = {}  # SOM inputs of my last assigned epochs (bases)
-        self._presence: dict[tuple[int, int], PresenceCensus] = {}  # (snap, base) -> census: mine, offered
+        self._views: dict[int, View] = {}  # view id -> SOM input of my last assigned epochs (bases)
+        self._view_id = -1  # the view of my assignment
+        self._settled: Optional[View] = None  # my epoch's result, pushed by a neighbour (I lack its base)
+        self._deltas: dict[tuple[int, int], DeltaCensus] = {}  # (snapshot, base) -> census: mine, offered
         self._want_view = -1  # the base view I lack and ask my neighbours for
         self._push_view = -1  # a view a neighbour asked for, sent in my next beacon
-        self._invite = False  # invite my snapshot neighbours (not yet present) in my next beacon
         self._lone_since: Optional[int] = None  # alone in my grouping, I have heard others since
         self._rev = 0  # bumped on every change of records or epoch: keys the digest cache
         self._digest_cache: Optional[tuple[int, int]] = None
@@ -397,14 +420,8 @@ class GossipGrouping:
         else:
             records = tuple(self._fresh[r] for r in sorted(self._fresh))
             epoch = self.epoch if self._fresh_epoch else None
-        presence = None
-        st = self._my_presence()
-        if st is not None:
-            invite = ()
-            if self._invite or self._push_full:
-                invite = tuple(j for j in self._heard_at(self.epoch.snapshot_tick) if j not in st.present)
-            presence = st.take_fresh(everything=self._push_full, invite=invite)
-        self._invite = False
+        st = self._my_delta()
+        delta = st.take_fresh(everything=self._push_full) if st is not None else None
         view = self._views.get(self._push_view)
         self._push_view = -1
         self._fresh.clear()
@@ -416,9 +433,9 @@ class GossipGrouping:
                       for s in self._sources if s in self._beat)
         want_snap = self.epoch.snapshot_tick if self._want else -1
         blob = encode_payload(GossipPayload(self.digest(), records, epoch, beats, want_snap, self._want,
-                                            presence, view, self._want_view))
+                                            delta, view, self._want_view))
         self.bytes_out += len(blob)
-        if not records and epoch is None and not self._want and presence is None and view is None \
+        if not records and epoch is None and not self._want and delta is None and view is None \
                 and self._want_view < 0:
             self.quiet_beacons += 1
             self.quiet_bytes += len(blob)
@@ -436,8 +453,8 @@ class GossipGrouping:
         before = dict(self._beat)
         best: Optional[EpochRecord] = None
         new_snaps: set[int] = set()
-        blocks: list[tuple[int, PresenceBlock]] = []  # (sender, block)
-        wants: list[tuple[int, tuple[int, ...]]] = []
+        blocks: list[DeltaBlock] = []
+        wants: list[tuple[int, tuple[int, ...]]] = []  # (snap, robots)
         views: list[View] = []
         for b, current in [(b, False) for b in backlog] + [(b, True) for b in beacons]:
             if current:
@@ -471,12 +488,16 @@ class GossipGrouping:
                     self._fresh[r] = rec
             if payload.want:
                 wants.append((payload.want_snap, payload.want))
-            if payload.presence is not None:
-                blocks.append((b.sender, payload.presence))
+            if payload.delta is not None:
+                blocks.append(payload.delta)
             if payload.view is not None:
                 views.append(payload.view)
-            if payload.want_view >= 0 and payload.want_view in self._views:
-                self._push_view = payload.want_view
+            if payload.want_view >= 0:
+                if payload.want_view in self._views:
+                    self._push_view = payload.want_view
+                elif (self.epoch is not None and self.epoch.base == payload.want_view
+                      and self._assigned_current()):
+                    self._push_view = self._view_id  # the census's result stands in for its base
             for s, age in payload.beats:  # "s was alive at tick b.tick - age": true in any epoch
                 if age >= _AGE_UNKNOWN - 1:  # clamped: too old to be a beat (never "advances" one)
                     continue
@@ -493,6 +514,8 @@ class GossipGrouping:
                 seen_pair, count = self._mismatch.get(b.sender, (None, 0))
                 count = count + 1 if seen_pair == pair else 1
                 self._mismatch[b.sender] = (pair, count)
+                if count == 2 and self.epoch is not None:
+                    self._fresh_epoch = True  # cheap first: a sibling epoch the flood did not carry here
                 if count >= self.params.gossip.repair_after_ticks:
                     self._push_full = True
                     self._mismatch.clear()
@@ -506,7 +529,7 @@ class GossipGrouping:
         self._note(tick, sensed.x_m, sensed.y_m, tuple(sorted(b.sender for b in beacons)))
         if best is not None and (self._pending is None or best.key() > self._pending[0].key()):
             self._pending = (best, tick)
-        self._take_presence(tick, blocks, views)
+        self._take_deltas(tick, blocks, views)
         cause = None
         if self._pending is not None:
             offered, since = self._pending
@@ -522,9 +545,9 @@ class GossipGrouping:
                 cause = "arrival"
         if self.epoch is not None and self.epoch.snapshot_tick in new_snaps:
             self._census_moved = tick
-        st = self._my_presence()
+        st = self._my_delta()
         if st is not None:
-            for snap, robots in wants:  # a neighbour's presence census is stuck without these
+            for snap, robots in wants:  # a neighbour's delta census is stuck without these
                 if snap == self.epoch.snapshot_tick:
                     st.resend(robots)
         cause = cause or self._event(tick, sensed, beacons, lost)
@@ -537,7 +560,7 @@ class GossipGrouping:
 
     def view(self) -> Optional[View]:
         """The SOM input of the epoch I last computed an assignment for (members and positions)."""
-        return self._views.get(self._assigned_epoch) if self._assigned_epoch is not None else None
+        return self._views.get(self._view_id)
 
     def members(self) -> tuple[int, ...]:
         """The members of the epoch I last computed an assignment for (sorted)."""
@@ -552,9 +575,8 @@ class GossipGrouping:
         if self.epoch is not None and self.epoch.base >= 0:
             if self._assigned_current():
                 h.update(msgpack.packb(list(self._members)))
-            elif self._my_presence() is not None:
-                st = self._my_presence()
-                h.update(msgpack.packb([sorted(st.present), sorted(st.done)]))
+            elif self._my_delta() is not None:
+                h.update(msgpack.packb(sorted(self._my_delta().entries)))
         elif self.epoch is not None:
             if self._assigned_current():
                 census = self._members
@@ -629,6 +651,11 @@ class GossipGrouping:
         if any(self._gone_since.get(r, -1) >= e.snapshot_tick for r in members):
             return "gone"  # my grouping's census may hold a robot that died since
         if beacons and (self.robot_id not in members or any(b.sender not in members for b in beacons)):
+            # the epoch the others claim: both sides of a meeting then start the same counter, and
+            # the key's base size decides which census the other joins
+            for b in beacons:
+                if b.sender not in members and getattr(b, "epoch", -1) >= 0:
+                    self._foreign_counter = max(self._foreign_counter, epoch_counter(b.epoch))
             # alone, I let the others add me to their census over their (larger) view
             if members == (self.robot_id,):
                 self._lone_since = tick if self._lone_since is None else self._lone_since
@@ -647,10 +674,14 @@ class GossipGrouping:
         if e.initiator == self.robot_id:
             return True
         if e.base >= 0:
-            # invited into the census, and its initiator in it: the census of a sibling epoch is
-            # shared, and this ties the epoch id to the initiator's component at the snapshot
-            st = self._presence.get((e.snapshot_tick, e.base))
-            return st is not None and st.invited and e.initiator in st.present
+            st = self._deltas.get((e.snapshot_tick, e.base))
+            if st is None:
+                return False
+            heard = self._heard_at(e.snapshot_tick)
+            base = self._views.get(e.base)
+            if base is None:  # I cannot read its entries yet: join if someone I heard answered (the
+                return any(j in st.entries for j in heard)  # closure decides membership anyway)
+            return st.linked(self.robot_id, heard, base)
         snap = e.snapshot_tick
         for j in self._state_at(snap)[2]:
             rec = self.records.get(j)
@@ -665,15 +696,16 @@ class GossipGrouping:
         base = -1
         view = None  # the base: my grouping's view, else the one the census I am in runs over
         if self._assigned_current():
-            view = self._views.get(self._assigned_epoch)
+            view = self._views.get(self._view_id)
         elif self.epoch is not None and self.epoch.base >= 0:
             view = self._views.get(self.epoch.base)
-        if (cause in PRESENCE_CAUSES and view is not None and open_targets == self.epoch.targets
+        if (cause in DELTA_CAUSES and view is not None and open_targets == self.epoch.targets
                 and tick - view.born_tick <= self.params.gossip.view_refresh_ticks):
-            base = view.epoch
+            base = view.view_id
             if cause == "arrival":
                 self._push_view = base  # the robots I heard arrive lack my view
-        epoch = EpochRecord(epoch_id(counter, self.robot_id), tick, self.robot_id, open_targets, base)
+        epoch = EpochRecord(epoch_id(counter, self.robot_id), tick, self.robot_id, open_targets, base,
+                            len(view.members) if base >= 0 else 0)
         self.epochs_started += 1
         self.events[cause] += 1
         self._adopt(epoch, tick)
@@ -684,13 +716,10 @@ class GossipGrouping:
         self._rev += 1
         self._fresh_epoch = True
         if epoch.base >= 0:
-            key = (epoch.snapshot_tick, epoch.base)
-            st = self._presence_census(key)
-            base = self._views.get(epoch.base)
+            st = self._delta_census((epoch.snapshot_tick, epoch.base))
             x, y, _ = self._state_at(epoch.snapshot_tick)
-            in_base = base is not None and self.robot_id in base.position_of()
-            st.add_present(self.robot_id, None if in_base else (quantise_m(x), quantise_m(y)), tick)
-            self._invite = True
+            st.add(DeltaEntry.of(self.robot_id, self._heard_at(epoch.snapshot_tick), self._views.get(epoch.base),
+                                 (quantise_m(x), quantise_m(y))))
             return
         mine = self.records.get(self.robot_id)
         if mine is None or mine.snap_tick != epoch.snapshot_tick:
@@ -721,67 +750,74 @@ class GossipGrouping:
                     stack.append(b)
         return (None if missing else tuple(sorted(seen))), missing
 
-    def _hops_from_me(self, snap: int, members: tuple[int, ...]) -> dict[int, int]:
-        """Hop distances from me over the mutual edges of the census of ``snap``."""
+    def _hops(self, adjacency: dict[int, tuple[int, ...]], members: tuple[int, ...]) -> dict[int, int]:
+        """Hop distances from me over the mutual edges of a census's ``adjacency``."""
         inside = set(members)
         dist = {self.robot_id: 0}
         frontier = [self.robot_id]
         while frontier:
             nxt = []
             for a in frontier:
-                for b in self.records[a].nbrs:
-                    if b in inside and b not in dist and a in self.records[b].nbrs:
+                for b in adjacency.get(a, ()):  # I may not be a member myself
+                    if b in inside and b not in dist and a in adjacency.get(b, ()):
                         dist[b] = dist[a] + 1
                         nxt.append(b)
             frontier = nxt
         return dist
 
-    def _take_presence(self, tick: int, blocks: list[tuple[int, PresenceBlock]], views: list[View]) -> None:
-        """Merge this tick's presence blocks into the censuses I am in or am offered, and cache a
-        pushed view that one of them is based on.
-
-        A block is taken only from a sender known to have been in my component at the snapshot:
-        one I heard then, one my census already holds as present, or one that invites me (it
-        heard me then). Sibling epochs share a census by (snapshot, base); without this rule the
-        censuses of two sides that were apart at the snapshot would merge once they meet again."""
+    def _take_deltas(self, tick: int, blocks: list[DeltaBlock], views: list[View]) -> None:
+        """Keep this tick's delta entries (of every census, not only my epoch's: I may adopt one
+        of them), and cache a pushed view that my epoch or the one offered to me is based on."""
         offered = [e for e in (self.epoch, self._pending[0] if self._pending else None)
                    if e is not None and e.base >= 0]
         for e in offered:
             if e.base not in self._views:
-                v = next((v for v in views if v.epoch == e.base), None)
+                v = next((v for v in views if v.view_id == e.base), None)
                 if v is not None:
                     self._keep_view(v)
-                    self._push_view = v.epoch  # my neighbours on this side likely lack it too
+                    self._push_view = v.view_id  # my neighbours on this side likely lack it too
+                elif e is self.epoch:
+                    # a neighbour that settled my census without the base still around sent the
+                    # result: the view every member of the census computes (its id says so)
+                    done = next((v for v in views if e.initiator in v.members
+                                 and v.view_id == view_id(e.snapshot_tick, v.members[0], e.base)), None)
+                    if done is not None:
+                        self._keep_view(done)
+                        self._settled = done
         mine = (self.epoch.snapshot_tick, self.epoch.base) if self.epoch is not None else None
-        for sender, blk in blocks:  # every census's, not only my epoch's: I may adopt one of them
+        for blk in blocks:
             key = (blk.snap, blk.base)
-            st = self._presence.get(key)
-            if not ((st is not None and sender in st.present) or self.robot_id in blk.invite
-                    or sender in self._heard_at(blk.snap)):
-                continue
-            st = self._presence_census(key)
-            st.note_invites(blk, self.robot_id)
-            if st.merge(blk, tick) and key == mine:
+            st = self._delta_census(key)
+            grew = False
+            for entry in blk.entries:
+                if entry.robot != self.robot_id:  # nobody speaks for me but me
+                    grew |= st.add(entry)
+            if grew and key == mine:
                 self._census_moved = tick
                 self._rev += 1
 
-    def _presence_census(self, key: tuple[int, int]) -> PresenceCensus:
-        """My state of the presence census ``key``, made if new (the oldest others are dropped,
-        never my own epoch's)."""
-        st = self._presence.get(key)
+    def _delta_census(self, key: tuple[int, int]) -> DeltaCensus:
+        """My state of the delta census ``key``, made if new (the oldest others are dropped, never
+        my epoch's or the one offered to me)."""
+        st = self._deltas.get(key)
         if st is None:
-            st = self._presence[key] = PresenceCensus(key)
+            st = self._deltas[key] = DeltaCensus(key)
             keep = {key} | {(e.snapshot_tick, e.base) for e in (self.epoch, self._pending and self._pending[0])
                             if e and e.base >= 0}
-            for k in list(self._presence)[:-_PRESENCE_KEPT]:
+            for k in list(self._deltas)[:-_DELTAS_KEPT]:
                 if k not in keep:
-                    del self._presence[k]
+                    del self._deltas[k]
         return st
 
     def _keep_view(self, view: View) -> None:
-        self._views[view.epoch] = view
-        while len(self._views) > _VIEWS_KEPT:
-            del self._views[next(iter(self._views))]
+        """Cache ``view``; the oldest are dropped, never my grouping's or the base of my epoch or
+        of the one offered to me."""
+        self._views[view.view_id] = view
+        keep = {view.view_id, self._view_id} | {e.base for e in (self.epoch, self._pending and self._pending[0])
+                                                if e and e.base >= 0}
+        for v in list(self._views)[:-_VIEWS_KEPT]:
+            if v not in keep:
+                del self._views[v]
 
     def _maybe_assign(self, tick: int) -> None:
         e = self.epoch
@@ -790,7 +826,7 @@ class GossipGrouping:
         if e is None or self._assigned_current():
             return
         if e.base >= 0:
-            self._maybe_assign_presence(e, tick)
+            self._maybe_assign_delta(e, tick)
             return
         members, missing = self._census(e)
         if members is None:
@@ -798,43 +834,47 @@ class GossipGrouping:
                 self._want = tuple(sorted(missing))[:_MAX_WANT]
             return
         positions = {m: (self.records[m].x_m, self.records[m].y_m) for m in members}
-        self._assign(e, members, positions, self._hops_from_me(e.snapshot_tick, members), tick, e.snapshot_tick)
+        adjacency = {m: self.records[m].nbrs for m in members}
+        self._assign(e, members, positions, self._hops(adjacency, members), tick, e.snapshot_tick, adjacency)
 
-    def _my_presence(self) -> Optional[PresenceCensus]:
-        """The presence census my epoch is settled by, if it is one."""
+    def _my_delta(self) -> Optional[DeltaCensus]:
+        """The delta census my epoch is settled by, if it is one."""
         if self.epoch is None or self.epoch.base < 0:
             return None
-        return self._presence.get((self.epoch.snapshot_tick, self.epoch.base))
+        return self._deltas.get((self.epoch.snapshot_tick, self.epoch.base))
 
-    def _maybe_assign_presence(self, e: EpochRecord, tick: int) -> None:
-        st = self._my_presence()
-        nbrs = self._heard_at(e.snapshot_tick)
-        if self.robot_id not in st.done and all(j in st.present for j in nbrs):
-            st.add_done(self.robot_id)
-            self._rev += 1
+    def _maybe_assign_delta(self, e: EpochRecord, tick: int) -> None:
+        st = self._my_delta()
         base = self._views.get(e.base)
+        done, self._settled = self._settled, None
+        if base is None and done is not None:
+            self._assign(e, done.members, done.position_of(), {m: 0 for m in done.members}, tick, done.born_tick,
+                         done.nbrs_of())
+            return
         if base is None:
-            self._want_view = e.base
+            self._want_view = e.base  # no entry in diff form can be read without it
             return
-        positions = st.positions(base) if st.complete() else None
+        members, missing = st.members(e.initiator, base)
+        positions = st.positions(members, base) if members is not None else None
         if positions is None:
-            if tick - self._census_moved >= 2:
-                self._want = tuple(sorted(st.missing(nbrs)))[:_MAX_WANT]
-                self._invite = True  # a neighbour may have missed my invitation
+            if tick - self._census_moved >= 2:  # no progress: ask my neighbours (pull repair)
+                self._want = tuple(sorted(missing))[:_MAX_WANT]
             return
-        members = tuple(sorted(positions))
-        # hop distances are bounded by when each member's presence reached me
-        hops = {m: st.seen_tick.get(m, tick) - e.snapshot_tick for m in members}
-        self._assign(e, members, positions, hops, tick, base.born_tick)
+        adjacency = st.adjacency(base)
+        self._assign(e, members, positions, self._hops(adjacency, members), tick, base.born_tick,
+                     {m: adjacency[m] for m in members})
 
     def _assign(self, e: EpochRecord, members: tuple[int, ...], positions: dict[int, tuple[float, float]],
-                hops: dict[int, int], tick: int, born_tick: int) -> None:
-        """Compute and hold the grouping of ``e`` over ``positions`` (every member computes the same)."""
+                hops: dict[int, int], tick: int, born_tick: int, adjacency: dict[int, tuple[int, ...]]) -> None:
+        """Compute and hold the grouping of ``e`` over ``positions`` (every member computes the same),
+        and keep its view (with the members' ``adjacency``) as a base for delta censuses."""
         self._assignment = central_assignment(e, positions, self.params, self.run_seed)
         self._assigned_epoch = e.epoch
         self._members = members
         self._lone_since = None
-        self._keep_view(View(e.epoch, members, tuple(positions[m] for m in members), born_tick))
+        self._view_id = view_id(e.snapshot_tick, members[0], e.base)
+        self._keep_view(View(self._view_id, members, tuple(positions[m] for m in members),
+                             tuple(adjacency[m] for m in members), born_tick))
         self._sources = tuple(sorted(set(self._assignment.pilot_of.values()) | {members[0]}))
         if self.robot_id in self._sources:
             self._beat[self.robot_id] = tick
