@@ -186,7 +186,7 @@ class GossipPayload:
     want: tuple[int, ...] = ()
     delta: Optional[DeltaBlock] = None  # entries of the sender's delta census
     view: Optional[View] = None  # a base view pushed to a neighbour that asked for it
-    want_view: int = -1  # the epoch whose view the sender lacks (-1: none)
+    want_view: int = -1  # the id of a view the sender lacks (-1: none)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -197,8 +197,8 @@ class GossipPayload:
 #                          (, [delta: null | [snap_tick, base, [[robot, added..., ~removed...]
 #                                                              | [[robot, x_cm, y_cm], nbrs...]...]],
 #                                 (~r = -1 - r: a removed id is stored negative, one flat list an entry)
-#                              view: null | [epoch, born_tick, [[robot, x_cm, y_cm]...]],
-#                              want_view: epoch | -1])]
+#                              view: null | [view_id, born_tick, [[robot, x_cm, y_cm, [nbrs...]]...]],
+#                              want_view: view_id | -1])]
 # the sixth element is left out when it would be [null, null, -1] (a quiet beacon stays small)
 
 _MAX_ID = 1 << 20
@@ -290,7 +290,7 @@ def _parse_view(v) -> Optional[View]:
     if v is None:
         return None
     if not isinstance(v, list) or len(v) != 3 or not isinstance(v[2], list) or not v[2]:
-        raise GossipFormatError("view must be [epoch, born_tick, [[robot, x_cm, y_cm, [nbrs]]...]] (not empty)")
+        raise GossipFormatError("view must be [view_id, born_tick, [[robot, x_cm, y_cm, [nbrs]]...]] (not empty)")
     members, positions, nbrs = [], [], []
     for e in v[2]:
         if not isinstance(e, list) or len(e) != 4:
@@ -325,7 +325,7 @@ def parse_payload(blob: bytes) -> GossipPayload:
     if raw[2] is not None:
         e = raw[2]
         if not isinstance(e, list) or len(e) not in (4, 6) or not isinstance(e[3], list):
-            raise GossipFormatError("epoch must be [epoch, snapshot_tick, initiator, targets(, base)]")
+            raise GossipFormatError("epoch must be [epoch, snapshot_tick, initiator, targets(, base, base_size)]")
         targets = []
         for t in e[3]:
             if not isinstance(t, list) or len(t) != 3:
