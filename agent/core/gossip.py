@@ -394,6 +394,7 @@ class GossipGrouping:
         self._sources: tuple[int, ...] = ()
         self._beat: dict[int, int] = {}  # source -> freshest beat tick known
         self._beat_moved: dict[int, int] = {}  # source -> tick its beat last advanced here
+        self._beat_age: dict[int, int] = {}  # source -> age of its beat then (~ my hops from it)
         self._watch_from: dict[int, int] = {}  # source -> tick from which its silence counts
         self._gone_since: dict[int, int] = {}  # robot whose liveliness is lost -> tick I was told
         self._views: dict[int, View] = {}  # view id -> SOM input of my last assigned epochs (bases)
@@ -522,6 +523,7 @@ class GossipGrouping:
         for s, t in self._beat.items():
             if t > before.get(s, -1):
                 self._beat_moved[s] = tick
+                self._beat_age[s] = tick - t
         silence = self.params.gossip.silence_ticks
         nbrs = tuple(sorted(j for j, t in self._last_heard.items() if tick - t < silence))
         lost = [j for j in self._nbrs if j not in nbrs]
@@ -665,7 +667,9 @@ class GossipGrouping:
         self._lone_since = None
         limit = self.params.gossip.beat_silence_ticks
         for s, since in self._watch_from.items():
-            if tick - max(since, self._beat_moved.get(s, -1)) >= limit:
+            # the robots nearest the break notice first; farther ones wait their distance more, by
+            # which time the census of the nearest has reached them (no redundant census)
+            if tick - max(since, self._beat_moved.get(s, -1)) >= limit + self._beat_age.get(s, 0):
                 return "beat"
         return None
 
