@@ -63,7 +63,9 @@ as ``(source, age)`` in its beacon (at most targets + 1 pairs, not N). A beat is
 robot ("alive at tick t"), valid in any epoch, so a source that stays a source across epochs
 (the root usually does) keeps being watched without a gap. A source whose beat has not advanced for
 ``beat_silence_ticks`` ticks (counted from when its first beat can arrive: twice its hop distance
-in the census after my assignment) has left my component.
+in the census after my assignment), plus the age its beat had when it last advanced (my hop
+distance from it: the robot nearest a break notices first and its census reaches the farther
+ones before they would start their own), has left my component.
 
 Each beacon carries a digest of (epoch, census versions); a neighbour whose digest differs for
 2 ticks gets my epoch record again (concurrent epochs of one census: the higher one may not have
