@@ -50,9 +50,12 @@ So all members report the new epoch at the latest at ``t0 + max(s, h) - 1 + 2D``
 ticks of slack (a one-tick skew between a runtime's poses and its hearing on either end of the
 change): ``agreement_bound_ticks(D, s, h) = 2D + max(s, h) + 1``; with the paper's comm radius (the
 star topology, D = 1), s = 3 and h = 10 that is 13 ticks (1.3 s). D is the largest diameter seen
-since t0 to stay on the safe side. A robot waits up to 2·hops after an assignment for a new
-source's first beat before it counts that source's silence: a change within that long of the
-previous component's grouping (its clock + its bound + 2·its D) gets 2·D of that component more.
+since t0 to stay on the safe side. Two waits of the protocol come on top, from the component the
+robots were in before the change (its D): after a split, a robot that sees a heartbeat stop waits
+its hop distance to the source (at most D) before it starts a census, and a robot waits up to 2·hops
+after an assignment for a new source's first beat before it counts that source's silence, so a
+change within that long of the previous component's grouping (its clock + its bound + 2·its D)
+gets 2·D more.
 Not covered (``agent.core.gossip``, *limits*): without liveliness, a member that dies unseen at
 the edge of everyone's range, and the census timeout that recovers from it.
 """
@@ -285,15 +288,23 @@ class _Episode:
     detail: str = ""
 
 
-def _first_beat_grace(t: int, members: frozenset, before: dict, silence: int, beat_silence: int) -> int:
-    """2·D of a component these robots were in, if its grouping may be so recent that its new
-    sources' first beats were still awaited at ``t`` (up to ``2 * hops`` after the assignment,
-    which comes at most ``agreement_bound_ticks`` after that component's clock); else 0."""
+def _first_beat_grace(t: int, members: frozenset, before: dict, silence: int, beat_silence: int,
+                      participants: frozenset = frozenset()) -> int:
+    """The protocol's waits that the plain bound leaves out, from the components these robots were
+    in: D of one they split off from while the rest of it lives on among ``participants`` (a robot
+    that sees a heartbeat stop waits its hop distance to the source, at most that D, so that the
+    robot nearest the break starts the census; a death is noticed otherwise), plus 2·D if its
+    grouping may be
+    so recent that its new sources' first beats were still awaited at ``t`` (up to ``2 * hops``
+    after the assignment, which comes at most ``agreement_bound_ticks`` after that component's
+    clock)."""
     grace = 0
     for old_members, old in before.items():
-        if old_members & members and t - old.t0 < agreement_bound_ticks(old.diameter, silence, beat_silence) + \
-                old.grace + 2 * old.diameter:
-            grace = max(grace, 2 * old.diameter)
+        if old_members & members:
+            recent = t - old.t0 < agreement_bound_ticks(old.diameter, silence, beat_silence) + old.grace + \
+                2 * old.diameter
+            split = members < old_members and bool((old_members - members) & participants)
+            grace = max(grace, (old.diameter if split else 0) + (2 * old.diameter if recent else 0))
     return grace
 
 
@@ -308,14 +319,16 @@ def check_agreement(header: dict, ticks: list[dict]) -> list[str]:
         t = rec["t"]
         cmds = {c[0]: c for c in rec["cmds"]}
         current: dict[frozenset[int], _Episode] = {}
-        for members, diameter in graph.components():
+        components = list(graph.components())
+        participants = frozenset().union(*(m for m, _ in components))
+        for members, diameter in components:
             ep = episodes.get(members)
             if ep is None or t in appear:
                 if ep is not None:
                     closed.append((members, ep))
                 ep = _Episode(t, diameter)
                 if t not in appear:
-                    ep.grace = _first_beat_grace(t, members, episodes, silence, beat_silence)
+                    ep.grace = _first_beat_grace(t, members, episodes, silence, beat_silence, participants)
             ep.diameter = max(ep.diameter, diameter)
             current[members] = ep
         for members, ep in episodes.items():

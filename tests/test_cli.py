@@ -315,7 +315,11 @@ def test_a_split_soon_after_a_grouping_gets_the_first_beat_grace():
     from coordinator.check import _Episode, _first_beat_grace
 
     before = {frozenset(range(10)): _Episode(t0=0, diameter=9)}  # a chain: bound 29, + 18 of grace
-    assert _first_beat_grace(20, frozenset({7, 8, 9}), before, 3, 10) == 18
-    assert _first_beat_grace(46, frozenset({7, 8, 9}), before, 3, 10) == 18
-    assert _first_beat_grace(47, frozenset({7, 8, 9}), before, 3, 10) == 0
-    assert _first_beat_grace(20, frozenset({11, 12}), before, 3, 10) == 0  # not its robots
+    alive = frozenset(range(10))
+    # a split also gets D (9): the robots behind the break wait their hops to the stopped source
+    assert _first_beat_grace(20, frozenset({7, 8, 9}), before, 3, 10, alive) == 9 + 18
+    assert _first_beat_grace(46, frozenset({7, 8, 9}), before, 3, 10, alive) == 9 + 18
+    assert _first_beat_grace(47, frozenset({7, 8, 9}), before, 3, 10, alive) == 9
+    assert _first_beat_grace(47, frozenset(range(9)), before, 3, 10, frozenset(range(9))) == 0  # r9 died
+    assert _first_beat_grace(20, frozenset({11, 12}), before, 3, 10, alive) == 0  # not its robots
+    assert _first_beat_grace(47, frozenset(range(12)), before, 3, 10, alive) == 0  # a merge: no beat wait
