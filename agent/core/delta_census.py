@@ -29,6 +29,7 @@ from __future__ import annotations
 import hashlib
 import struct
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Iterable, Optional
 
 Position = tuple[float, float]
@@ -58,9 +59,18 @@ class View:
     born_tick: int
 
     def position_of(self) -> dict[int, Position]:
-        return dict(zip(self.members, self.positions))
+        return dict(self._position_of)
 
     def nbrs_of(self) -> dict[int, tuple[int, ...]]:
+        return self._nbrs_of
+
+    @cached_property
+    def _position_of(self) -> dict[int, Position]:
+        return dict(zip(self.members, self.positions))
+
+    @cached_property
+    def _nbrs_of(self) -> dict[int, tuple[int, ...]]:
+        """Read-only by contract (shared by every caller): member -> adjacency."""
         return dict(zip(self.members, self.nbrs))
 
 
@@ -112,6 +122,7 @@ class DeltaCensus:
     key: tuple[int, int]
     entries: dict[int, DeltaEntry] = field(default_factory=dict)
     _fresh: dict[int, DeltaEntry] = field(default_factory=dict)
+    _decoded: Optional[tuple[int, int, dict]] = None  # (entries held, base view id, adjacency)
 
     def add(self, entry: DeltaEntry) -> bool:
         """Keep ``entry`` unless I hold one of its robot (both stand for the same adjacency);
@@ -136,12 +147,17 @@ class DeltaCensus:
         return block
 
     def adjacency(self, base: Optional[View]) -> dict[int, tuple[int, ...]]:
-        """Decoded adjacency of every entry that can be decoded here."""
+        """Decoded adjacency of every entry that can be decoded here (kept until an entry arrives
+        or the base changes; entries are never replaced, so their count says when)."""
+        vid = base.view_id if base is not None else -1
+        if self._decoded is not None and self._decoded[:2] == (len(self.entries), vid):
+            return self._decoded[2]
         out = {}
         for r, e in self.entries.items():
             n = e.nbrs(base)
             if n is not None:
                 out[r] = n
+        self._decoded = (len(self.entries), vid, out)
         return out
 
     def members(self, initiator: int, base: Optional[View]) -> tuple[Optional[tuple[int, ...]], set[int]]:
@@ -168,7 +184,7 @@ class DeltaCensus:
 
     def positions(self, members: Iterable[int], base: View) -> Optional[dict[int, Position]]:
         """The members' SOM positions: the base view's, else the entry's (None if one is unknown)."""
-        of = base.position_of()
+        of = base._position_of
         out = {}
         for r in members:
             p = of.get(r)
