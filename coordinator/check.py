@@ -288,7 +288,7 @@ class _Episode:
     detail: str = ""
 
 
-def _first_beat_grace(t: int, members: frozenset, before: dict, silence: int, beat_silence: int,
+def _protocol_waits(t: int, members: frozenset, before: dict, silence: int, beat_silence: int,
                       participants: frozenset = frozenset()) -> int:
     """The protocol's waits that the plain bound leaves out, from the components these robots were
     in: D of one they split off from while the rest of it lives on among ``participants`` (a robot
@@ -328,7 +328,7 @@ def check_agreement(header: dict, ticks: list[dict]) -> list[str]:
                     closed.append((members, ep))
                 ep = _Episode(t, diameter)
                 if t not in appear:
-                    ep.grace = _first_beat_grace(t, members, episodes, silence, beat_silence, participants)
+                    ep.grace = _protocol_waits(t, members, episodes, silence, beat_silence, participants)
             ep.diameter = max(ep.diameter, diameter)
             current[members] = ep
         for members, ep in episodes.items():

@@ -309,17 +309,17 @@ def test_bench_params_shows_the_papers_trail_and_saturation(tmp_path, capsys):
     assert rows["(d) μ = 0.1"]["saturation"] < 0.01
 
 
-def test_a_split_soon_after_a_grouping_gets_the_first_beat_grace():
+def test_a_split_soon_after_a_grouping_gets_the_protocol_waits():
     """A robot waits up to 2·hops after an assignment for a new source's first beat: a split
     within that long of the previous grouping may be noticed 2·D(previous) later."""
-    from coordinator.check import _Episode, _first_beat_grace
+    from coordinator.check import _Episode, _protocol_waits
 
     before = {frozenset(range(10)): _Episode(t0=0, diameter=9)}  # a chain: bound 29, + 18 of grace
     alive = frozenset(range(10))
     # a split also gets D (9): the robots behind the break wait their hops to the stopped source
-    assert _first_beat_grace(20, frozenset({7, 8, 9}), before, 3, 10, alive) == 9 + 18
-    assert _first_beat_grace(46, frozenset({7, 8, 9}), before, 3, 10, alive) == 9 + 18
-    assert _first_beat_grace(47, frozenset({7, 8, 9}), before, 3, 10, alive) == 9
-    assert _first_beat_grace(47, frozenset(range(9)), before, 3, 10, frozenset(range(9))) == 0  # r9 died
-    assert _first_beat_grace(20, frozenset({11, 12}), before, 3, 10, alive) == 0  # not its robots
-    assert _first_beat_grace(47, frozenset(range(12)), before, 3, 10, alive) == 0  # a merge: no beat wait
+    assert _protocol_waits(20, frozenset({7, 8, 9}), before, 3, 10, alive) == 9 + 18
+    assert _protocol_waits(46, frozenset({7, 8, 9}), before, 3, 10, alive) == 9 + 18
+    assert _protocol_waits(47, frozenset({7, 8, 9}), before, 3, 10, alive) == 9
+    assert _protocol_waits(47, frozenset(range(9)), before, 3, 10, frozenset(range(9))) == 0  # r9 died
+    assert _protocol_waits(20, frozenset({11, 12}), before, 3, 10, alive) == 0  # not its robots
+    assert _protocol_waits(47, frozenset(range(12)), before, 3, 10, alive) == 0  # a merge: no beat wait

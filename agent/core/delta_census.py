@@ -8,7 +8,7 @@ snapshot). Every robot that computed that grouping holds the same view: it is de
 
 **Entries.** Each robot connected to the census answers with an entry: whom it heard at the new
 snapshot, as the ids added to and removed from its adjacency in the base view. Most robots' links
-barely change between events, so an entry is 3-6 bytes. A robot outside the base view (an arrival,
+barely change between events, so an entry is a few bytes. A robot outside the base view (an arrival,
 the far side of a healed partition), or one that lacks the view, sends its whole adjacency and its
 position instead (the *full form*).
 
@@ -30,9 +30,27 @@ import hashlib
 import struct
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Iterable, Optional
+from typing import Iterable, Mapping, Optional
 
 Position = tuple[float, float]
+
+
+def mutual_closure(initiator: int, adjacency: Mapping[int, Iterable[int]]) -> tuple[Optional[tuple[int, ...]], set[int]]:
+    """A census's members: (the robots reachable from ``initiator`` over mutual edges, sorted, if
+    the census is complete else None; the robots listed by a reached robot that have no entry in
+    ``adjacency``). Complete means that set is empty. Full and delta censuses both use it."""
+    if initiator not in adjacency:
+        return None, {initiator}
+    seen, stack, missing = {initiator}, [initiator], set()
+    while stack:
+        a = stack.pop()
+        for b in adjacency[a]:
+            if b not in adjacency:
+                missing.add(b)  # a listed robot has not answered this census (here) yet
+            elif a in adjacency[b] and b not in seen:
+                seen.add(b)
+                stack.append(b)
+    return (None if missing else tuple(sorted(seen))), missing
 
 
 def view_id(snapshot_tick: int, lowest_member: int, base: int) -> int:
@@ -58,20 +76,17 @@ class View:
     nbrs: tuple[tuple[int, ...], ...]
     born_tick: int
 
+    @cached_property
+    def _maps(self) -> tuple[dict[int, Position], dict[int, tuple[int, ...]]]:
+        return dict(zip(self.members, self.positions)), dict(zip(self.members, self.nbrs))
+
     def position_of(self) -> dict[int, Position]:
-        return dict(self._position_of)
+        """member -> position; built once and shared: read-only by contract."""
+        return self._maps[0]
 
     def nbrs_of(self) -> dict[int, tuple[int, ...]]:
-        return self._nbrs_of
-
-    @cached_property
-    def _position_of(self) -> dict[int, Position]:
-        return dict(zip(self.members, self.positions))
-
-    @cached_property
-    def _nbrs_of(self) -> dict[int, tuple[int, ...]]:
-        """Read-only by contract (shared by every caller): member -> adjacency."""
-        return dict(zip(self.members, self.nbrs))
+        """member -> adjacency; built once and shared: read-only by contract."""
+        return self._maps[1]
 
 
 @dataclass(frozen=True)
@@ -163,19 +178,7 @@ class DeltaCensus:
     def members(self, initiator: int, base: Optional[View]) -> tuple[Optional[tuple[int, ...]], set[int]]:
         """(the members if the census is complete here else None, the robots whose entries I
         still lack or cannot decode): the closure over mutual edges from ``initiator``."""
-        adj = self.adjacency(base)
-        if initiator not in adj:
-            return None, {initiator}
-        seen, stack, missing = {initiator}, [initiator], set()
-        while stack:
-            a = stack.pop()
-            for b in adj[a]:
-                if b not in adj:
-                    missing.add(b)
-                elif a in adj[b] and b not in seen:
-                    seen.add(b)
-                    stack.append(b)
-        return (None if missing else tuple(sorted(seen))), missing
+        return mutual_closure(initiator, self.adjacency(base))
 
     def linked(self, me: int, heard: Iterable[int], base: Optional[View]) -> bool:
         """Whether a robot I heard at the snapshot answered and lists me (I am in the census)."""
@@ -184,7 +187,7 @@ class DeltaCensus:
 
     def positions(self, members: Iterable[int], base: View) -> Optional[dict[int, Position]]:
         """The members' SOM positions: the base view's, else the entry's (None if one is unknown)."""
-        of = base._position_of
+        of = base.position_of()
         out = {}
         for r in members:
             p = of.get(r)

@@ -24,7 +24,8 @@ assignment (whose epoch its claims carry, so robots in the newer epoch ignore th
 per event. Deaths, arrivals and splits (*silent*, *gone*, *arrival*, *beat* below) are settled by a
 *delta census* instead (``agent.core.delta_census``): the epoch names the **view** of the
 grouping its initiator held (members, positions, adjacency: the same at every robot that computed
-it), and each robot answers with its adjacency as a diff against that view, 3-8 bytes. Members
+it), and each robot answers with its adjacency as a diff against that view (2-3 bytes when it did
+not change; 8.3 on average measured at N = 100, against 20 for a record). Members
 and completeness are the full census's (closure over mutual edges); the base view's members keep
 their positions there, others send theirs. A robot that lacks the view asks for it (``want_view``)
 and a neighbour pushes it; the initiator of an arrival pushes it at once. New targets, a census
@@ -73,7 +74,7 @@ reached it), and for ``repair_after_ticks`` ticks the whole view once.
 
 Costs: steady state a digest plus one heartbeat age per source, independent of N; each event
 costs every robot one forward of each member's entry: a 20-byte record for a full census, a
-3-8 byte adjacency diff for a delta census (O(N) bytes once, as any agreement on an N-member
+few-byte adjacency diff for a delta census (O(N) bytes once, as any agreement on an N-member
 snapshot must; the delta census shrinks the constant).
 
 Limits (by design): without liveliness (*gone*), a member that dies while every neighbour has it
@@ -97,7 +98,7 @@ import msgpack
 
 from agent.core.epoch import epoch_counter, epoch_id
 from agent.core.params import MAX_TARGETS, Params
-from agent.core.delta_census import DeltaBlock, DeltaCensus, DeltaEntry, View, view_id
+from agent.core.delta_census import DeltaBlock, DeltaCensus, DeltaEntry, View, mutual_closure, view_id
 from agent.core.robot import Assignment
 
 _HISTORY_TICKS = 6000
@@ -739,22 +740,7 @@ class GossipGrouping:
         """(the epoch's members if its census is complete here else None, the robots whose
         census records I still lack as far as I can see)."""
         snap = e.snapshot_tick
-        first = self.records.get(e.initiator)
-        if first is None or first.snap_tick != snap:
-            return None, {e.initiator}
-        seen = {e.initiator}
-        stack = [e.initiator]
-        missing: set[int] = set()
-        while stack:
-            a = stack.pop()
-            for b in self.records[a].nbrs:
-                rb = self.records.get(b)
-                if rb is None or rb.snap_tick != snap:
-                    missing.add(b)  # a listed robot has not answered this census (here) yet
-                elif a in rb.nbrs and b not in seen:
-                    seen.add(b)
-                    stack.append(b)
-        return (None if missing else tuple(sorted(seen))), missing
+        return mutual_closure(e.initiator, {r: rec.nbrs for r, rec in self.records.items() if rec.snap_tick == snap})
 
     def _hops(self, adjacency: dict[int, tuple[int, ...]], members: tuple[int, ...]) -> dict[int, int]:
         """Hop distances from me over the mutual edges of a census's ``adjacency``."""
@@ -854,8 +840,9 @@ class GossipGrouping:
         base = self._views.get(e.base)
         done, self._settled = self._settled, None
         if base is None and done is not None:
-            self._assign(e, done.members, done.position_of(), {m: 0 for m in done.members}, tick, done.born_tick,
-                         done.nbrs_of())
+            adjacency = done.nbrs_of()
+            self._assign(e, done.members, done.position_of(), self._hops(adjacency, done.members), tick,
+                         done.born_tick, adjacency)
             return
         if base is None:
             self._want_view = e.base  # no entry in diff form can be read without it
