@@ -63,6 +63,8 @@ class SimworldProcess:
                       bus.subscribe(self.keys.ctl(), self.ctl_inbox),
                       bus.watch_liveliness(self.keys.alive_all(), self._on_alive, history=True)]
         self.token = bus.declare_token(self.keys.alive_simworld())
+        log_key = self.keys.log()
+        self.session.log.on_frame = lambda body: self.bus.publish(log_key, body)
         self.counts = {"in_range_total": 0, "robot_ticks": 0, "late_commands": 0,
                        "late_cmds_ignored": 0, "tx_bytes": 0, "tx_msgs": 0}
         self._latest_cmd: dict[int, tuple[int, tuple]] = {}  # realtime: robot -> (tick, cmd)
@@ -167,6 +169,7 @@ class SimworldProcess:
 
     def run(self) -> str:
         period = self.scenario.dt_s
+        self.bus.publish(self.keys.log(), self.session.header_body)  # live viewers: the header first
         next_wall = time.monotonic()
         while self.session.finished is None:
             self._apply_controls()

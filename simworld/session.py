@@ -38,7 +38,7 @@ class WorldSession:
         self.end_reason: Optional[str] = None
         obstacles = [[o.phase, "rect", *o.rect] if o.rect else [o.phase, "disc", *o.disc]
                      for o in scenario.obstacles]
-        self.log.write({
+        self.header_body = self.log.write({
             "k": "header", "scenario": scenario.name, "seed": scenario.seed,
             "robots": sorted(self.world.robots), "dt_s": scenario.dt_s,
             "world": [scenario.width_m, scenario.height_m],

@@ -75,7 +75,7 @@ _UINT_RE = re.compile(r"(0|[1-9][0-9]*)\Z")
 _INT_RE = re.compile(r"(0|-?[1-9][0-9]*)\Z")
 
 #: channel names (the chunk after ``shoal/v1/<run>/``)
-POSE, SENSE, CMD, ALIVE, CTL, REPORT, TICK = "pose", "sense", "cmd", "alive", "ctl", "report", "tick"
+POSE, SENSE, CMD, ALIVE, CTL, REPORT, TICK, LOG = "pose", "sense", "cmd", "alive", "ctl", "report", "tick", "log"
 SIMWORLD = "simworld"
 
 
@@ -138,6 +138,11 @@ class Keys:
 
     def tick(self) -> str:
         return f"{self.root}/{TICK}"
+
+    def log(self) -> str:
+        """The tick-log stream: simworld publishes every tick-log record (the msgpack body of a
+        ``ticks.log`` frame) here as it writes it, for live viewers and recorders."""
+        return f"{self.root}/{LOG}"
 
     # -- wildcard expressions ------------------------------------------------------------
     def pose_all(self) -> str:
@@ -224,7 +229,7 @@ def _parse_key(key: str, run_id: str | None) -> tuple:
         return (ch, robot(rest[0]))
     if ch == ALIVE and len(rest) == 1:
         return (ALIVE, SIMWORLD) if rest[0] == SIMWORLD else (ALIVE, robot(rest[0]))
-    if ch in (CTL, TICK) and not rest:
+    if ch in (CTL, TICK, LOG) and not rest:
         return (ch,)
     raise MalformedKey(f"key {key!r} is not a known Shoal key")
 

@@ -35,10 +35,15 @@ class TickLogWriter:
     def __init__(self, path: Path):
         self.path = Path(path)
         self._f = open(self.path, "ab", buffering=0)
+        self.on_frame = None  # optional callable(body: bytes), e.g. publish on ``Keys.log()``
 
-    def write(self, record: dict[str, Any]) -> None:
+    def write(self, record: dict[str, Any]) -> bytes:
+        """Append one record; returns its msgpack body (what the ``log`` key streams)."""
         body = msgpack.packb(record, use_bin_type=True)
         self._f.write(_LEN.pack(len(body)) + body)  # one write per frame, unbuffered
+        if self.on_frame is not None:
+            self.on_frame(body)
+        return body
 
     def close(self) -> None:
         if not self._f.closed:
