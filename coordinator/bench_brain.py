@@ -18,13 +18,14 @@ import time
 import numpy as np
 
 from agent.core.brain import ShoalBrain
-from agent.core.params import Params
+from agent.core.params import BrainParams
 from agent.core.percept import NeighbourPose, Observation, Role
+from wire.physics import Physics
 
 __all__ = ["run_brain_bench"]
 
 
-def _bench_one(params: Params, ticks: int) -> list[float]:
+def _bench_one(params: BrainParams, ticks: int) -> list[float]:
     W = H = 70
     dt = 0.1
     wall = np.array([(30, y) for y in range(25, 45)], dtype=np.int64)
@@ -33,7 +34,7 @@ def _bench_one(params: Params, ticks: int) -> list[float]:
     pilot = (34.0, 36.0)
     others = [NeighbourPose(0, *pilot), NeighbourPose(2, 20.0, 30.0), NeighbourPose(3, 25.0, 40.0),
               NeighbourPose(4, 18.0, 36.0)]
-    R = params.sensing.sensing_radius_m
+    R = Physics().sensing_radius_m
     times = []
     for t in range(ticks + 1):
         near = wall[np.hypot(wall[:, 0] - x, wall[:, 1] - y) <= R]
@@ -56,7 +57,7 @@ def run_brain_bench(out_dir: pathlib.Path, ticks: int = 300) -> dict:
     ``out_dir/brain.json`` = {"rows": [{"patch", "median_ms", "p99_ms", "ticks"}, ...]}."""
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    base = Params()
+    base = BrainParams()
     rows = []
     for label, r in (("41x41", 20), ("71x71 (whole 70x70 world)", 35)):
         params = dataclasses.replace(base, field=dataclasses.replace(base.field, patch_radius_cells=r))

@@ -76,19 +76,19 @@ def case_scenario(case: dict, k: int, seed: int) -> Scenario:
 
 
 def case_bounds(case: dict, scenario: Scenario) -> dict:
-    params = scenario.params()
-    d_f = params.sensing.capture_radius_m
+    physics = scenario.physics()
+    d_f = physics.capture_radius_m
     grid = bounds.obstacle_grid(case["obstacles"], WORLD)
     dist = bounds.grid_distances(grid, case["targets"])
     return {"mean_travel_m": bounds.coverage_min_sum_travel_m(case["robots"], case["targets"], dist, d_f),
             "mission_time_s": bounds.bottleneck_time_s(case["robots"], case["targets"], dist, d_f,
-                                                       params.force.V_max_mps)}
+                                                       physics.V_max_mps)}
 
 
 def _run_one(job: tuple) -> dict:
     """Worker: one (scenario, method) run; returns the metrics subset. Top-level so it pickles."""
     scenario, method, run_dir, argv = job
-    from coordinator.run import run_scenario
+    from coordinator.runtime.run import run_scenario
 
     _, metrics = run_scenario(scenario, runtime="inproc", method=method, out=Path(run_dir), quiet=True, argv=argv)
     out = {key: metrics[key] for key in RUN_KEYS}

@@ -22,8 +22,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from agent.core.gossip import GossipGrouping, central_assignment
-from agent.core.params import Params
-from agent.core.robot import BeaconOut, SensedInput
+from agent.core.params import BrainParams
+from wire.messages import Beacon, Sense, Target
+from wire.physics import Physics
 
 
 def hop_diameter(adj: dict[int, list[int]]) -> Optional[int]:
@@ -96,21 +97,21 @@ def make_case(rng: np.random.Generator, world_m: float = 70.0) -> dict:
     return {"robots": pts, "targets": targets, "obstacles": obstacles, "radius_m": hi, "diameter": d}
 
 
-def run_case(case: dict, seed: int, params: Params, max_rounds: int = 60, steady_rounds: int = 10) -> dict:
+def run_case(case: dict, seed: int, params: BrainParams, max_rounds: int = 60, steady_rounds: int = 10) -> dict:
     pts = case["robots"]
     n = len(pts)
-    params = params.with_overrides({"comm_radius_m": float(case["radius_m"])})  # the robots' radio model
+    physics = Physics(comm_radius_m=float(case["radius_m"]))  # the robots' radio model
     adj = graph_of(np.array(pts), case["radius_m"])
-    nodes = [GossipGrouping(i, params, seed, 0.1) for i in range(n)]
-    targets = tuple((t[0], t[1], t[2], True) for t in case["targets"])
-    empty = np.zeros((0, 2), np.int64)
+    nodes = [GossipGrouping(i, params, seed, 0.1, physics) for i in range(n)]
+    targets = tuple(Target(id=t[0], x_m=t[1], y_m=t[2], open=True) for t in case["targets"])
     agreed_round = None
     bytes_conv = 0
     bytes_steady = 0
     steady_left = steady_rounds
     settle = case["diameter"] + 2  # after agreement the last forwards still flood for ~D rounds
     for rnd in range(max_rounds + settle + steady_rounds):
-        sensed = [SensedInput(rnd, x, y, 0.0, empty, targets, tuple(adj[i])) for i, (x, y) in enumerate(pts)]
+        sensed = [Sense(robot=i, tick=rnd, time_s=rnd * 0.1, x_m=x, y_m=y, heading_rad=0.0, obstacle_cells=(),
+                        targets=targets, in_range=tuple(adj[i]), alive=True) for i, (x, y) in enumerate(pts)]
         blobs = [nodes[i].outgoing(sensed[i]) for i in range(n)]
         size = sum(len(b) for b in blobs)
         if agreed_round is None:
@@ -118,7 +119,8 @@ def run_case(case: dict, seed: int, params: Params, max_rounds: int = 60, steady
         elif rnd >= agreed_round + settle:
             bytes_steady += size
             steady_left -= 1
-        beacons = [BeaconOut(i, rnd, pts[i][0], pts[i][1], 0.0, -1, -1, False, None, blobs[i]) for i in range(n)]
+        beacons = [Beacon(sender=i, tick=rnd, x_m=pts[i][0], y_m=pts[i][1], heading_rad=0.0, epoch=-1, group=-1,
+                          is_pilot=False, gossip=blobs[i]) for i in range(n)]
         for i in range(n):
             nodes[i].incoming(sensed[i], [beacons[j] for j in adj[i]])
         if agreed_round is None and rnd < max_rounds:
@@ -135,7 +137,7 @@ def run_case(case: dict, seed: int, params: Params, max_rounds: int = 60, steady
               "agrees_with_central": False}
     if agreed_round is not None:
         e = nodes[0].epoch
-        oracle = central_assignment(e, {m: tuple(pts[m]) for m in nodes[0].members()}, params, seed)
+        oracle = central_assignment(e, {m: tuple(pts[m]) for m in nodes[0].members()}, params, seed, physics)
         mine = nodes[0].assignment()
         result["agrees_with_central"] = (oracle.group_of, oracle.pilot_of) == (mine.group_of, mine.pilot_of)
         result["rounds_minus_diameter"] = agreed_round - case["diameter"]
@@ -145,7 +147,7 @@ def run_case(case: dict, seed: int, params: Params, max_rounds: int = 60, steady
 def run_gossip_bench(out_dir: Path, cases: int = 200, seed: int = 1) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0x60,)))
-    params = Params()
+    params = BrainParams()
     rows = []
     for k in range(cases):
         case = make_case(rng)

@@ -57,7 +57,7 @@ def _check(run_dir: Path) -> Optional[list[str]]:
 
 def run_trial(i: int, out_dir: Path, runtime: str, clock: str = "lockstep",
               max_time_s: Optional[float] = None) -> dict:
-    from coordinator.run import run_scenario
+    from coordinator.runtime.run import run_scenario
     from simworld.scenario import load_scenario
 
     seed = 1 + i

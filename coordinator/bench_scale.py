@@ -345,9 +345,8 @@ def tick_timeline(items: list[tuple[float, str, bytes]], warm_tick: int) -> Opti
       Cmd(t) (what lockstep waits for);
     - ``turnaround``: last Cmd(t) to first Sense(t+1) (simworld: integrate, log, sense_all, encode).
     """
-    from agent import beacons as beacon_codec
     from wire import codec
-    from wire.messages import Cmd, Sense
+    from wire.messages import Beacon, Cmd, Sense
 
     sense: dict[int, dict[int, float]] = {}
     beacon: dict[int, dict[int, float]] = {}
@@ -359,8 +358,8 @@ def tick_timeline(items: list[tuple[float, str, bytes]], warm_tick: int) -> Opti
                 m = codec.decode(payload, key, expect=Sense)
                 sense.setdefault(m.tick, {}).setdefault(m.robot, at)
             elif ch == "pose":
-                b, sent_ns = beacon_codec.decode_timed(payload, key)
-                beacon.setdefault(b.tick, {}).setdefault(b.sender, sent_ns / 1e9 if sent_ns else at)
+                b = codec.decode(payload, key, expect=Beacon)
+                beacon.setdefault(b.tick, {}).setdefault(b.sender, b.sent_ns / 1e9 if b.sent_ns else at)
             elif ch == "cmd":
                 m = codec.decode(payload, key, expect=Cmd)
                 cmd.setdefault(m.tick, {}).setdefault(m.sender, at)
@@ -441,7 +440,7 @@ def _report_window(obs: RunObserver, warm_tick: int) -> Optional[dict]:
 def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Optional[Path] = None,
             seed: int = 11) -> tuple[dict, Optional[Profiler]]:
     from coordinator.metrics import load_run
-    from coordinator.run import run_scenario
+    from coordinator.runtime.run import run_scenario
 
     scenario = scale_scenario(n, seconds, seed)
     total_ticks = scenario.max_ticks

@@ -15,7 +15,7 @@ is_pilot, pilot_id, followed_epoch] and ``poses`` = [rid, x, y, heading] (``wire
 
 (c) **Agreement within a bound.** The communication graph of tick t is rebuilt from the logged
     poses exactly as simworld's range model does (``World.neighbour_table``): two participating
-    robots are linked when they are within ``params.sensing.comm_radius_m`` (inclusive) and no
+    robots are linked when they are within ``physics.comm_radius_m`` (inclusive) and no
     active partition rule separates them. A partition is active from the tick whose events hold its
     ``fault`` (fault_kind "partition", target ``x<35`` or ``y<35``) up to, excluding, the tick whose
     events hold its ``fault_end``; as in ``World`` the latest started rule applies and any end
@@ -211,7 +211,7 @@ class TickGraph:
 
 def comm_timeline(header: dict, ticks: list[dict]) -> Iterator[tuple[dict, TickGraph]]:
     """(tick record, its communication graph) for every tick record, replaying the faults."""
-    radius = float(_param(header, "sensing", "comm_radius_m"))
+    radius = float(_param(header, "physics", "comm_radius_m"))
     partition: Optional[tuple[str, int, float]] = None  # (spec, axis, threshold)
     paused: dict[str, set[int]] = {}  # pause spec -> robots
     killed: set[int] = set()
@@ -247,11 +247,12 @@ def comm_timeline(header: dict, ticks: list[dict]) -> Iterator[tuple[dict, TickG
 
 
 def _param(header: dict, group: str, name: str):
-    """A parameter of the run from its header, else today's default."""
-    from agent.core.params import Params
+    """A parameter of the run from its header (group "physics" or a brain group), else today's
+    default."""
+    from coordinator.runtime.configs import params_from_header
 
-    value = (header.get("params") or {}).get(group, {}).get(name)
-    return getattr(getattr(Params(), group), name) if value is None else value
+    physics, brain = params_from_header(header)
+    return getattr(physics, name) if group == "physics" else getattr(getattr(brain, group), name)
 
 
 def target_appear_ticks(header: dict, ticks: list[dict]) -> set[int]:

@@ -9,16 +9,16 @@ from pathlib import Path
 
 
 def _scenario(args):
-    from simworld.scenario import load_scenario
+    from coordinator.runtime.configs import load_run_scenario
 
-    scenario = load_scenario(args.scenario)
+    scenario = load_run_scenario(args.scenario)
     if getattr(args, "seed", None) is not None:
         scenario = dataclasses.replace(scenario, seed=args.seed)
     return scenario
 
 
 def cmd_run(args) -> int:
-    from coordinator.run import run_scenario, summary_line
+    from coordinator.runtime.run import run_scenario, summary_line
 
     scenario = _scenario(args)
     run_dir, metrics = run_scenario(scenario, args.runtime, args.method, args.out, args.fault,
@@ -167,7 +167,7 @@ def main(argv=None) -> int:
         print("\ninterrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # clear one-line errors for user mistakes
-        from coordinator.faults import FaultSpecError
+        from coordinator.runtime.faults import FaultSpecError
         from simworld.scenario import ScenarioError
 
         if isinstance(exc, (ScenarioError, FaultSpecError, ValueError, FileNotFoundError)):

@@ -20,7 +20,6 @@ it would follow if it moved) and say so in the title.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
 from typing import Optional
@@ -29,29 +28,14 @@ import numpy as np
 
 from agent.core.brain import ShoalBrain
 from agent.core.epoch import format_epoch
-from agent.core.params import (FieldParams, FiraParams, ForceParams, GossipParams, Params, SensingParams,
-                               SomParams)
-from agent.core.percept import NeighbourPose, Observation, Role, TargetInfo
+from agent.core.percept import NeighbourPose, Observation, Role
+from coordinator.runtime.configs import params_from_header
+from wire.messages import Target
 from coordinator.check import comm_timeline
 from coordinator.figures import obstacle_mask_from_header, plot_field
 from coordinator.metrics import load_run
 
-__all__ = ["plot_run_field", "plot_run_fields", "params_from_header"]
-
-_GROUPS = {"field": FieldParams, "force": ForceParams, "som": SomParams, "fira": FiraParams,
-           "sensing": SensingParams, "gossip": GossipParams}
-
-
-def params_from_header(header: dict) -> Params:
-    """The ``Params`` a run used, from its header (``Params.as_dict``); unknown names are ignored
-    so an older log still loads."""
-    raw = header.get("params") or {}
-    groups = {}
-    for name, cls in _GROUPS.items():
-        known = {f.name for f in dataclasses.fields(cls)}
-        groups[name] = cls(**{k: v for k, v in (raw.get(name) or {}).items() if k in known})
-    return Params(**groups)
-
+__all__ = ["plot_run_field", "plot_run_fields"]
 
 def plot_run_field(run_dir: Path, robot: int, tick: int, out: Optional[Path] = None) -> Path:
     """Draw the robot's fields at ``tick``; returns the first PNG (the attraction field of a
@@ -109,16 +93,16 @@ def run_fields(header: dict, ticks: list[dict], robot: int, tick: int
     target = next((t for t in header["targets"] if t[0] == group), None)
     if target is None:
         raise ValueError(f"robot {robot} is in group {group} at tick {tick} but the header has no target {group}")
-    params = params_from_header(header)
+    physics, params = params_from_header(header)
     W, H = header["world"]
     dt_s = float(header["dt_s"])
-    R = params.sensing.sensing_radius_m
+    R = physics.sensing_radius_m
 
     # phases begun by each tick, captures before T, the pilot's last pose, the robot's memory
     phase = 0
     captured_before = set()
     pilot_xy = None
-    brain = ShoalBrain(robot, params, (W, H), dt_s)
+    brain = ShoalBrain(robot, params, (W, H), dt_s, physics=physics)
     masks: dict[int, np.ndarray] = {}
     cells_now = np.zeros((0, 2), np.int64)
     heard: list = []
@@ -158,7 +142,7 @@ def run_fields(header: dict, ticks: list[dict], robot: int, tick: int
         pilot_pos = pilot_xy
     role = Role(epoch, group, pilot_id if pilot_id >= 0 else robot, group,
                 (float(target[1]), float(target[2])), holding=False, pilot_xy_m=pilot_pos)
-    targets = tuple(TargetInfo(t[0], float(t[1]), float(t[2]), t[0] not in captured_before) for t in header["targets"])
+    targets = tuple(Target(id=t[0], x_m=float(t[1]), y_m=float(t[2]), open=t[0] not in captured_before) for t in header["targets"])
     brain.step(Observation(tick, x, y, heading, cells_now, targets, neighbours, role))
     fields = brain.fields()
     if not fields:

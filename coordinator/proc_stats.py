@@ -266,7 +266,10 @@ class ChildSampler:
             if role == "router":
                 routers.append((pid, argv))
                 continue
-            if arg_of(argv, "--run-dir") != self.run_dir:
+            # simworld names the run directory; robots (which read no file) name the run id
+            mine = arg_of(argv, "--run-dir") == self.run_dir or (
+                self.run_id is not None and role == "robot" and arg_of(argv, "--run-id") == self.run_id)
+            if not mine:
                 continue
             with self._lock:
                 self.procs[pid] = Proc(pid, role, rid, argv)

@@ -20,7 +20,12 @@ Format (all lengths in metres, 1 m grid cells; rectangles are inclusive cell bou
     [[obstacles]]
     rect = [20, 30, 50, 31]  # or disc = [xo, yo, lambda_o] (eq. 3)
     phase = 0
-    [params]                 # optional overrides of agent.core.params by name
+    [params]                 # optional overrides by name: the world's physics (wire.physics,
+                             # e.g. comm_radius_m) and the robots' brain (agent.core.params, e.g. mu)
+
+simworld knows the physics names; brain names are checked by whoever builds the robots' configs,
+through ``load_scenario(..., brain_check=...)`` (the coordinator passes
+``BrainParams.with_overrides``), so a misspelt name still fails at load time with the file.
 """
 
 from __future__ import annotations
@@ -30,11 +35,12 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 
-from agent.core.params import MAX_TARGETS, Params
+from wire.messages import MAX_TARGETS
+from wire.physics import Physics
 
 
 class ScenarioError(ValueError):
@@ -94,8 +100,18 @@ class Scenario:
     def phases(self) -> int:
         return 1 + max([t.phase for t in self.targets] + [o.phase for o in self.obstacles])
 
-    def params(self, base: Optional[Params] = None) -> Params:
-        return (base or Params()).with_overrides(self.params_overrides)
+    def physics(self) -> Physics:
+        """The world's physics: defaults with the scenario's physics overrides."""
+        return Physics().with_overrides(self.physics_overrides)
+
+    @property
+    def physics_overrides(self) -> dict[str, Any]:
+        return {k: v for k, v in self.params_overrides.items() if k in Physics.names()}
+
+    @property
+    def brain_overrides(self) -> dict[str, Any]:
+        """The ``[params]`` that are not physics: the robots' brain parameters, by name."""
+        return {k: v for k, v in self.params_overrides.items() if k not in Physics.names()}
 
     def obstacle_mask(self, phase_at_most: int) -> np.ndarray:
         """Cells that are obstacles once every phase <= ``phase_at_most`` has begun."""
@@ -178,7 +194,10 @@ class _Reader:
         return [self.integer(v, key) if integer else self.number(v, key) for v in value]
 
 
-def load_scenario_text(text: str, source: str = "<memory>") -> Scenario:
+BrainCheck = Callable[[dict], Any]  # raises KeyError(name) / TypeError / ValueError on a bad override
+
+
+def load_scenario_text(text: str, source: str = "<memory>", brain_check: Optional[BrainCheck] = None) -> Scenario:
     r = _Reader(source)
     try:
         data = tomllib.loads(text)
@@ -276,10 +295,15 @@ def load_scenario_text(text: str, source: str = "<memory>") -> Scenario:
     overrides = data.get("params", {})
     if not isinstance(overrides, dict):
         raise r.fail("params", "a table of parameter overrides")
+    physics_part = {k: v for k, v in overrides.items() if k in Physics.names()}
+    brain_part = {k: v for k, v in overrides.items() if k not in Physics.names()}
     try:
-        Params().with_overrides(overrides)
+        Physics().with_overrides(physics_part)
+        if brain_check is not None:
+            brain_check(brain_part)
     except KeyError as exc:
-        raise ScenarioError(f"{source}: unknown key 'params.{exc.args[0]}'; expected a parameter name of "
+        raise ScenarioError(f"{source}: unknown key 'params.{exc.args[0]}'; expected a physics name "
+                            f"({', '.join(sorted(Physics.names()))}) or a brain parameter name of "
                             "agent.core.params (e.g. A, mu, patch_radius_cells)") from None
     except (TypeError, ValueError) as exc:
         raise ScenarioError(f"{source}: key 'params': {exc}") from None
@@ -313,15 +337,16 @@ def builtin_names() -> list[str]:
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """A built-in scenario by name (``shoal scenarios`` lists them) or a TOML file by path."""
+def load_scenario(name_or_path: str | Path, brain_check: Optional[BrainCheck] = None) -> Scenario:
+    """A built-in scenario by name (``shoal scenarios`` lists them) or a TOML file by path.
+    ``brain_check(brain_overrides)`` validates the brain parameters (module docstring)."""
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists():
         if not path.is_file():
             raise ScenarioError(f"{path}: no such scenario file")
-        return load_scenario_text(path.read_text(encoding="utf-8"), str(path))
+        return load_scenario_text(path.read_text(encoding="utf-8"), str(path), brain_check)
     name = str(name_or_path)
     if name not in builtin_names():
         raise ScenarioError(f"{name}: not a built-in scenario ({', '.join(builtin_names())}) nor a file")
     res = resources.files("simworld") / "scenarios" / f"{name}.toml"
-    return load_scenario_text(res.read_text(encoding="utf-8"), f"builtin:{name}")
+    return load_scenario_text(res.read_text(encoding="utf-8"), f"builtin:{name}", brain_check)

@@ -1,56 +1,62 @@
-"""A run of the world: the world model plus its tick log and its end conditions.
+"""A run of the world: the world model plus its tick-log records and its end conditions.
 
-The one definition of the tick order, shared by the in-process runner and the simworld process:
+The one definition of the tick order, driven by ``simworld.node.SimworldNode`` in every runtime:
 
     sensed = session.sense_all()        # tick t: what every live robot senses
     ... robots beacon, hear each other, decide ...
     session.advance(commands)           # log tick t (poses, commands, events), apply eqs. 1-2
     session.finished                    # None, "foraged" or "max_time"
 
-so a lockstep run writes the same log (and the same ``trajectory_sha256``) in every runtime.
+The session does no I/O: every tick-log record goes to ``sink`` (the driver writes it to
+``ticks.log`` and streams it), so a lockstep run writes the same log (and the same
+``trajectory_sha256``) in every runtime.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Any, Mapping, Optional, Sequence
+from typing import Any, Callable, Mapping, Optional, Sequence
 
-from agent.core.params import Params
 from simworld.scenario import Scenario
-from simworld.world import Event, Sensed, World
-from wire.ticklog import TickLogWriter, TrajectoryHash
+from simworld.world import Event, World
+from wire.messages import Cmd, Sense
+from wire.physics import Physics
+from wire.ticklog import CmdRecord, TrajectoryHash
 
-# a command as logged: (heading_rad, speed_mps, epoch, group, is_pilot, pilot_id, followed_epoch)
-LoggedCommand = tuple[float, float, int, int, bool, int, int]
+RecordSink = Callable[[dict], Any]  # takes one tick-log record (``wire.ticklog``)
+
 
 
 class WorldSession:
-    def __init__(self, scenario: Scenario, run_dir: Path, header: Mapping[str, Any],
-                 params: Optional[Params] = None, wall_clock=None):
-        """``wall_clock``: optional callable returning wall seconds since the run began; when
-        given (the simworld process), every tick record and runtime event carries ``wall_s``."""
+    def __init__(self, scenario: Scenario, sink: RecordSink, header: Mapping[str, Any],
+                 physics: Optional[Physics] = None, wall_clock=None):
+        """``header``: extra header fields (method, runtime, clock, the brain parameters the
+        robots run with, ...). ``wall_clock``: optional callable returning wall seconds since
+        the run began; when given (the simworld process), every tick record and runtime event
+        carries ``wall_s``."""
         self.wall_clock = wall_clock
         self.scenario = scenario
-        self.world = World(scenario, params)
-        self.log = TickLogWriter(Path(run_dir) / "ticks.log")
+        self.world = World(scenario, physics)
+        self.sink = sink
+        self.closed = False
         self.trajectory = TrajectoryHash()
         self._pending: list[dict] = []  # events to log with the next tick record
         self.end_reason: Optional[str] = None
         obstacles = [[o.phase, "rect", *o.rect] if o.rect else [o.phase, "disc", *o.disc]
                      for o in scenario.obstacles]
-        self.header_body = self.log.write({
+        self.header = {
             "k": "header", "scenario": scenario.name, "seed": scenario.seed,
             "robots": sorted(self.world.robots), "dt_s": scenario.dt_s,
             "world": [scenario.width_m, scenario.height_m],
             "targets": [[t.target_id, t.x_m, t.y_m, t.phase, t.delay_s] for t in scenario.targets],
             "obstacles": obstacles, "max_time_s": scenario.max_time_s,
-            "params": self.world.params.as_dict(), **header})
+            "physics": self.world.physics.as_dict(), **header}
+        self.sink(self.header)
 
     @property
     def tick(self) -> int:
         return self.world.tick
 
-    def sense_all(self) -> dict[int, Sensed]:
+    def sense_all(self) -> dict[int, Sense]:
         return {rid: self.world.sense(rid) for rid in self.world.live_ids}
 
     def note(self, kind: str, **data: Any) -> None:
@@ -79,19 +85,21 @@ class WorldSession:
             axis, threshold = rule.split("<")
             self.world.set_hearing(half_plane_partition(axis, float(threshold)))
 
-    def advance(self, commands: Mapping[int, LoggedCommand], late: Sequence[int] = ()) -> list[Event]:
-        """Log tick t and apply the commands; returns the events of arriving at tick t+1."""
+    def advance(self, commands: Mapping[int, Cmd], late: Sequence[int] = ()) -> list[Event]:
+        """Log tick t and apply the commands (robot -> its ``Cmd`` for tick t); returns the
+        events of arriving at tick t+1."""
         w = self.world
         poses = w.poses()
         self.trajectory.add_tick(w.tick, poses)
-        cmds = [[rid, *map(_plain, commands[rid])] for rid in sorted(commands)]
+        cmds = [list(CmdRecord(rid, c.heading_rad, c.speed_mps, c.epoch, c.group, c.is_pilot, c.pilot_id,
+                               c.followed_epoch)) for rid, c in sorted(commands.items())]
         record = {"k": "tick", "t": w.tick, "s": w.time_s, "poses": [list(p) for p in poses],
                   "cmds": cmds, "ev": self._pending, "late": list(late)}
         if self.wall_clock is not None:
             record["wall_s"] = round(self.wall_clock(), 4)
-        self.log.write(record)
+        self.sink(record)
         self._pending = []
-        events = w.step({rid: (c[0], c[1]) for rid, c in commands.items()})
+        events = w.step({rid: (c.heading_rad, c.speed_mps) for rid, c in sorted(commands.items())})
         for e in events:
             self._pending.append({"kind": e.kind, "t": e.tick, "s": e.time_s, **e.data})
         if w.all_foraged:
@@ -106,25 +114,18 @@ class WorldSession:
 
     def close(self, reason: Optional[str] = None, **extra: Any) -> str:
         """Write the final tick's poses and the end record. Idempotent."""
-        if self.log._f.closed:
+        if self.closed:
             return self.end_reason or reason or "error"
+        self.closed = True
         reason = reason or self.end_reason or "interrupted"
         self.end_reason = reason
         w = self.world
         poses = w.poses()
         self.trajectory.add_tick(w.tick, poses)
-        self.log.write({"k": "tick", "t": w.tick, "s": w.time_s, "poses": [list(p) for p in poses],
-                        "cmds": [], "ev": self._pending, "late": []})
+        self.sink({"k": "tick", "t": w.tick, "s": w.time_s, "poses": [list(p) for p in poses],
+                   "cmds": [], "ev": self._pending, "late": []})
         self._pending = []
-        self.log.write({"k": "end", "reason": reason, "t": w.tick, "s": w.time_s,
-                        "trajectory_sha256": self.trajectory.hexdigest(), **extra})
-        self.log.close()
+        self.sink({"k": "end", "reason": reason, "t": w.tick, "s": w.time_s,
+                   "trajectory_sha256": self.trajectory.hexdigest(), **extra})
         return reason
 
-
-def _plain(v):
-    if isinstance(v, bool):
-        return v
-    if isinstance(v, int):
-        return int(v)
-    return float(v)

@@ -14,8 +14,9 @@ from typing import Callable, Mapping, Optional
 import numpy as np
 from scipy.spatial import cKDTree
 
-from agent.core.params import Params
 from simworld.scenario import Scenario
+from wire.messages import Sense, Target
+from wire.physics import Physics
 
 
 @dataclass
@@ -45,21 +46,6 @@ class TargetState:
         return self.appear_s is not None and self.foraged_s is None
 
 
-@dataclass(frozen=True)
-class Sensed:
-    """What a robot's sensors report at a tick (sent to it by simworld)."""
-
-    robot_id: int
-    tick: int
-    time_s: float
-    x_m: float
-    y_m: float
-    heading_rad: float
-    obstacle_cells: np.ndarray  # int (k, 2): obstacle cells within the sensing radius
-    targets: tuple[tuple[int, float, float, bool], ...]  # (id, x, y, open) of visible targets
-    in_range: tuple[int, ...]  # live robots within the communication radius (sorted ids)
-
-
 @dataclass
 class Event:
     tick: int
@@ -74,9 +60,9 @@ Hearing = Callable[[int, int, "World"], bool]  # (sender, receiver, world) -> ca
 class World:
     """Ground truth of one run. ``tick`` counts applied steps; ``time_s = tick * dt_s``."""
 
-    def __init__(self, scenario: Scenario, params: Optional[Params] = None):
+    def __init__(self, scenario: Scenario, physics: Optional[Physics] = None):
         self.scenario = scenario
-        self.params = params or scenario.params()
+        self.physics = physics or scenario.physics()
         self.width = scenario.width_m
         self.height = scenario.height_m
         self.dt_s = scenario.dt_s
@@ -110,9 +96,12 @@ class World:
         return sorted(i for i, r in self.robots.items() if r.alive)
 
     # -- sensing ------------------------------------------------------------------------------
-    def sense(self, robot_id: int) -> Sensed:
+    def sense(self, robot_id: int) -> Sense:
+        """What robot ``robot_id``'s sensors report now: its pose, the obstacle cells within the
+        sensing radius (flat x, y pairs in row order of the grid), the visible targets (by id)
+        and the live robots whose beacons it hears (sorted ids)."""
         r = self.robots[robot_id]
-        radius = self.params.sensing.sensing_radius_m
+        radius = self.physics.sensing_radius_m
         cx, cy = int(round(r.x_m)), int(round(r.y_m))
         k = int(math.ceil(radius))
         x0, x1 = max(cx - k, 0), min(cx + k, self.width - 1)
@@ -121,10 +110,12 @@ class World:
         xs = xs + x0
         ys = ys + y0
         near = (xs - r.x_m) ** 2 + (ys - r.y_m) ** 2 <= radius * radius
-        cells = np.stack([xs[near], ys[near]], axis=1).astype(np.int64) if near.any() else np.zeros((0, 2), np.int64)
-        targets = tuple((t.target_id, t.x_m, t.y_m, t.open) for t in self.targets if t.appear_s is not None)
-        return Sensed(robot_id, self.tick, self.time_s, r.x_m, r.y_m, r.heading_rad, cells, targets,
-                      tuple(self.in_range(robot_id)))
+        cells = np.stack([xs[near], ys[near]], axis=1).reshape(-1).tolist() if near.any() else []
+        targets = tuple(Target(id=t.target_id, x_m=t.x_m, y_m=t.y_m, open=t.open)
+                        for t in sorted(self.targets, key=lambda t: t.target_id) if t.appear_s is not None)
+        return Sense(robot=robot_id, tick=self.tick, time_s=self.time_s, x_m=r.x_m, y_m=r.y_m,
+                     heading_rad=r.heading_rad, obstacle_cells=tuple(cells), targets=targets,
+                     in_range=tuple(self.in_range(robot_id)), alive=True)
 
     def in_range(self, robot_id: int) -> list[int]:
         """Live robots whose beacons ``robot_id`` hears: within the communication radius and not
@@ -140,7 +131,7 @@ class World:
         if len(ids) > 1:
             pts = np.array([[self.robots[i].x_m, self.robots[i].y_m] for i in ids])
             tree = cKDTree(pts)
-            for a, b in sorted(tree.query_pairs(self.params.sensing.comm_radius_m)):
+            for a, b in sorted(tree.query_pairs(self.physics.comm_radius_m)):
                 ia, ib = ids[a], ids[b]
                 if self.hearing_filter is None or self.hearing_filter(ia, ib, self):
                     table[ia].append(ib)
@@ -158,7 +149,7 @@ class World:
         point lies in an obstacle cell or outside the world is blocked (the robot stays) and
         counted as an obstacle collision. Then captures, phases, separations."""
         events: list[Event] = []
-        v_max = self.params.force.V_max_mps
+        v_max = self.physics.V_max_mps
         self.tick += 1
         for rid in self.live_ids:
             if rid not in commands:
@@ -205,7 +196,7 @@ class World:
 
     def _captures(self) -> list[Event]:
         out = []
-        d_f = self.params.sensing.capture_radius_m
+        d_f = self.physics.capture_radius_m
         live = self.live_ids
         for t in self.targets:
             if not t.open:
@@ -248,7 +239,7 @@ class World:
         tree = cKDTree(pts)
         dist, _ = tree.query(pts, k=2)
         self.min_separation_m = min(self.min_separation_m, float(dist[:, 1].min()))
-        touching = {(ids[a], ids[b]) for a, b in tree.query_pairs(self.params.sensing.robot_collision_m)}
+        touching = {(ids[a], ids[b]) for a, b in tree.query_pairs(self.physics.robot_collision_m)}
         if count:
             for pair in sorted(touching - self._touching):
                 self.robot_collisions += 1

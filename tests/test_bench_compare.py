@@ -84,7 +84,7 @@ def test_bounds_below_shoal(compared):
             continue
         assert 0 < b["mission_time_s"] <= s["mission_time_s"]
         sc = case_scenario(row, row["case"], 1)
-        d_f = sc.params().sensing.capture_radius_m
+        d_f = sc.physics().capture_radius_m
         _header, ticks, _end = load_run(out / "runs" / f"case{row['case']:02d}-shoal")
         end = {p[0]: (p[1], p[2]) for p in ticks[-1]["poses"]}
         dist = bounds.grid_distances(bounds.obstacle_grid(row["obstacles"], (70, 70)), row["targets"])

@@ -21,7 +21,7 @@ def test_scale_scenario_shape():
     sc = scale_scenario(30, 5.0)
     assert (sc.width_m, sc.height_m) == (200, 200)
     assert len(sc.robots) == 30 and sc.max_ticks == 50
-    assert sc.params().sensing.comm_radius_m == 25.0
+    assert sc.physics().comm_radius_m == 25.0
     # every target is far from every robot: nobody forages within a short run
     for t in sc.targets:
         assert min(((x - t.x_m) ** 2 + (y - t.y_m) ** 2) ** 0.5 for x, y in sc.robots) > 20

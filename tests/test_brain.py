@@ -11,12 +11,14 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from agent.core.brain import ShoalBrain
-from agent.core.params import Params
+from agent.core.params import BrainParams
+from wire.physics import Physics
 from agent.core.patch import ObstacleMemory, Patch
 from agent.core.percept import NeighbourPose, Observation, Role
 
 DT = 0.1
-PARAMS = Params()
+PARAMS = BrainParams()
+PHYSICS = Physics()
 
 
 def sensed(world_obst: np.ndarray, x: float, y: float, R: float) -> np.ndarray:
@@ -37,10 +39,10 @@ def run_pilot(world_obst, start, target, ticks, params=PARAMS):
     th = 0.0
     traj = []
     for t in range(ticks):
-        obs = Observation(t, x, y, th, sensed(world_obst, x, y, params.sensing.sensing_radius_m),
+        obs = Observation(t, x, y, th, sensed(world_obst, x, y, PHYSICS.sensing_radius_m),
                           (), (), pilot_role(target))
         cmd = brain.step(obs)
-        assert 0.0 <= cmd.speed_mps <= params.force.V_max_mps
+        assert 0.0 <= cmd.speed_mps <= PHYSICS.V_max_mps
         th = cmd.heading_rad
         x += cmd.speed_mps * DT * math.cos(th)
         y += cmd.speed_mps * DT * math.sin(th)

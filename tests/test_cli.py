@@ -232,7 +232,7 @@ def test_field_reconstructs_the_obstacle_memory(cli_run):
     robot, T = 0, 60  # robot 0 starts 5 m below the wall y = 30..31
     fields, title = run_fields(header, ticks, robot, T)
     assert f"r{robot} tick {T}" in title
-    R = header["params"]["sensing"]["sensing_radius_m"]
+    R = header["physics"]["sensing_radius_m"]
     poses = [(p[1], p[2]) for r in ticks if r["t"] <= T for p in r["poses"] if p[0] == robot]
     for name, (act, (x0, y0)) in fields.items():
         sensed = unsensed = 0

@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 
 from agent.core.fira import FiraBrain, prioritized_sum, safe_command
-from agent.core.params import Params
-from agent.core.percept import NeighbourPose, Observation, TargetInfo
+from agent.core.params import BrainParams
+from agent.core.percept import NeighbourPose, Observation
+from wire.messages import Target as TargetInfo
+from wire.physics import Physics
 
 DT_S = 0.1
 WORLD = (70, 70)
@@ -20,9 +22,9 @@ def run_fira(robots, targets, *, obstacles=None, seed=0, max_ticks=2000, reading
     """Drive one FiraBrain per robot: x += v dt cos(theta), y += v dt sin(theta); neighbours = all others;
     a target is captured when a robot is within d_f. Returns (completion tick or None, travel per robot,
     number of moves into an obstacle cell)."""
-    params = Params()
-    d_f = params.sensing.capture_radius_m
-    R = params.sensing.sensing_radius_m
+    params = BrainParams()
+    d_f = Physics().capture_radius_m
+    R = Physics().sensing_radius_m
     grid = np.zeros(WORLD, dtype=bool) if obstacles is None else obstacles
     ss = np.random.SeedSequence(seed)
     brains = [FiraBrain(i, params, WORLD, DT_S, np.random.default_rng(s), foraging_reading=reading)
@@ -108,7 +110,7 @@ def test_safe_command_slides_and_stops():
 
 
 def test_obstacle_memory_objects_and_forgetting():
-    params = Params()
+    params = BrainParams()
     b = FiraBrain(0, params, (30, 30), DT_S, np.random.default_rng(0))
     cells = np.array([[10, 10], [10, 11], [14, 10]], dtype=np.int64)
     t = (TargetInfo(0, 25.0, 25.0, True),)
@@ -124,7 +126,7 @@ def test_obstacle_memory_objects_and_forgetting():
 
 
 def test_foraged_target_dropped_and_deterministic():
-    params = Params()
+    params = BrainParams()
     obs = Observation(0, 5.0, 5.0, 0.0, np.zeros((0, 2), np.int64),
                       (TargetInfo(0, 20.0, 5.0, True), TargetInfo(1, 5.0, 20.0, False)), ())
     c1 = FiraBrain(0, params, WORLD, DT_S, np.random.default_rng(7)).step(obs)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from wire.physics import Physics
 import pytest
 from hypothesis import given, settings, strategies as st
 
@@ -109,7 +111,7 @@ def test_speed_heading_eq19():
 @given(st.floats(-1e6, 1e6), st.floats(-1e6, 1e6), st.floats(0, 1), st.floats(0, 100),
        st.floats(0, 10))
 def test_ranges(fx, fy, alpha, avr, neg):
-    th, v = fz.speed_heading(np.array([fx, fy]), FP.V_max_mps, 0.0)
-    assert 0.0 <= v <= FP.V_max_mps and -math.pi <= th <= math.pi
+    th, v = fz.speed_heading(np.array([fx, fy]), Physics().V_max_mps, 0.0)
+    assert 0.0 <= v <= Physics().V_max_mps and -math.pi <= th <= math.pi
     a = fz.adapt_alpha(alpha, avr, neg, FP.R_d_m, FP.kappa_m, 0.05)
     assert 0.0 <= a <= 1.0

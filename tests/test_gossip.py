@@ -12,8 +12,9 @@ from agent.core.epoch import epoch_counter
 from agent.core.gossip import (GossipFormatError, GossipGrouping, GossipPayload, central_assignment,
                                encode_payload, parse_payload, quantise_m)
 from agent.core.delta_census import DeltaBlock, DeltaEntry, View
-from agent.core.params import Params
-from agent.core.robot import BeaconOut, SensedInput
+from agent.core.params import BrainParams
+from conftest import beacon, sense, target
+from wire.physics import Physics
 
 EMPTY = np.zeros((0, 2), np.int64)
 
@@ -26,9 +27,10 @@ class Net:
         self.liveliness = liveliness
         self.points = points
         self.radius = radius_m
-        self.targets = tuple((k, x, y, True) for k, (x, y) in enumerate(targets))
-        self.params = Params().with_overrides({"comm_radius_m": radius_m})  # the robots' radio model
-        self.nodes = {i: GossipGrouping(i, self.params, seed, 0.1) for i in range(len(points))}
+        self.targets = tuple(target(k, x, y) for k, (x, y) in enumerate(targets))
+        self.params = BrainParams()
+        self.physics = Physics(comm_radius_m=radius_m)  # the robots' radio model
+        self.nodes = {i: GossipGrouping(i, self.params, seed, 0.1, self.physics) for i in range(len(points))}
         self.dead: set[int] = set()
         self.paused: set[int] = set()
         self.cut = None  # callable(i, j) -> bool: True when i and j cannot hear each other
@@ -42,10 +44,10 @@ class Net:
 
     def round(self):
         active = [i for i in self.nodes if i not in self.dead and i not in self.paused]
-        sensed = {i: SensedInput(self.tick, *self.points[i], 0.0, EMPTY, self.targets, self.in_range(i))
-                  for i in active}
-        beacons = {i: BeaconOut(i, self.tick, *self.points[i], 0.0, -1, -1, False, None,
-                                self.nodes[i].outgoing(sensed[i])) for i in active}
+        sensed = {i: sense(robot=i, tick=self.tick, xy=self.points[i], targets=self.targets,
+                           in_range=self.in_range(i)) for i in active}
+        beacons = {i: beacon(sender=i, tick=self.tick, xy=self.points[i], gossip=self.nodes[i].outgoing(sensed[i]))
+                   for i in active}
         gone = frozenset(self.dead) if self.liveliness else frozenset()
         for i in active:
             self.nodes[i].incoming(sensed[i], [beacons[j] for j in sensed[i].in_range if j in beacons], gone=gone)
@@ -79,7 +81,7 @@ def test_chain_agrees_within_diameter_plus_two_and_matches_central():
     a = net.nodes[0].assignment()
     e = net.nodes[0].epoch
     assert net.nodes[0].members() == tuple(range(n))
-    oracle = central_assignment(e, {i: net.points[i] for i in net.nodes[0].members()}, net.params, 3)
+    oracle = central_assignment(e, {i: net.points[i] for i in net.nodes[0].members()}, net.params, 3, net.physics)
     assert (a.group_of, a.pilot_of) == (oracle.group_of, oracle.pilot_of)
     assert set(a.group_of.values()) == {0, 1}  # two targets: two groups, none empty
 
@@ -89,7 +91,7 @@ def grid(n, gap=3.0, cols=5):
 
 
 def steady_sizes(net, n):
-    return [len(net.nodes[i].outgoing(SensedInput(net.tick, *net.points[i], 0.0, EMPTY, net.targets, ())))
+    return [len(net.nodes[i].outgoing(sense(robot=i, tick=net.tick, xy=net.points[i], targets=net.targets)))
             for i in range(n)]
 
 
@@ -104,7 +106,7 @@ def test_steady_state_beacon_size_does_not_depend_on_n():
             net.round()
         sizes[n] = steady_sizes(net, n)
         assert all(not parse_payload(net.nodes[i].outgoing(
-            SensedInput(net.tick, *net.points[i], 0.0, EMPTY, net.targets, ()))).records for i in range(n))
+            sense(robot=i, tick=net.tick, xy=net.points[i], targets=net.targets))).records for i in range(n))
     assert max(sizes[40]) == max(sizes[6]) <= 24
 
 
@@ -119,7 +121,7 @@ def test_split_by_motion_is_caught_by_the_heartbeat():
     assert first.pilot_of[0] in (0, 1, 2) and min(first.group_of) == 0  # root and pilot on the left
     net.points = [(x + (0.7 if i >= 3 else 0.0), y) for i, (x, y) in enumerate(net.points)]  # gap 5.7
     right = [3, 4, 5]
-    bound = 2 * 2 + Params().gossip.beat_silence_ticks + 1
+    bound = 2 * 2 + BrainParams().gossip.beat_silence_ticks + 1
     for _ in range(bound):
         net.round()
     assert net.agreed(right)
@@ -135,7 +137,7 @@ def test_split_while_a_census_runs_recovers_on_both_sides():
     net = Net(chain(n), 5.5, [(5.0, 10.0)])
     net.run_until_agreed(range(n))
     e0 = net.nodes[0].assignment().epoch
-    net.targets = net.targets + ((1, 80.0, 10.0, True),)  # every robot starts a census now
+    net.targets = net.targets + (target(1, 80.0, 10.0),)  # every robot starts a census now
     net.round()
     net.points = [(x + (0.7 if i >= 4 else 0.0), y) for i, (x, y) in enumerate(net.points)]
     left, right = [0, 1, 2, 3], [4, 5, 6, 7]
@@ -156,7 +158,7 @@ def test_dead_pilot_is_replaced_in_a_newer_epoch():
     pilot = first.pilot_of[0]
     net.dead.add(pilot)
     survivors = [i for i in range(9) if i != pilot]
-    for _ in range(Params().gossip.silence_ticks + 6):
+    for _ in range(BrainParams().gossip.silence_ticks + 6):
         net.round()
     assert net.agreed(survivors)
     now = net.nodes[survivors[0]].assignment()
@@ -219,14 +221,14 @@ def test_partition_sides_regroup_alone_with_distinct_epochs_then_merge():
     rounds = net.run_until_agreed(range(10), newer_than=max(a_left.epoch, a_right.epoch))
     merged = net.nodes[0].assignment()
     assert set(merged.group_of) == set(range(10))
-    assert rounds <= 9 + 2 + Params().gossip.silence_ticks  # diameter of the merged chain is 9
+    assert rounds <= 9 + 2 + BrainParams().gossip.silence_ticks  # diameter of the merged chain is 9
 
 
 def test_new_target_starts_an_epoch_everyone_agrees_on():
     net = Net(chain(5), 5.5, [(5.0, 10.0)])
     net.run_until_agreed(range(5))
     e0 = net.nodes[0].assignment().epoch
-    net.targets = net.targets + ((1, 40.0, 30.0, True),)
+    net.targets = net.targets + (target(1, 40.0, 30.0),)
     assert net.run_until_agreed(range(5), newer_than=e0) <= 4 + 2
     a = net.nodes[0].assignment()
     assert a.epoch > e0 and set(a.pilot_of) == {0, 1}
@@ -235,15 +237,15 @@ def test_new_target_starts_an_epoch_everyone_agrees_on():
 @settings(max_examples=200, deadline=None)
 @given(st.binary(max_size=200))
 def test_malformed_gossip_is_counted_and_dropped(blob):
-    node = GossipGrouping(0, Params(), 1, 0.1)
-    s = SensedInput(0, 1.0, 1.0, 0.0, EMPTY, ((0, 5.0, 5.0, True),), (1,))
+    node = GossipGrouping(0, BrainParams(), 1, 0.1)
+    s = sense(tick=0, xy=(1.0, 1.0), targets=(target(0, 5.0, 5.0),), in_range=(1,))
     node.outgoing(s)
     try:
         parse_payload(blob)
         valid = True
     except GossipFormatError:
         valid = False
-    node.incoming(s, [BeaconOut(1, 0, 2.0, 2.0, 0.0, -1, -1, False, None, blob)])
+    node.incoming(s, [beacon(sender=1, tick=0, xy=(2.0, 2.0), gossip=blob)])
     assert node.rejected == (0 if valid or not blob else 1)
 
 
@@ -252,13 +254,13 @@ def test_backlog_beacons_give_their_gossip_but_not_their_hearing():
     and epoch, but does not make its sender heard (adjacency comes from this tick's beacons)."""
     net = Net(chain(3), 5.5, [(5.0, 10.0)])
     net.run_until_agreed(range(3))
-    far = GossipGrouping(9, net.params, 3, 0.1)
-    s = SensedInput(net.tick, 40.0, 10.0, 0.0, EMPTY, net.targets, ())
+    far = GossipGrouping(9, net.params, 3, 0.1, net.physics)
+    s = sense(tick=net.tick, xy=(40.0, 10.0), targets=net.targets)
     far.outgoing(s)
     full = net.nodes[0]
     full._push_full = True
-    blob = full.outgoing(SensedInput(net.tick, *net.points[0], 0.0, EMPTY, net.targets, ()))
-    old = BeaconOut(0, net.tick, *net.points[0], 0.0, -1, -1, False, None, blob, parse_payload(blob))
+    blob = full.outgoing(sense(tick=net.tick, xy=net.points[0], targets=net.targets))
+    old = beacon(sender=0, tick=net.tick, xy=net.points[0], gossip=blob)
     far.incoming(s, [], backlog=[old])
     assert {0, 1, 2} <= set(far.records) and far.epoch is not None and far.epoch.key() >= full.epoch.key()
     assert 0 not in far._last_heard  # heard nobody this tick
@@ -272,24 +274,24 @@ def test_a_pilot_that_hears_a_newer_epoch_steps_down_until_it_catches_up():
     from agent.core.robot import Assignment, RobotAgent
 
     old, new = epoch_id(1, 3), epoch_id(2, 5)
-    me = RobotAgent(3, Params(), (70, 70), 0.1, run_seed=1)
+    me = RobotAgent(3, BrainParams(), (70, 70), 0.1, run_seed=1)
     me.assign(Assignment(old, {3: 0, 4: 0}, {0: 3}))
-    targets = ((0, 60.0, 60.0, True),)
+    targets = (target(0, 60.0, 60.0),)
 
     def tick(t, claims):
-        s = SensedInput(t, 10.0, 10.0, 0.0, EMPTY, targets, (4,))
-        heard = [BeaconOut(4, t, 12.0, 10.0, 0.0, e, 0, False) for e in claims]
+        s = sense(robot=3, tick=t, xy=(10.0, 10.0), targets=targets, in_range=(4,))
+        heard = [beacon(sender=4, tick=t, xy=(12.0, 10.0), epoch=e, group=0) for e in claims]
         return me.beacon(s), me.decide(s, heard)
 
-    beacon, d = tick(0, [old])
-    assert beacon.is_pilot and d.is_pilot and d.epoch == old
-    beacon, d = tick(1, [new])  # a neighbour already runs on a newer epoch
-    assert beacon.is_pilot and not d.is_pilot and d.epoch == old
-    beacon, d = tick(2, [new])
-    assert not beacon.is_pilot and not d.is_pilot
+    mine, d = tick(0, [old])
+    assert mine.is_pilot and d.is_pilot and d.epoch == old
+    mine, d = tick(1, [new])  # a neighbour already runs on a newer epoch
+    assert mine.is_pilot and not d.is_pilot and d.epoch == old
+    mine, d = tick(2, [new])
+    assert not mine.is_pilot and not d.is_pilot
     me.assign(Assignment(new, {3: 0, 4: 0}, {0: 3}))  # caught up, elected again in the new epoch
-    beacon, d = tick(3, [new])
-    assert beacon.is_pilot and d.is_pilot and d.epoch == new
+    mine, d = tick(3, [new])
+    assert mine.is_pilot and d.is_pilot and d.epoch == new
 
 
 def _components(net):
@@ -360,7 +362,7 @@ def test_after_any_fault_sequence_every_component_agrees_with_the_central_som(
         elif kind == "heal":
             net.cut = None
         elif kind == "target":
-            net.targets = net.targets + ((len(net.targets), 5.0 + u * spread, 40.0, True),)
+            net.targets = net.targets + (target(len(net.targets), 5.0 + u * spread, 40.0),)
     net.paused.clear()  # everything but the kills ends; the network is still from here on
     net.cut = None
     comps = _components(net)
@@ -376,7 +378,7 @@ def test_after_any_fault_sequence_every_component_agrees_with_the_central_som(
         # robots do not move here, so a delta census's base-view positions are the snapshot's
         snap = {r: (quantise_m(net.points[r][0]), quantise_m(net.points[r][1])) for r in node.members()}
         assert node.view().position_of() == snap
-        oracle = central_assignment(e, snap, net.params, seed)
+        oracle = central_assignment(e, snap, net.params, seed, net.physics)
         a = node.assignment()
         assert (a.group_of, a.pilot_of) == (oracle.group_of, oracle.pilot_of)
 
@@ -386,11 +388,11 @@ def test_a_clamped_heartbeat_age_is_no_beat():
     (two robots passing it back and forth would otherwise keep a dead source alive)."""
     from agent.core.gossip import GossipPayload, encode_payload
 
-    node = GossipGrouping(0, Params(), 3, 0.1)
-    s = SensedInput(100_000, 10.0, 10.0, 0.0, EMPTY, ((0, 40.0, 40.0, True),), (1,))
+    node = GossipGrouping(0, BrainParams(), 3, 0.1)
+    s = sense(tick=100_000, xy=(10.0, 10.0), targets=(target(0, 40.0, 40.0),), in_range=(1,))
     node.outgoing(s)
     blob = encode_payload(GossipPayload(0, (), None, ((7, 0xFFFE), (8, 5)), -1, ()))
-    node.incoming(s, [BeaconOut(1, s.tick, 12.0, 10.0, 0.0, -1, -1, False, None, blob)])
+    node.incoming(s, [beacon(sender=1, tick=s.tick, xy=(12.0, 10.0), gossip=blob)])
     assert 7 not in node._beat and node._beat[8] == s.tick - 5
 
 
@@ -398,9 +400,9 @@ def test_history_stays_bounded_when_ticks_are_skipped(monkeypatch):
     import agent.core.gossip as gossip
 
     monkeypatch.setattr(gossip, "_HISTORY_TICKS", 50)
-    node = GossipGrouping(0, Params(), 3, 0.1)
+    node = GossipGrouping(0, BrainParams(), 3, 0.1)
     for tick in range(0, 2000, 3):  # a robot that misses two ticks in three (paused, lagging)
-        s = SensedInput(tick, 10.0, 10.0, 0.0, EMPTY, ((0, 40.0, 40.0, True),), ())
+        s = sense(tick=tick, xy=(10.0, 10.0), targets=(target(0, 40.0, 40.0),))
         node.outgoing(s)
         node.incoming(s, [])
     assert len(node._history) <= 50 and min(node._history) > 1999 - 50
@@ -462,7 +464,7 @@ def test_a_death_is_settled_by_a_delta_census_that_ships_no_records():
     assert sum(wire.records.values()) == 0
     assert max(wire.delta_bytes[i] for i in survivors) < 0.5 * min(start_bytes[i] for i in survivors)
     snap = {r: (quantise_m(net.points[r][0]), quantise_m(net.points[r][1])) for r in survivors}
-    oracle = central_assignment(node.epoch, snap, net.params, 3)
+    oracle = central_assignment(node.epoch, snap, net.params, 3, net.physics)
     a = node.assignment()
     assert set(node.members()) == set(survivors) and (a.group_of, a.pilot_of) == (oracle.group_of, oracle.pilot_of)
 
@@ -485,7 +487,7 @@ def test_an_arrival_gets_the_base_view_pushed_and_joins_the_delta_census():
     assert set(newcomer.members()) == set(range(n + 1))
     snap = {r: (quantise_m(net.points[r][0]), quantise_m(net.points[r][1])) for r in range(n + 1)}
     assert newcomer.view().position_of() == snap
-    oracle = central_assignment(newcomer.epoch, snap, net.params, 3)
+    oracle = central_assignment(newcomer.epoch, snap, net.params, 3, net.physics)
     a = newcomer.assignment()
     assert (a.group_of, a.pilot_of) == (oracle.group_of, oracle.pilot_of)
 

@@ -8,10 +8,10 @@ import json
 
 import pytest
 
-from agent.core.params import Params
+from wire.physics import Physics
 from coordinator.check import check_run
 from coordinator.metrics import load_run
-from coordinator.run import run_scenario
+from coordinator.runtime.run import run_scenario
 from simworld.scenario import load_scenario, load_scenario_text
 
 REGION = """\
@@ -62,7 +62,7 @@ def test_paper_scenario_forages_every_target_without_collisions(paper, name):
     assert sorted(c["target"] for c in m["captures"]) == list(range(len(sc.targets)))
     assert m["obstacle_collisions"] == 0
     assert m["robot_collisions"] == 0
-    assert m["min_robot_separation_m"] > Params().sensing.robot_collision_m
+    assert m["min_robot_separation_m"] > Physics().robot_collision_m
     assert m["mission_time_s"] < sc.max_time_s
     assert m["robots"] == 9 and m["method"] == "shoal" and m["runtime"] == "inproc"
     assert check_run(run_dir) == []

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from coordinator.check import check_run
-from coordinator.run import run_scenario
+from coordinator.runtime.run import run_scenario
 from simworld.scenario import load_scenario, load_scenario_text
 
 pytestmark = pytest.mark.slow

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from coordinator.cli import main
+from coordinator.runtime.configs import brain_params, load_run_scenario
 from simworld.scenario import ScenarioError, builtin_names, load_scenario, load_scenario_text
 
 PAPER = ["paper-4.1", "paper-4.2", "paper-4.3"]
@@ -38,7 +39,7 @@ def write(tmp_path: Path, text: str, name: str = "bad.toml") -> Path:
 def error_of(tmp_path: Path, text: str) -> str:
     path = write(tmp_path, text)
     with pytest.raises(ScenarioError) as info:
-        load_scenario(path)
+        load_run_scenario(path)  # as `shoal run` loads it: physics and brain names checked
     msg = str(info.value)
     assert str(path) in msg, f"the message names the file: {msg}"
     return msg
@@ -226,15 +227,15 @@ def test_to_toml_round_trips_everything(tmp_path):
     s = load_scenario_text(text, "orig")
     again = load_scenario_text(s.to_toml(), "again")
     assert dataclasses.replace(again, source="orig") == s
-    assert again.params().field.A == 10.0 and again.params().field.patch_radius_cells == 12
-    assert again.params().som.pilot_choice == "first_locked"
+    assert brain_params(again).field.A == 10.0 and brain_params(again).field.patch_radius_cells == 12
+    assert brain_params(again).som.pilot_choice == "first_locked"
     assert again.to_toml() == s.to_toml()
 
 
 def test_to_toml_round_trips_a_bool_override():
     s = load_scenario_text(GOOD + "[params]\nrobot_guard = false\n", "orig")
     again = load_scenario_text(s.to_toml(), "again")
-    assert again.params().force.robot_guard is False
+    assert brain_params(again).force.robot_guard is False
 
 
 def test_too_many_targets_fail_with_the_limit():

@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from agent.core.params import Params
+from wire.physics import Physics
 from simworld.scenario import ObstacleSpec, load_scenario_text
 from simworld.world import World, half_plane_partition
 
-V_MAX = Params().force.V_max_mps
-D_F = Params().sensing.capture_radius_m
+V_MAX = Physics().V_max_mps
+D_F = Physics().capture_radius_m
 
 
 def scenario(robots, targets=((25, 15),), obstacles="", params="", size=(30, 20), dt=0.1):
@@ -122,7 +122,7 @@ PHASED = dict(
 def test_phase_1_appears_only_after_phase_0_is_foraged_with_its_delay():
     w = World(scenario([(10.0, 10.0), (1.0, 1.0)], **PHASED))
     assert [t.target_id for t in w.targets if t.open] == [0]
-    assert [t[0] for t in w.sense(0).targets] == [0]
+    assert [t.id for t in w.sense(0).targets] == [0]
     assert w.obstacles[20, 3] and not w.obstacles[5, 3]
     for _ in range(5):
         w.step({})
@@ -135,12 +135,12 @@ def test_phase_1_appears_only_after_phase_0_is_foraged_with_its_delay():
     assert w.phase == 1 and w.obstacles[5, 3] and w.obstacles[20, 3]
     assert w.targets[2].open and w.targets[2].appear_s == pytest.approx(begun * 0.1)
     assert not w.targets[1].open  # delay_s = 0.5: five more ticks
-    assert {t[0] for t in w.sense(1).targets} == {0, 2}
+    assert {t.id for t in w.sense(1).targets} == {0, 2}
     for k in range(1, 6):
         w.step({})
         assert w.targets[1].open == (k >= 5), k
     assert w.targets[1].appear_s == pytest.approx((begun + 5) * 0.1)
-    assert [(t[0], t[3]) for t in w.sense(1).targets] == [(0, False), (1, True), (2, True)]
+    assert [(t.id, t.open) for t in w.sense(1).targets] == [(0, False), (1, True), (2, True)]
 
 
 def test_phase_zero_delay_is_respected():
@@ -162,19 +162,19 @@ def test_sensing_reports_exactly_the_obstacle_cells_within_the_radius(x, y):
                       for a, b in rng.integers(0, 27, size=(60, 2)) if b < 19)
     w = World(scenario([(29.0, 19.0)], targets=((29, 18),), obstacles=rects))
     w.robots[0].x_m, w.robots[0].y_m = x, y  # sensing reads the pose only
-    got = w.sense(0).obstacle_cells
-    R = Params().sensing.sensing_radius_m
+    got = np.array(w.sense(0).obstacle_cells, dtype=np.int64).reshape(-1, 2)
+    R = Physics().sensing_radius_m
     xs, ys = np.nonzero(w.obstacles)
     want = {(int(a), int(b)) for a, b in zip(xs, ys) if (a - x) ** 2 + (b - y) ** 2 <= R * R}
     assert {tuple(c) for c in got.tolist()} == want and want
-    assert got.dtype == np.int64 and got.shape == (len(want), 2)
+    assert got.shape == (len(want), 2)
 
 
 def test_sensing_radius_is_a_parameter():
     s = scenario([(10.0, 10.0)], obstacles="[[obstacles]]\nrect = [13, 10, 13, 10]", params="sensing_radius_m = 2.5")
     assert len(World(s).sense(0).obstacle_cells) == 0
     s = scenario([(10.0, 10.0)], obstacles="[[obstacles]]\nrect = [13, 10, 13, 10]", params="sensing_radius_m = 3.0")
-    assert World(s).sense(0).obstacle_cells.tolist() == [[13, 10]]
+    assert World(s).sense(0).obstacle_cells == (13, 10)
 
 
 @pytest.mark.parametrize("xo, yo, lam", [(10.0, 8.0, 9.0), (4.5, 4.5, 2.0), (15.2, 11.7, 20.0), (0.0, 0.0, 6.0)])

@@ -95,6 +95,8 @@ MAX_ROBOT_ID = 65_535
 MAX_TICK = 2**53
 MAX_PAYLOAD_BYTES = 256 * 1024  # any message, checked before unpacking
 MAX_GOSSIP_BYTES = 64 * 1024
+# a beacon carries one gossip heartbeat per pilot and the root: a run has at most this many targets
+MAX_TARGETS = 255
 
 ROBOT_ID = Int(0, MAX_ROBOT_ID)
 OPT_ROBOT_ID = Int(-1, MAX_ROBOT_ID)  # -1 = none
@@ -103,12 +105,19 @@ EPOCH = Int(0, MAX_TICK)
 OPT_EPOCH = Int(-1, MAX_TICK)  # -1 = none
 GROUP = Int(-1, MAX_ROBOT_ID)  # -1 = no group
 COORD_M = Float(-1e6, 1e6)
-HEADING_RAD = Float(-math.tau, math.tau)  # wrap to (-pi, pi] before sending
+HEADING_RAD = Float(-math.tau, math.tau)  # wrap to [-pi, pi] before sending (wrap_heading_rad)
 SPEED_MPS = Float(0.0, 100.0)
 TIME_S = Float(0.0, 1e9)
 COUNT = Int(0, 2**63 - 1)
 CELL_INDEX = Int(-(2**31), 2**31 - 1)
 ROBOT_IDS = IntList(ROBOT_ID, max_len=MAX_ROBOT_ID + 1)
+
+
+
+def wrap_heading_rad(angle: float) -> float:
+    """``angle`` in [-pi, pi]: unchanged when it already is (bit for bit), else wrapped."""
+    return angle if -math.pi <= angle <= math.pi else math.atan2(math.sin(angle), math.cos(angle))
+
 
 # ---------------------------------------------------------------------------------------
 # registry
@@ -220,7 +229,7 @@ class Sense:
     y_m: Annotated[float, COORD_M]
     heading_rad: Annotated[float, HEADING_RAD]
     obstacle_cells: Annotated[tuple[int, ...], IntList(CELL_INDEX, max_len=2 * 16_384, even=True)]  # flat (cx, cy) pairs
-    targets: Annotated[tuple[Target, ...], RecordList(Target, max_len=1024)]
+    targets: Annotated[tuple[Target, ...], RecordList(Target, max_len=MAX_TARGETS)]
     in_range: Annotated[tuple[int, ...], ROBOT_IDS]  # robots within comm range (simworld's range model)
     alive: Annotated[bool, Bool()]
 

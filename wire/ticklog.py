@@ -22,13 +22,20 @@ from __future__ import annotations
 
 import hashlib
 import struct
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, NamedTuple
 
 import msgpack
 
 _LEN = struct.Struct("<I")
 _POSE = struct.Struct("<iiddd")
+
+
+def encode_record(record: dict[str, Any]) -> bytes:
+    """A record's msgpack body: a frame of ``ticks.log`` without its length, a sample on the
+    ``log`` key."""
+    return msgpack.packb(record, use_bin_type=True)
 
 
 class TickLogWriter:
@@ -39,7 +46,7 @@ class TickLogWriter:
 
     def write(self, record: dict[str, Any]) -> bytes:
         """Append one record; returns its msgpack body (what the ``log`` key streams)."""
-        body = msgpack.packb(record, use_bin_type=True)
+        body = encode_record(record)
         self._f.write(_LEN.pack(len(body)) + body)  # one write per frame, unbuffered
         if self.on_frame is not None:
             self.on_frame(body)
@@ -66,6 +73,47 @@ def read_ticklog(path: Path) -> Iterator[dict[str, Any]]:
             return
         yield msgpack.unpackb(data[pos + 4 : pos + 4 + n], raw=False, strict_map_key=False)
         pos += 4 + n
+
+
+class PoseRecord(NamedTuple):
+    """One robot's pose in a tick record (``poses`` entries)."""
+
+    robot: int
+    x_m: float
+    y_m: float
+    heading_rad: float
+
+
+class CmdRecord(NamedTuple):
+    """One robot's decision in a tick record (``cmds`` entries): its command and its beliefs."""
+
+    robot: int
+    heading_rad: float
+    speed_mps: float
+    epoch: int
+    group: int  # -1: none
+    is_pilot: bool
+    pilot_id: int  # -1: none
+    followed_epoch: int  # epoch of the pilot sighting obeyed (-1: none)
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """A ``tick`` record, typed: read with ``TickRecord.of(record)``."""
+
+    tick: int
+    time_s: float
+    poses: tuple[PoseRecord, ...]
+    cmds: tuple[CmdRecord, ...]
+    events: tuple[dict, ...]
+    late: tuple[int, ...]
+    wall_s: float | None = None
+
+    @classmethod
+    def of(cls, rec: dict[str, Any]) -> "TickRecord":
+        return cls(rec["t"], rec["s"], tuple(PoseRecord(*p) for p in rec["poses"]),
+                   tuple(CmdRecord(*c) for c in rec["cmds"]), tuple(rec.get("ev", ())),
+                   tuple(rec.get("late", ())), rec.get("wall_s"))
 
 
 class TrajectoryHash:

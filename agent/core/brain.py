@@ -52,7 +52,8 @@ import numpy as np
 
 from agent.core import forces as fz
 from agent.core.binn import ShuntingField, external_input
-from agent.core.params import Params
+from agent.core.params import BrainParams
+from wire.physics import Physics
 from agent.core.patch import ObstacleMemory, Patch, cell_of
 from agent.core.percept import Command, Observation
 
@@ -70,17 +71,18 @@ class ShoalBrain:
     """One robot's shoal controller. ``world_size_cells = (W, H)``; ``dt_s`` is the control
     tick (s) used for eq. 18's stride U = U_per_s * dt_s and the safe-step look-ahead."""
 
-    def __init__(self, robot_id: int, params: Params, world_size_cells: Tuple[int, int], dt_s: float,
-                 *, robot_guard: Optional[bool] = None):
+    def __init__(self, robot_id: int, params: BrainParams, world_size_cells: Tuple[int, int], dt_s: float,
+                 *, physics: Physics = Physics(), robot_guard: Optional[bool] = None):
         if dt_s <= 0:
             raise ValueError("dt_s must be > 0")
         self.robot_id = int(robot_id)
         self.params = params
+        self.physics = physics
         self.world_size = (int(world_size_cells[0]), int(world_size_cells[1]))
         self.dt_s = float(dt_s)
         self.memory = ObstacleMemory(self.world_size)
         self.robot_guard = params.force.robot_guard if robot_guard is None else bool(robot_guard)
-        self._clear_m = params.sensing.robot_collision_m + params.force.V_max_mps * self.dt_s
+        self._clear_m = physics.robot_collision_m + physics.V_max_mps * self.dt_s
         self._nb_xy = np.zeros((0, 2))
         self._nb_next_xy = np.zeros((0, 2))
         self._slots: Dict[str, _Slot] = {}
@@ -107,10 +109,10 @@ class ShoalBrain:
     def step(self, obs: Observation) -> Command:
         """One control tick: update the obstacle memory, then the fields, then the command."""
         p = self.params
-        self.memory.update((obs.x_m, obs.y_m), p.sensing.sensing_radius_m, obs.obstacle_cells)
+        self.memory.update((obs.x_m, obs.y_m), self.physics.sensing_radius_m, obs.obstacle_cells)
         others = [n for n in obs.neighbours if n.robot_id != self.robot_id]
         self._nb_xy = np.array([(n.x_m, n.y_m) for n in others], dtype=np.float64).reshape(-1, 2)
-        step_m = p.force.V_max_mps * self.dt_s
+        step_m = self.physics.V_max_mps * self.dt_s
         self._nb_next_xy = self._nb_xy + step_m * np.array(
             [(math.cos(n.heading_rad), math.sin(n.heading_rad)) for n in others], dtype=np.float64).reshape(-1, 2)
         role = obs.role
@@ -159,7 +161,7 @@ class ShoalBrain:
                                      dists, fo.R_d_m)
             F = fz.resultant_force(self._alpha_A, f_A, f_R)
 
-        heading, speed = fz.speed_heading(F, fo.V_max_mps, obs.heading_rad)
+        heading, speed = fz.speed_heading(F, self.physics.V_max_mps, obs.heading_rad)
         return self._safe(pos, heading, speed)
 
     # ----------------------------------------------------------------- helpers

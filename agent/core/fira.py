@@ -41,7 +41,8 @@ from typing import Optional
 import numpy as np
 from scipy import ndimage
 
-from agent.core.params import Params
+from agent.core.params import BrainParams
+from wire.physics import Physics
 from agent.core.percept import Command, Observation
 
 __all__ = ["FiraBrain", "safe_command", "prioritized_sum"]
@@ -102,15 +103,15 @@ class FiraBrain:
     """One FIRA robot (module docstring). ``step`` maps an ``Observation`` to a ``Command``; the only state is
     the obstacle and target memory, the wander phase and the previous heading."""
 
-    def __init__(self, robot_id: int, params: Params, world_size_cells: tuple[int, int], dt_s: float,
-                 rng: np.random.Generator, *, foraging_reading: str = "unit"):
+    def __init__(self, robot_id: int, params: BrainParams, world_size_cells: tuple[int, int], dt_s: float,
+                 rng: np.random.Generator, *, physics: Physics = Physics(), foraging_reading: str = "unit"):
         if foraging_reading not in ("unit", "literal"):
             raise ValueError("foraging_reading must be 'unit' or 'literal'")
         self.robot_id = int(robot_id)
         self.params = params
         self.fp = params.fira
-        self.v_max_mps = float(params.force.V_max_mps)
-        self.sensing_radius_m = float(params.sensing.sensing_radius_m)
+        self.v_max_mps = float(physics.V_max_mps)
+        self.sensing_radius_m = float(physics.sensing_radius_m)
         self.W, self.H = int(world_size_cells[0]), int(world_size_cells[1])
         self.dt_s = float(dt_s)
         self.rng = rng
@@ -162,8 +163,8 @@ class FiraBrain:
     def _update_targets(self, obs: Observation) -> None:
         for t in obs.targets:
             if not t.open:
-                self.foraged.add(int(t.target_id))
-            self.known_targets[int(t.target_id)] = (float(t.x_m), float(t.y_m))
+                self.foraged.add(int(t.id))
+            self.known_targets[int(t.id)] = (float(t.x_m), float(t.y_m))
 
     # -- behaviours -------------------------------------------------------------------------------------
     def _foraging(self, p: np.ndarray) -> np.ndarray:

@@ -88,6 +88,8 @@ that is listed but never heard restart its census every ``census_stall_ticks``.
 
 from __future__ import annotations
 
+import functools
+
 import hashlib
 import math
 import struct
@@ -97,7 +99,9 @@ from typing import Collection, Optional, Sequence
 import msgpack
 
 from agent.core.epoch import epoch_counter, epoch_id
-from agent.core.params import MAX_TARGETS, Params
+from agent.core.params import BrainParams
+from wire.messages import MAX_TARGETS
+from wire.physics import Physics
 from agent.core.delta_census import DeltaBlock, DeltaCensus, DeltaEntry, View, mutual_closure, view_id
 from agent.core.robot import Assignment
 
@@ -306,8 +310,11 @@ def _parse_view(v) -> Optional[View]:
     return View(_int(v[0]), tuple(members), tuple(positions), tuple(nbrs), _int(v[1]))
 
 
+@functools.lru_cache(maxsize=4096)
 def parse_payload(blob: bytes) -> GossipPayload:
-    """Strictly validated decode; raises ``GossipFormatError``."""
+    """Strictly validated decode; raises ``GossipFormatError``. Cached: the edge validates every
+    beacon's blob and the state machine reads it again; a payload is immutable, so one parse
+    serves both (and, in one process, every receiver of the same blob)."""
     try:
         raw = msgpack.unpackb(blob, raw=False, strict_map_key=True, max_array_len=1 << 20)
     except Exception as exc:  # msgpack raises several types
@@ -367,14 +374,16 @@ class GossipGrouping:
     beacons at tick t, ``incoming`` with the tick-t beacons it heard (each with the sender's
     position), ``assignment`` any time."""
 
-    def __init__(self, robot_id: int, params: Params, run_seed: int, dt_s: float):
+    def __init__(self, robot_id: int, params: BrainParams, run_seed: int, dt_s: float,
+                 physics: Physics = Physics()):
         self.robot_id = robot_id
         self.params = params
+        self.physics = physics
         self.run_seed = run_seed
         g = params.gossip
         # a neighbour silent closer than this cannot have driven out of range (module doc, *silent*)
-        self._stay_radius_m = (params.sensing.comm_radius_m - g.range_margin_m
-                               - 2.0 * params.force.V_max_mps * g.silence_ticks * dt_s)
+        self._stay_radius_m = (physics.comm_radius_m - g.range_margin_m
+                               - 2.0 * physics.V_max_mps * g.silence_ticks * dt_s)
         self.records: dict[int, MemberRecord] = {}
         self.epoch: Optional[EpochRecord] = None
         self._census_moved = 0  # tick a record of my current census last arrived (or I adopted it)
@@ -464,8 +473,8 @@ class GossipGrouping:
             if current:
                 self._last_heard[b.sender] = tick
                 self._last_xy[b.sender] = (b.x_m, b.y_m)
-            payload = getattr(b, "gossip_payload", None)
-            if payload is None and b.gossip:
+            payload = None
+            if b.gossip:  # validated at the edge already (the node); a parse is cached
                 try:
                     payload = parse_payload(b.gossip)
                 except GossipFormatError:
@@ -634,7 +643,7 @@ class GossipGrouping:
         if e.snapshot_tick >= tick:
             return None  # a census of this very tick is under way: it covers whatever I saw
         assigned = {t[0] for t in e.targets}
-        if any(t[3] and t[0] not in assigned for t in sensed.targets):
+        if any(t.open and t.id not in assigned for t in sensed.targets):
             return "target"
         if lost:
             mx, my = sensed.x_m, sensed.y_m
@@ -697,7 +706,7 @@ class GossipGrouping:
         return False
 
     def _start_epoch(self, tick: int, targets, cause: str) -> None:
-        open_targets = tuple(sorted((t[0], float(t[1]), float(t[2])) for t in targets if t[3]))
+        open_targets = tuple(sorted((t.id, float(t.x_m), float(t.y_m)) for t in targets if t.open))
         counter = 0 if self.epoch is None else self.epoch.counter + 1
         counter = max(counter, self._foreign_counter + 1)
         base = -1
@@ -861,7 +870,7 @@ class GossipGrouping:
                 hops: dict[int, int], tick: int, born_tick: int, adjacency: dict[int, tuple[int, ...]]) -> None:
         """Compute and hold the grouping of ``e`` over ``positions`` (every member computes the same),
         and keep its view (with the members' ``adjacency``) as a base for delta censuses."""
-        self._assignment = central_assignment(e, positions, self.params, self.run_seed)
+        self._assignment = central_assignment(e, positions, self.params, self.run_seed, self.physics)
         self._assigned_epoch = e.epoch
         self._members = members
         self._lone_since = None
@@ -882,8 +891,8 @@ class GossipGrouping:
         self._rev += 1  # the digest now covers the members' records
 
 
-def central_assignment(epoch: EpochRecord, positions: dict[int, tuple[float, float]], params: Params,
-                       run_seed: int) -> Assignment:
+def central_assignment(epoch: EpochRecord, positions: dict[int, tuple[float, float]], params: BrainParams,
+                       run_seed: int, physics: Physics = Physics()) -> Assignment:
     """The SOM over an epoch's snapshot: what every member computes, and the oracle of tests."""
     from agent.core.som import som_partition, som_rng
 
@@ -893,5 +902,5 @@ def central_assignment(epoch: EpochRecord, positions: dict[int, tuple[float, flo
     # which member happened to start the census (a race in real time)
     seed = epoch_id(epoch.counter, min(positions))
     grouping = som_partition(positions, {t[0]: (t[1], t[2]) for t in epoch.targets}, params.som,
-                             params.sensing.capture_radius_m, som_rng(run_seed, seed))
+                             physics.capture_radius_m, som_rng(run_seed, seed))
     return Assignment(epoch.epoch, dict(grouping.group_of), dict(grouping.pilot_of))

@@ -1,10 +1,13 @@
 """Typed, frozen parameters of the robot brains, each default citing its source.
 
-Sources: [P] Li & Yang 2024 (the paper), [R] ``shared/reference/algorithms.md`` (section cited),
+Sources: [P] Li & Yang 2024 (the paper), [R §n] ``docs/algorithms.md`` (section cited),
 [A] our assumption, stated where it is made.
 
-Every parameter has a unique name across all groups, so a scenario file's ``[params]`` table can
-override any of them by that name (``Params.with_overrides``).
+The world's physics (V_max, sensing and communication radii, capture and collision distances)
+are not brain parameters: they live in ``wire.physics.Physics``, which simworld enforces and a
+robot is told. Every parameter here and there has a unique name, so a scenario file's
+``[params]`` table can override any of them by that name (``BrainParams.with_overrides``,
+``Physics.with_overrides``).
 """
 
 from __future__ import annotations
@@ -14,6 +17,8 @@ import math
 from dataclasses import dataclass
 from dataclasses import field as dc_field
 from typing import Any, Mapping
+
+from wire import strict_config
 
 
 @dataclass(frozen=True)
@@ -52,7 +57,6 @@ class ForceParams:
     alpha_A0: float = 0.5  # initial attraction weight; alpha_R = 1 - alpha_A [P Alg. 2]
     U_per_s: float = 0.05  # adaptation stride per second of robot time, eq. 18 [R §7: 0.05 per 1 s step]
     kappa_m: float = 1.0  # metres per activity unit in eq. 18's sum [R §5 item 20]
-    V_max_mps: float = 1.4  # maximum speed [P §4]
     robot_guard: bool = True  # [A, not in the paper] refuse a move that ends within
     # robot_collision_m + V_max*dt of a neighbour and closer than now: with U_per_s = 0.05 a
     # forager arriving from > 10 m with alpha_A near 1 otherwise drives into its pilot (measured
@@ -96,20 +100,6 @@ class FiraParams:
     fira_P_t_s: float = 0.0
 
 
-@dataclass(frozen=True)
-class SensingParams:
-    """What a robot can sense and hear [A: the paper assumes full knowledge; we make it local]."""
-
-    sensing_radius_m: float = 8.0  # obstacle cells within this range are sensed each tick [A]
-    comm_radius_m: float = 100.0  # robots within this range hear each other's beacons: the paper's
-    # star topology with no range limit covers its 70x70 arena [R §5 item 4]; scaling runs set less
-    capture_radius_m: float = 1.5  # d_f: a target is foraged by a robot within it; SOM snap [R §7]
-    robot_collision_m: float = 0.5  # two robots closer than this collide [issue core]
-
-
-# a beacon carries one gossip heartbeat per pilot and the root: scenarios hold at most this many
-MAX_TARGETS = 255
-
 
 @dataclass(frozen=True)
 class GossipParams:
@@ -131,40 +121,45 @@ class GossipParams:
 
 
 @dataclass(frozen=True)
-class Params:
+class BrainParams:
+    """Everything a robot brain may be tuned by (the world's physics is ``wire.physics.Physics``)."""
+
     field: FieldParams = dc_field(default_factory=FieldParams)
     force: ForceParams = dc_field(default_factory=ForceParams)
     som: SomParams = dc_field(default_factory=SomParams)
     fira: FiraParams = dc_field(default_factory=FiraParams)
-    sensing: SensingParams = dc_field(default_factory=SensingParams)
     gossip: GossipParams = dc_field(default_factory=GossipParams)
 
     @staticmethod
     def names() -> dict[str, tuple[str, type]]:
         """Every overridable parameter name -> (group attribute, type)."""
         out: dict[str, tuple[str, type]] = {}
-        for group in dataclasses.fields(Params):
-            cls = group.default_factory  # type: ignore[misc]
-            for f in dataclasses.fields(cls):
-                out[f.name] = (group.name, type(getattr(cls(), f.name)))
+        for group in dataclasses.fields(BrainParams):
+            for name, typ in strict_config.field_types(group.default_factory).items():  # type: ignore[arg-type]
+                out[name] = (group.name, typ)
         return out
 
-    def with_overrides(self, overrides: Mapping[str, Any]) -> "Params":
-        """A copy with ``{name: value}`` applied. Raises KeyError for an unknown name and
-        TypeError for a value of the wrong type (ints are accepted for floats)."""
+    def with_overrides(self, overrides: Mapping[str, Any]) -> "BrainParams":
+        """A copy with ``{name: value}`` applied. Raises KeyError for an unknown name, TypeError
+        for a value of the wrong type (ints are accepted for floats) and ValueError for a value a
+        group refuses."""
         known = self.names()
         per_group: dict[str, dict[str, Any]] = {}
         for name, value in overrides.items():
             if name not in known:
                 raise KeyError(name)
-            group, typ = known[name]
-            if typ is float and isinstance(value, int) and not isinstance(value, bool):
-                value = float(value)
-            if not isinstance(value, typ) or (typ is int and isinstance(value, bool)):
-                raise TypeError(f"{name}: expected {typ.__name__}, got {type(value).__name__}")
-            per_group.setdefault(group, {})[name] = value
-        changes = {g: dataclasses.replace(getattr(self, g), **kv) for g, kv in per_group.items()}
+            per_group.setdefault(known[name][0], {})[name] = value
+        changes = {g: strict_config.with_overrides(getattr(self, g), kv) for g, kv in per_group.items()}
         return dataclasses.replace(self, **changes)
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Mapping[str, Any]]) -> "BrainParams":
+        """From ``as_dict`` output (all or some groups and fields); strict like ``with_overrides``."""
+        groups = {f.name: f.default_factory for f in dataclasses.fields(cls)}  # type: ignore[misc]
+        unknown = set(data) - set(groups)
+        if unknown:
+            raise KeyError(sorted(unknown)[0])
+        return cls(**{g: strict_config.from_dict(groups[g], kv) for g, kv in data.items()})

@@ -1,6 +1,9 @@
 """What a robot brain is given each tick and what it answers: the pure core's boundary.
 
 A brain never knows where these came from (a robot process, the in-process runner, a test).
+Targets are ``wire.messages.Target`` (id, position, open), the one target type robots know; the
+sensing of a tick is ``wire.messages.Sense``, which ``agent.core.robot`` turns into an
+``Observation`` (that sensing plus what neighbours said and the robot's role).
 Positions are metres in the world frame; cell (i, j) is the 1 m square centred on (i, j), so the
 cell of a position is ``round(x), round(y)``.
 """
@@ -12,15 +15,7 @@ from typing import Optional
 
 import numpy as np
 
-
-@dataclass(frozen=True)
-class TargetInfo:
-    """A target the robot knows of (targets are known to robots [P §2])."""
-
-    target_id: int
-    x_m: float
-    y_m: float
-    open: bool  # False once foraged
+from wire.messages import Target
 
 
 @dataclass(frozen=True)
@@ -66,7 +61,7 @@ class Observation:
     y_m: float
     heading_rad: float
     obstacle_cells: np.ndarray
-    targets: tuple[TargetInfo, ...]
+    targets: tuple[Target, ...]  # sorted by id
     neighbours: tuple[NeighbourPose, ...]
     role: Optional[Role] = None  # None for brains without sub-groups (FIRA)
 

@@ -1,27 +1,34 @@
 """One robot's whole mind, pure: a brain (shoal or FIRA), its grouping state, and what it tells
-its neighbours. The same object runs in a robot process and in the in-process runner.
+its neighbours. The same object runs in a robot process and in the in-process runner, always
+inside ``agent.node.RobotNode``.
 
-Per tick ``t`` the runtime calls, in this order:
+Per tick ``t`` the node calls, in this order:
 
-1. ``beacon(sensed)`` -> ``BeaconOut``: what the robot publishes on its pose key for tick ``t``
-   (its pose of tick ``t`` plus its group claim, its freshest pilot sighting and its gossip).
-2. ``decide(sensed, beacons)`` -> ``Decision``: ``beacons`` are the tick-``t`` beacons of exactly the
-   robots simworld reports in range (``sensed.in_range``), sorted by sender. The decision holds the
-   command for tick ``t`` and what the robot believes (epoch, group, pilot) for the tick log.
+1. ``beacon(sense)`` -> ``wire.messages.Beacon``: what the robot publishes on its pose key for
+   tick ``t`` (its pose of tick ``t`` plus its group claim, its freshest pilot sighting and its
+   gossip).
+2. ``decide(sense, beacons)`` -> ``Decision``: ``beacons`` are the tick-``t`` beacons of the robots
+   simworld reports in range (``sense.in_range``). The decision holds the command for tick ``t``
+   and what the robot believes (epoch, group, pilot) for the tick log.
 
-Determinism: the output is a pure function of the constructor arguments and the inputs so far.
+Canonical order: every input collection is put in a defined order here, at the boundary (beacons
+by sender, then tick; targets by id), whatever order a runtime delivered it in, so no reduction
+behind it (forces, gossip, sightings) can depend on arrival order. Determinism: the output is a
+pure function of the constructor arguments and the inputs so far.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Collection, Optional, Sequence
+from dataclasses import dataclass
+from typing import Collection, Optional, Protocol, Sequence
 
 import numpy as np
 
 from agent.core.epoch import epoch_counter
-from agent.core.params import Params
-from agent.core.percept import Command, NeighbourPose, Observation, Role, TargetInfo
+from agent.core.params import BrainParams
+from agent.core.percept import Command, NeighbourPose, Observation, Role
+from wire.messages import Beacon, Sense, Target
+from wire.physics import Physics
 
 
 SILENT_BODY_TICKS = 100  # how long a silent robot in range is still treated as a body (10 s at 10 Hz)
@@ -38,34 +45,33 @@ class PilotSighting:
     y_m: float
 
 
-@dataclass(frozen=True)
-class SensedInput:
-    """What simworld tells a robot at tick ``tick`` (own pose, sensed obstacles, targets, who is
-    in range). ``targets``: (id, x, y, open)."""
-
-    tick: int
-    x_m: float
-    y_m: float
-    heading_rad: float
-    obstacle_cells: np.ndarray
-    targets: tuple[tuple[int, float, float, bool], ...]
-    in_range: tuple[int, ...]
+def sighting_of(b: Beacon) -> Optional[PilotSighting]:
+    """The pilot sighting a beacon relays (None when it carries none)."""
+    if b.pilot_id < 0:
+        return None
+    return PilotSighting(b.pilot_id, b.pilot_epoch, b.pilot_tick, b.pilot_x_m, b.pilot_y_m)
 
 
-@dataclass(frozen=True)
-class BeaconOut:
-    sender: int
-    tick: int
-    x_m: float
-    y_m: float
-    heading_rad: float
-    epoch: int
-    group: int
-    is_pilot: bool
-    pilot: Optional[PilotSighting] = None
-    gossip: bytes = b""
-    # the gossip blob already parsed by whoever decoded the beacon (so it is parsed once)
-    gossip_payload: object = field(default=None, compare=False, repr=False)
+def canonical_beacons(beacons: Sequence[Beacon]) -> tuple[Beacon, ...]:
+    """``beacons`` sorted by (sender, tick), one per (sender, tick): the order every reduction
+    over neighbours runs in."""
+    unique = {(b.sender, b.tick): b for b in beacons}
+    return tuple(unique[k] for k in sorted(unique))
+
+
+def canonical_targets(targets: Sequence[Target]) -> tuple[Target, ...]:
+    return tuple(sorted(targets, key=lambda t: t.id))
+
+
+def obstacle_cells_of(sense: Sense) -> np.ndarray:
+    """``Sense.obstacle_cells`` (flat x, y pairs) as an int array (k, 2)."""
+    return np.array(sense.obstacle_cells, dtype=np.int64).reshape(-1, 2)
+
+
+class Brain(Protocol):
+    """A robot controller: one ``Observation`` in, one ``Command`` out, per tick."""
+
+    def step(self, obs: Observation) -> Command: ...
 
 
 @dataclass(frozen=True)
@@ -88,30 +94,44 @@ class Assignment:
     pilot_of: dict[int, int]
 
 
+class Grouping(Protocol):
+    """The sub-group state machine a shoal robot runs (``agent.core.gossip.GossipGrouping``)."""
+
+    def outgoing(self, sense: Sense) -> bytes: ...
+
+    def incoming(self, sense: Sense, beacons: Sequence[Beacon], backlog: Sequence[Beacon] = (),
+                 gone: Collection[int] = ()) -> None: ...
+
+    def assignment(self) -> Optional["Assignment"]: ...
+
+
 class RobotAgent:
     """A robot: ``method`` "shoal" (the paper) or "fira" (the baseline)."""
 
-    def __init__(self, robot_id: int, params: Params, world_size_cells: tuple[int, int], dt_s: float,
-                 run_seed: int, method: str = "shoal", grouping=None):
+    def __init__(self, robot_id: int, params: BrainParams, world_size_cells: tuple[int, int], dt_s: float,
+                 run_seed: int, method: str = "shoal", grouping: Optional[Grouping] = None,
+                 physics: Physics = Physics()):
         self.robot_id = robot_id
         self.params = params
+        self.physics = physics
         self.dt_s = dt_s
         self.method = method
         rng = np.random.default_rng(np.random.SeedSequence(run_seed, spawn_key=(robot_id,)))
+        self.brain: Brain
         if method == "shoal":
             from agent.core.brain import ShoalBrain
 
-            self.brain = ShoalBrain(robot_id, params, world_size_cells, dt_s)
+            self.brain = ShoalBrain(robot_id, params, world_size_cells, dt_s, physics=physics)
         elif method == "fira":
             from agent.core.fira import FiraBrain
 
-            self.brain = FiraBrain(robot_id, params, world_size_cells, dt_s, rng)
+            self.brain = FiraBrain(robot_id, params, world_size_cells, dt_s, rng, physics=physics)
         else:
             raise ValueError(f"unknown method {method!r} (expected 'shoal' or 'fira')")
         self.grouping = grouping  # a gossip state machine, or None for central assignment
         self.assignment: Optional[Assignment] = None
         self.sighting: Optional[PilotSighting] = None
-        self._last_heard: dict[int, BeaconOut] = {}
+        self._last_heard: dict[int, Beacon] = {}
         # the epoch in which I last heard a neighbour claim a newer epoch: a pilot of it steps down
         self._superseded_epoch = -1
 
@@ -121,23 +141,31 @@ class RobotAgent:
         self.assignment = assignment
 
     # -- per tick ------------------------------------------------------------------------------
-    def beacon(self, sensed: SensedInput) -> BeaconOut:
+    def beacon(self, sense: Sense) -> Beacon:
+        """My beacon of tick ``sense.tick`` (``sent_ns`` 0: the node stamps it when it publishes)."""
         a = self.current_assignment()
         epoch, group, is_pilot = self._claim(a)
-        gossip = self.grouping.outgoing(sensed) if self.grouping is not None else b""
+        gossip = self.grouping.outgoing(sense) if self.grouping is not None else b""
         sighting = self.sighting
         if is_pilot:
-            sighting = PilotSighting(self.robot_id, epoch, sensed.tick, sensed.x_m, sensed.y_m)
-        return BeaconOut(self.robot_id, sensed.tick, sensed.x_m, sensed.y_m, sensed.heading_rad,
-                         epoch, group, is_pilot, sighting, gossip)
+            sighting = PilotSighting(self.robot_id, epoch, sense.tick, sense.x_m, sense.y_m)
+        p = sighting
+        return Beacon(sender=self.robot_id, tick=sense.tick, x_m=sense.x_m, y_m=sense.y_m,
+                      heading_rad=sense.heading_rad, epoch=epoch, group=group, is_pilot=is_pilot,
+                      pilot_id=p.pilot_id if p else -1, pilot_epoch=p.epoch if p else -1,
+                      pilot_tick=p.tick if p else -1, pilot_x_m=p.x_m if p else 0.0,
+                      pilot_y_m=p.y_m if p else 0.0, gossip=gossip)
 
-    def decide(self, sensed: SensedInput, beacons: Sequence[BeaconOut],
-               gossip_backlog: Sequence[BeaconOut] = (), gone: Collection[int] = ()) -> Decision:
-        """``gossip_backlog``: beacons superseded before this decision (real time); only their
-        gossip is used. ``gone``: robots whose liveliness the runtime sees lost (see
-        ``GossipGrouping.incoming``)."""
+    def decide(self, sense: Sense, beacons: Sequence[Beacon],
+               gossip_backlog: Sequence[Beacon] = (), gone: Collection[int] = ()) -> Decision:
+        """``beacons``: this tick's, any order (put in canonical order here). ``gossip_backlog``:
+        beacons superseded before this decision (real time); only their gossip is used. ``gone``:
+        robots whose liveliness the runtime sees lost (see ``GossipGrouping.incoming``)."""
+        beacons = canonical_beacons(beacons)
+        backlog = canonical_beacons(gossip_backlog)
+        targets = canonical_targets(sense.targets)
         if self.grouping is not None:
-            self.grouping.incoming(sensed, beacons, gossip_backlog, gone)
+            self.grouping.incoming(sense, beacons, backlog, frozenset(gone))
         a = self.current_assignment()
         mine = a.epoch if a is not None else -1
         self._superseded_epoch = mine if self._newer_epoch_heard(mine, beacons) else -1
@@ -147,26 +175,25 @@ class RobotAgent:
         followed = -1
         if a is not None and group >= 0:
             pilot_id = a.pilot_of.get(group, -1)
-            self._update_sighting(a.epoch, pilot_id, sensed, beacons)
-            target = next((t for t in sensed.targets if t[0] == group), None)
+            self._update_sighting(a.epoch, pilot_id, sense, beacons)
+            target = next((t for t in targets if t.id == group), None)
             if target is not None:
                 pilot_xy = None
                 if self.sighting is not None and self.sighting.pilot_id == pilot_id:
                     pilot_xy = (self.sighting.x_m, self.sighting.y_m)
                     followed = self.sighting.epoch
                 mates = tuple(sorted(r for r, g in a.group_of.items() if g == group and r != self.robot_id))
-                role = Role(a.epoch, group, pilot_id, group, (target[1], target[2]),
-                            holding=not target[3], pilot_xy_m=pilot_xy, mates=mates)
+                role = Role(a.epoch, group, pilot_id, group, (target.x_m, target.y_m),
+                            holding=not target.open, pilot_xy_m=pilot_xy, mates=mates)
         obs = Observation(
-            tick=sensed.tick, x_m=sensed.x_m, y_m=sensed.y_m, heading_rad=sensed.heading_rad,
-            obstacle_cells=sensed.obstacle_cells,
-            targets=tuple(TargetInfo(t[0], t[1], t[2], t[3]) for t in sensed.targets),
-            neighbours=self._neighbours(sensed, beacons), role=role)
+            tick=sense.tick, x_m=sense.x_m, y_m=sense.y_m, heading_rad=sense.heading_rad,
+            obstacle_cells=obstacle_cells_of(sense), targets=targets,
+            neighbours=self._neighbours(sense, beacons), role=role)
         command = self.brain.step(obs)  # the shoal brain holds still while it has no role
         return Decision(command, epoch, group, is_pilot, pilot_id, followed)
 
     # -- helpers -------------------------------------------------------------------------------
-    def _neighbours(self, sensed: SensedInput, beacons: Sequence[BeaconOut]) -> tuple[NeighbourPose, ...]:
+    def _neighbours(self, sense: Sense, beacons: Sequence[Beacon]) -> tuple[NeighbourPose, ...]:
         """This tick's beacons, plus robots in range that fell silent (paused, hung): a silent
         robot is still a body where it was last heard, for repulsion and the robot guard, for up
         to ``SILENT_BODY_TICKS`` ticks. Sorted by id."""
@@ -174,9 +201,9 @@ class RobotAgent:
             self._last_heard[b.sender] = b
         fresh = {b.sender for b in beacons}
         out = [NeighbourPose(b.sender, b.x_m, b.y_m, b.heading_rad) for b in beacons]
-        for rid in sensed.in_range:
+        for rid in sorted(sense.in_range):
             old = self._last_heard.get(rid)
-            if rid not in fresh and old is not None and sensed.tick - old.tick <= SILENT_BODY_TICKS:
+            if rid not in fresh and old is not None and sense.tick - old.tick <= SILENT_BODY_TICKS:
                 out.append(NeighbourPose(rid, old.x_m, old.y_m, old.heading_rad))
         return tuple(sorted(out, key=lambda n: n.robot_id))
 
@@ -195,26 +222,27 @@ class RobotAgent:
         return a.epoch, group, a.pilot_of.get(group) == self.robot_id and self._superseded_epoch != a.epoch
 
     @staticmethod
-    def _newer_epoch_heard(epoch: int, beacons: Sequence[BeaconOut]) -> bool:
+    def _newer_epoch_heard(epoch: int, beacons: Sequence[Beacon]) -> bool:
         """Did a neighbour claim an epoch with a higher counter than ``epoch`` this tick?"""
         mine = epoch_counter(epoch)
         return any(epoch_counter(b.epoch) > mine for b in beacons)
 
-    def _update_sighting(self, epoch: int, pilot_id: int, sensed: SensedInput,
-                         beacons: Sequence[BeaconOut]) -> None:
+    def _update_sighting(self, epoch: int, pilot_id: int, sense: Sense, beacons: Sequence[Beacon]) -> None:
         """Keep the freshest sighting of my pilot in my epoch: its own beacon, else a relay.
-        Sightings of an older epoch or of another pilot are ignored (epoch fencing)."""
+        Sightings of an older epoch or of another pilot are ignored (epoch fencing). ``beacons``
+        in canonical order: of two sightings of the same tick, the lower sender's wins."""
         best = self.sighting
         if best is not None and (best.pilot_id != pilot_id or best.epoch < epoch):
             best = None
         if pilot_id == self.robot_id:
-            best = PilotSighting(pilot_id, epoch, sensed.tick, sensed.x_m, sensed.y_m)
+            best = PilotSighting(pilot_id, epoch, sense.tick, sense.x_m, sense.y_m)
         for b in beacons:
             cand = None
+            relayed = sighting_of(b)
             if b.sender == pilot_id and b.is_pilot and b.epoch == epoch:
                 cand = PilotSighting(pilot_id, b.epoch, b.tick, b.x_m, b.y_m)
-            elif b.pilot is not None and b.pilot.pilot_id == pilot_id and b.pilot.epoch == epoch:
-                cand = b.pilot
+            elif relayed is not None and relayed.pilot_id == pilot_id and relayed.epoch == epoch:
+                cand = relayed
             if cand is not None and (best is None or cand.tick > best.tick):
                 best = cand
         self.sighting = best

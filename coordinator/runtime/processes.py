@@ -21,7 +21,8 @@ import time
 from pathlib import Path
 from typing import Callable, Optional
 
-from coordinator.faults import Fault, FaultPlan, resolve_targets
+from coordinator.runtime.configs import header_fields, robot_configs
+from coordinator.runtime.faults import ClaimTracker, FaultInjector, FaultPlan
 from simworld.scenario import Scenario
 from wire import codec
 from wire.bus import Inbox
@@ -97,14 +98,17 @@ class Swarm:
         self.endpoint = self.router.endpoint
         self.run_id = run_id
         self._files = []
-        common = ["--run-dir", str(run_dir), "--run-id", run_id, "--connect", self.endpoint,
-                  "--method", method, "--clock", clock]
+        common = ["--run-id", run_id, "--connect", self.endpoint]
         env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
-        self.simworld = self._spawn([sys.executable, "-m", "simworld", *common], logs / "simworld.log", env)
+        header = header_fields(scenario, method, "processes", clock)
+        self.simworld = self._spawn([sys.executable, "-m", "simworld", "--run-dir", str(run_dir), "--clock", clock,
+                                     *common], logs / "simworld.log", env, stdin_json=header)
         self.robots: dict[int, subprocess.Popen] = {}
-        for rid in range(len(scenario.robots)):
+        # a robot reads no file of the run: its RobotConfig comes on its standard input
+        for rid, config in robot_configs(scenario, method, clock).items():
             self.robots[rid] = self._spawn([sys.executable, "-m", "agent", "--robot", str(rid), *common],
-                                           logs / f"robot-{rid}.log", env)
+                                           logs / f"robot-{rid}.log",
+                                           env, stdin_json=config.as_dict())
         self.extra: list[subprocess.Popen] = []
         self.write_pids()
 
@@ -115,11 +119,17 @@ class Swarm:
                 "extra": [p.pid for p in self.extra]}
         (self.run_dir / "logs" / "pids.json").write_text(json.dumps(pids, indent=1) + "\n")
 
-    def _spawn(self, argv, log_path: Path, env) -> subprocess.Popen:
+    def _spawn(self, argv, log_path: Path, env, stdin_json=None) -> subprocess.Popen:
+        """Start a child in its own session; ``stdin_json`` is written to its standard input."""
         f = open(log_path, "wb")
         self._files.append(f)
-        return subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                env=env, start_new_session=True)
+        p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT,
+                             stdin=subprocess.DEVNULL if stdin_json is None else subprocess.PIPE,
+                             env=env, start_new_session=True)
+        if stdin_json is not None:
+            p.stdin.write(json.dumps(stdin_json).encode())
+            p.stdin.close()
+        return p
 
     def spawn_extra(self, argv, name: str) -> subprocess.Popen:
         env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
@@ -138,6 +148,33 @@ class Swarm:
             f.close()
 
 
+class SignalActuator:
+    """Faults on robot processes: the processes side of ``FaultInjector`` (signals; the
+    garbage source runs as a process of its own)."""
+
+    def __init__(self, swarm: Swarm, robots: int):
+        self.swarm, self.robot_count = swarm, robots
+
+    def running(self, robot: int) -> bool:
+        p = self.swarm.robots.get(robot)
+        return p is not None and p.poll() is None
+
+    def kill(self, robot: int) -> None:
+        os.kill(self.swarm.robots[robot].pid, signal.SIGKILL)
+
+    def pause(self, robot: int) -> None:
+        os.kill(self.swarm.robots[robot].pid, signal.SIGSTOP)
+
+    def resume(self, robot: int) -> None:
+        os.kill(self.swarm.robots[robot].pid, signal.SIGCONT)
+
+    def start_garbage(self, duration_s: float) -> None:
+        s = self.swarm
+        s.spawn_extra([sys.executable, "-m", "coordinator.runtime.garbage", "--connect", s.endpoint,
+                       "--run-id", s.run_id, "--duration-s", str(duration_s),
+                       "--robots", str(self.robot_count)], "garbage")
+
+
 def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPlan, clock: str,
                   progress: Optional[Callable[[dict], None]]) -> tuple[str, dict]:
     """Run to the end; returns (how it ended, extra metrics: ``messages``, ``processes``)."""
@@ -151,7 +188,7 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
     subs = [bus.subscribe(keys.tick(), ticks), bus.subscribe(keys.cmd_all(), cmds),
             bus.subscribe(keys.report_all(), reports)]
     guard = RejectCounter("coordinator")
-    claims: dict[int, tuple[int, int, bool]] = {}  # robot -> (epoch, group, is_pilot)
+    claims = ClaimTracker()
     latest_reports: dict[int, dict] = {}
     ended = "interrupted"
     sim_time = 0.0
@@ -162,6 +199,8 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
     def control(kind: str, tick: int, **args) -> None:
         bus.publish(keys.ctl(), codec.encode(Control(kind=kind, tick=tick, args=args)))
 
+    injector = FaultInjector(plan, SignalActuator(swarm, len(scenario.robots)), control, stamp_wall=True)
+
     def drain() -> None:
         nonlocal sim_time, last_tick
         for key, msg in guard.decode_all(ticks.drain(), expect=TickEvent):
@@ -171,20 +210,9 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
         # claims name the pilot a fault hits: none from a tick simworld has not reached
         window = (0, (last_tick if last_tick is not None else 0) + 1)
         for key, msg in guard.decode_all(cmds.drain(), expect=Cmd, tick_window=window):
-            claims[msg.sender] = (msg.epoch, msg.group, msg.is_pilot)
+            claims.take(msg)
         for key, msg in guard.decode_all(reports.drain(), expect=Report):
             latest_reports[msg.sender] = dict(msg.counts)
-
-    def resolve(fault: Fault) -> list[int]:
-        live = [(rid, group, is_pilot) for rid, (_epoch, group, is_pilot) in claims.items()
-                if swarm.robots[rid].poll() is None]
-        return resolve_targets(fault, live)
-
-    def note(fault: Fault, phase: str) -> None:
-        control("fault", 0, phase=phase, fault_kind=fault.kind, target=fault.target, at_s=fault.at_s,
-                injected_monotonic=time.monotonic(),
-                duration_s=fault.duration_s if fault.duration_s is not None else -1.0,
-                robots=",".join(str(r) for r in fault.robots), spec=fault.spec)
 
     try:
         last_progress = 0.0
@@ -193,37 +221,13 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
             if swarm.simworld.poll() is not None:
                 ended = "simworld_exit"
                 break
-            for f in plan.faults:
-                due = sim_time + 1e-9 >= f.at_s and last_tick is not None
-                if not f.started and due:
-                    f.started = True
-                    if f.kind in ("kill", "pause"):
-                        f.robots = [r for r in resolve(f) if swarm.robots[r].poll() is None]
-                        for rid in f.robots:
-                            os.kill(swarm.robots[rid].pid, signal.SIGKILL if f.kind == "kill" else signal.SIGSTOP)
-                    elif f.kind == "partition":
-                        control("partition", last_tick, rule=f.target)
-                    elif f.kind == "garbage":
-                        swarm.spawn_extra([sys.executable, "-m", "coordinator.garbage", "--connect", swarm.endpoint,
-                                           "--run-id", run_id, "--duration-s", str(f.duration_s),
-                                           "--robots", str(len(scenario.robots))], "garbage")
-                    note(f, "start")
-                if f.started and not f.ended and f.duration_s is not None and sim_time + 1e-9 >= f.at_s + f.duration_s:
-                    f.ended = True
-                    if f.kind == "pause":
-                        for rid in f.robots:
-                            if swarm.robots[rid].poll() is None:
-                                os.kill(swarm.robots[rid].pid, signal.SIGCONT)
-                    elif f.kind == "partition":
-                        control("partition", last_tick or 0, rule="")
-                    note(f, "end")
+            if last_tick is not None:
+                injector.poll(sim_time, last_tick, claims)
             now = time.monotonic()
             if progress is not None and now - last_progress > 0.5 and last_tick is not None:
                 last_progress = now
-                groups = {c[1] for c in claims.values() if c[1] >= 0}
-                epochs = [c[0] for c in claims.values()]
                 progress({"tick": last_tick, "time_s": round(sim_time, 2), "alive": stats["alive"],
-                          "groups": len(groups), "epoch": max(epochs) if epochs else -1,
+                          "groups": claims.groups(), "epoch": claims.epoch(),
                           "captures": stats["captures"], "targets": len(scenario.targets),
                           "ticks_per_s": last_tick / max(now - started, 1e-6)})
             time.sleep(0.01)

@@ -1,4 +1,4 @@
-"""Fault injection from the command line: parsing ``--fault`` specs and applying them.
+"""Fault injection: parsing ``--fault`` specs and applying them, in either runtime.
 
 Spec grammar (repeatable flag)::
 
@@ -9,6 +9,7 @@ Spec grammar (repeatable flag)::
     pause:pilot@4+3
     partition:x<35@3+6   robots on either side of x = 35 cannot hear each other for 6 s (also y<...)
 
+Every fault kind behaves the same in both runtimes (``FaultInjector``, one actuator per runtime).
 Every applied fault is recorded in the tick log as an event ``fault`` with ``fault_kind``,
 ``target``, ``at_s`` (and ``robots`` actually hit); metrics derive ``detected_after_s`` and
 ``recovered_after_s`` from the log.
@@ -17,8 +18,9 @@ Every applied fault is recorded in the tick log as an event ``fault`` with ``fau
 from __future__ import annotations
 
 import re
+import time
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Callable, Optional, Protocol
 
 
 _SPEC = re.compile(r"^(kill|pause|garbage|partition):([^@]+)@([0-9.]+)(?:\+([0-9.]+))?$")
@@ -101,39 +103,87 @@ class FaultPlan:
                                          f"(the scenario has robots {ids[0]}..{ids[-1]})")
         return plan
 
-    def apply_inproc(self, session, agents: dict, paused: set[int]) -> set[int]:
-        """Start and end faults due at the session's current time; returns the paused set."""
-        now = session.world.time_s + 1e-9
-        paused = set(paused)
-        for f in self.faults:
+
+class Actuator(Protocol):
+    """How a runtime carries out the faults that act on robots: signals to processes
+    (``coordinator.runtime.processes``) or calls on nodes (``coordinator.runtime.inproc``)."""
+
+    def running(self, robot: int) -> bool: ...
+
+    def kill(self, robot: int) -> None: ...
+
+    def pause(self, robot: int) -> None: ...
+
+    def resume(self, robot: int) -> None: ...
+
+    def start_garbage(self, duration_s: float) -> None: ...
+
+
+ControlSender = Callable[..., None]  # control(kind, tick, **args): a Control message to the run
+
+
+class FaultInjector:
+    """The one fault injector of both runtimes. ``poll`` starts and ends the faults due at the
+    mission time it is given; robot faults go to the runtime's ``Actuator``, partitions and the
+    fault records (``fault``, ``fault_end`` notes in the tick log) go to simworld as ``Control``
+    messages over the run's bus, the same in both runtimes. ``pilot`` targets resolve from the
+    robots' own claims (``ClaimTracker``), never from anyone's decision."""
+
+    def __init__(self, plan: FaultPlan, actuator: Actuator, control: ControlSender,
+                 stamp_wall: bool = False):
+        """``stamp_wall``: fault notes carry the coordinator's CLOCK_MONOTONIC (processes)."""
+        self.plan, self.actuator, self.control = plan, actuator, control
+        self.stamp_wall = stamp_wall
+
+    def poll(self, time_s: float, tick: int, claims: "ClaimTracker") -> None:
+        now = time_s + 1e-9
+        for f in self.plan.faults:
             if not f.started and now >= f.at_s:
                 f.started = True
                 if f.kind in ("kill", "pause"):
-                    claims = []
-                    for rid, agent in agents.items():
-                        if rid in paused:
-                            continue
-                        a = agent.current_assignment()
-                        if a is not None and rid in a.group_of:
-                            group = a.group_of[rid]
-                            claims.append((rid, group, a.pilot_of.get(group) == rid))
-                    f.robots = [r for r in resolve_targets(f, claims) if r in agents]
+                    f.robots = [r for r in resolve_targets(f, claims.live(self.actuator.running))
+                                if self.actuator.running(r)]
                     for rid in f.robots:
-                        if f.kind == "kill":
-                            agents.pop(rid)
-                            session.kill(rid, "killed")
-                        else:
-                            paused.add(rid)
+                        (self.actuator.kill if f.kind == "kill" else self.actuator.pause)(rid)
                 elif f.kind == "partition":
-                    session.set_partition(f.target)
-                # garbage needs a wire: in-process it has no receiver to hit (recorded only)
-                session.note("fault", fault_kind=f.kind, target=f.target, at_s=f.at_s,
-                             duration_s=f.duration_s, robots=f.robots, spec=f.spec)
+                    self.control("partition", tick, rule=f.target)
+                elif f.kind == "garbage":
+                    self.actuator.start_garbage(float(f.duration_s or 0.0))
+                self._note(f, "start")
             if f.started and not f.ended and f.duration_s is not None and now >= f.at_s + f.duration_s:
                 f.ended = True
                 if f.kind == "pause":
-                    paused -= set(f.robots)
+                    for rid in f.robots:
+                        if self.actuator.running(rid):
+                            self.actuator.resume(rid)
                 elif f.kind == "partition":
-                    session.set_partition(None)
-                session.note("fault_end", fault_kind=f.kind, target=f.target, robots=f.robots, spec=f.spec)
-        return paused
+                    self.control("partition", tick, rule="")
+                self._note(f, "end")
+
+    def _note(self, f: Fault, phase: str) -> None:
+        extra = {"injected_monotonic": time.monotonic()} if self.stamp_wall else {}
+        self.control("fault", 0, phase=phase, fault_kind=f.kind, target=f.target, at_s=f.at_s,
+                     duration_s=f.duration_s if f.duration_s is not None else -1.0,
+                     robots=",".join(str(r) for r in f.robots), spec=f.spec, **extra)
+
+
+class ClaimTracker:
+    """What each robot last claimed in its ``Cmd`` (epoch, group, is_pilot), as the coordinator
+    hears it on ``cmd/*``: the input of ``pilot`` fault targets and of the progress line."""
+
+    def __init__(self) -> None:
+        self.claims: dict[int, tuple[int, int, bool]] = {}
+
+    def take(self, cmd) -> None:
+        self.claims[cmd.sender] = (cmd.epoch, cmd.group, cmd.is_pilot)
+
+    def live(self, running: Callable[[int], bool]) -> list[tuple[int, int, bool]]:
+        """(robot, group, is_pilot) of the robots still running, sorted by robot."""
+        return [(rid, group, is_pilot) for rid, (_e, group, is_pilot) in sorted(self.claims.items())
+                if running(rid)]
+
+    def groups(self) -> int:
+        return len({c[1] for c in self.claims.values() if c[1] >= 0})
+
+    def epoch(self) -> int:
+        return max((c[0] for c in self.claims.values()), default=-1)

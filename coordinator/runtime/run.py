@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Optional
 
 from agent.core.epoch import format_epoch
-from coordinator.faults import FaultPlan
+from coordinator.runtime.faults import FaultPlan
 from coordinator.metrics import compute_metrics, load_run
 from simworld.scenario import Scenario
 
@@ -77,12 +77,11 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
     started = time.time()
     extra: dict = {}
     if runtime == "inproc":
-        from coordinator.inproc import run_inproc
+        from coordinator.runtime.inproc import run_inproc
 
-        session = run_inproc(scenario, run_dir, method, plan, progress)
-        ended = session.end_reason
+        ended = run_inproc(scenario, run_dir, method, plan, progress)
     elif runtime == "processes":
-        from coordinator.processes import run_processes
+        from coordinator.runtime.processes import run_processes
 
         ended, extra = run_processes(scenario, run_dir, method, plan, clock, progress)
     else:

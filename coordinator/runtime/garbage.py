@@ -67,18 +67,48 @@ def hostile_payloads(rng: random.Random, tick: int, sender: int, other: int) -> 
     return out
 
 
-def run_garbage(connect: str, run_id: str, duration_s: float, robots: int, cells: int = 6,
-                rate_hz: float = 10.0, seed: int = 0) -> int:
+class GarbageSource:
+    """One round of hostile payloads on every key of a run per ``publish_round``: the same
+    source for the garbage process (on zenoh, 10 rounds a second) and the in-process runtime
+    (on the in-memory bus, a round a tick)."""
+
+    def __init__(self, keys: Keys, robots: int, seed: int = 0, cells: int = 6):
+        self.keys, self.robots, self.cells = keys, robots, cells
+        self.rng = random.Random(seed)
+        self.sent = 0
+        self._next_oversize_s = 0.0
+
+    def publish_round(self, bus, tick: int, now_s: float) -> None:
+        """``tick``: the run's latest tick (for stale and future ticks); ``now_s``: a clock in
+        seconds, for the one-a-second oversize payload."""
+        keys, rng = self.keys, self.rng
+        targets: list[str] = []
+        for rid in range(self.robots):
+            other = (rid + 1) % max(self.robots, 2)
+            payloads = hostile_payloads(rng, tick, rid, other)
+            targets = [keys.sense(rid), keys.cmd(rid), keys.report(rid), keys.ctl(), keys.tick()]
+            targets += [keys.pose(rng.randrange(-1, self.cells), rng.randrange(-1, self.cells), rid)
+                        for _ in range(3)]
+            targets += [f"{keys.root}/pose/x/0/{rid}", f"{keys.root}/cmd/0{rid}", f"{keys.root}/bogus"]
+            for key in targets:
+                bus.publish(key, rng.choice(payloads))
+                self.sent += 1
+        if now_s >= self._next_oversize_s and targets:  # oversize payloads: one a second, rotating
+            bus.publish(rng.choice(targets), OVERSIZE)  # keys, so this tests the size check
+            self.sent += 1                              # and is not a bandwidth flood
+            self._next_oversize_s = now_s + 1.0
+
+
+def run_garbage(connect: str, run_id: str, duration_s: float, robots: int, rate_hz: float = 10.0,
+                seed: int = 0) -> int:
     from wire.zenoh_bus import ZenohBus
 
-    rng = random.Random(seed)
     keys = Keys(run_id)
-    sent = 0
+    source = GarbageSource(keys, robots, seed)
     with ZenohBus(connect, name="garbage") as bus:
         ticks = Inbox()
         sub = bus.subscribe(keys.tick(), ticks)
         tick = 0
-        next_oversize = time.monotonic()
         end = time.monotonic() + duration_s
         try:
             while time.monotonic() < end:
@@ -87,30 +117,18 @@ def run_garbage(connect: str, run_id: str, duration_s: float, robots: int, cells
                         tick = max(tick, codec.decode(payload, expect=TickEvent).tick)
                     except codec.WireError:
                         pass
-                for rid in range(robots):
-                    other = (rid + 1) % max(robots, 2)
-                    payloads = hostile_payloads(rng, tick, rid, other)
-                    targets = [keys.sense(rid), keys.cmd(rid), keys.report(rid), keys.ctl(), keys.tick()]
-                    targets += [keys.pose(rng.randrange(-1, cells), rng.randrange(-1, cells), rid) for _ in range(3)]
-                    targets += [f"{keys.root}/pose/x/0/{rid}", f"{keys.root}/cmd/0{rid}", f"{keys.root}/bogus"]
-                    for key in targets:
-                        bus.publish(key, rng.choice(payloads))
-                        sent += 1
-                if time.monotonic() >= next_oversize:  # oversize payloads: one a second, rotating
-                    bus.publish(rng.choice(targets), OVERSIZE)  # keys, so this tests the size check
-                    sent += 1                                  # and is not a bandwidth flood
-                    next_oversize = time.monotonic() + 1.0
+                source.publish_round(bus, tick, time.monotonic())
                 time.sleep(1.0 / rate_hz)
         except KeyboardInterrupt:
             pass
         finally:
             sub.undeclare()
-    print(f"garbage sent {sent} payloads", flush=True)
+    print(f"garbage sent {source.sent} payloads", flush=True)
     return 0
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m coordinator.garbage")
+    p = argparse.ArgumentParser(prog="python -m coordinator.runtime.garbage")
     p.add_argument("--connect", required=True)
     p.add_argument("--run-id", required=True)
     p.add_argument("--duration-s", type=float, required=True)

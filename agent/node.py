@@ -1,0 +1,265 @@
+"""The robot node: one robot's protocol state machine, without I/O (h11's shape).
+
+Messages in, decisions and messages out; time is an argument. A driver moves bytes between the
+node and a bus: ``agent.process`` on zenoh (one OS process per robot) and the in-process runner
+on the in-memory bus drive this same class, so both runtimes run one tick loop.
+
+Inputs (``key`` is the key a payload came on; every payload is validated here, and a rejected
+one is counted and dropped, never fatal):
+
+- ``on_control(key, payload)``: run control (``stop`` ends the robot: ``stopped`` turns True);
+- ``on_sense(key, payload)``: simworld's ``Sense`` for me; kept until ``next_sense`` takes it;
+- ``on_beacon(key, payload, now_ns)``: a neighbour's beacon (pose key);
+- ``on_liveliness(key, alive)``: a robot's liveliness token appeared or vanished.
+
+Per tick ``t``:
+
+1. ``next_sense()`` -> the ``Sense`` to act on (lockstep: the next tick; real time: the newest);
+2. ``begin_tick(sense, now_ns)`` -> what to publish (my beacon on ``pose/<cx>/<cy>/<me>``); then
+   ``pose_exprs`` are the cell subscriptions that cover my hearing disc (make-before-break is the
+   driver's ``SubscriptionSet``);
+3. feed beacons with ``on_beacon`` until ``ready()`` (lockstep: the tick-``t`` beacons of exactly
+   the robots ``Sense(t).in_range`` names are in, except robots whose liveliness is gone; real
+   time: at once) or the driver's wait runs out;
+4. ``decide(timed_out)`` -> what to publish (``Cmd(t)`` on ``cmd/<me>``, every 20 ticks a report).
+
+Lockstep determinism: the decision of tick ``t`` reads exactly the beacons of tick ``t`` from the
+robots simworld had in range, whatever order they arrived in (``agent.core.robot`` puts them in
+canonical order), so a run is a function of (scenario, seed) while no wait runs out.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional
+
+from agent.config import RobotConfig
+from agent.core.gossip import GossipFormatError, GossipGrouping, parse_payload
+from agent.core.robot import RobotAgent
+from wire import codec
+from wire.codec import RejectCounter, WireError
+from wire.keys import CellGrid, Keys
+from wire.latency import LatencyHistogram
+from wire.messages import Beacon, Cmd, Control, Report, Sense, wrap_heading_rad
+
+Outgoing = list[tuple[str, bytes]]  # (key, payload) to publish, in order
+
+SENSE_WINDOW_TICKS = 50  # a Sense this far ahead of my tick is hostile (or I was paused that long)
+REPORT_EVERY_TICKS = 20
+BACKLOG_RANGE_TICKS = 8  # real time: whom I had in range is remembered this long
+
+
+class RobotNode:
+    def __init__(self, config: RobotConfig, keys: Keys):
+        self.config = config
+        self.robot_id = rid = config.robot_id
+        self.keys = keys
+        self.clock = config.clock
+        grouping = None
+        if config.method == "shoal":
+            grouping = GossipGrouping(rid, config.brain, config.run_seed, config.dt_s, config.physics)
+        self.agent = RobotAgent(rid, config.brain, config.world_size_m, config.dt_s, config.run_seed,
+                                config.method, grouping, config.physics)
+        radius = config.physics.comm_radius_m
+        self.grid = CellGrid.for_comm_radius(radius)
+        # hearing disc margin: both robots may move V_max*dt per tick; two ticks of slack
+        self.hear_radius_m = radius + 4 * config.physics.V_max_mps * config.dt_s
+        self.guard = RejectCounter(f"r{rid}")
+        self.counts = {"tx_msgs": 0, "tx_bytes": 0, "rx_msgs": 0, "rx_bytes": 0, "rx_pose": 0,
+                       "rx_pose_outside_cells": 0, "rx_pose_late": 0, "beacon_timeouts": 0,
+                       "beacons_used": 0, "ticks": 0, "gossip_tx_bytes": 0, "waits_cut_by_liveliness": 0,
+                       "gossip_backlog_used": 0}
+        self.latency = LatencyHistogram()
+        self.stopped = False
+        self.tick = -1
+        self.gone: frozenset[int] = frozenset()  # robots whose liveliness token vanished
+        self._senses: dict[int, Sense] = {}  # accepted, not yet acted on: tick -> Sense
+        self._sense: Optional[Sense] = None  # the tick in progress (between begin and decide)
+        self._want: frozenset[int] = frozenset()
+        self._early: dict[int, dict[int, Beacon]] = {}  # lockstep: tick -> sender -> beacon
+        self._latest: dict[int, Beacon] = {}  # real time: latest beacon per sender
+        self._used: dict[int, int] = {}  # real time: sender -> tick of its latest beacon I decided on
+        self._gossip_backlog: list[Beacon] = []  # real time: superseded unused beacons with gossip
+        self._in_range_at: dict[int, frozenset[int]] = {}  # real time: tick -> whom simworld had in my range
+        self._cells: frozenset[tuple[int, int]] = frozenset()
+        self._previous_cells: frozenset[tuple[int, int]] = frozenset()
+        self.pose_exprs: tuple[str, ...] = ()
+        self._move_subscriptions(*config.start_xy_m)
+
+    # -- inputs --------------------------------------------------------------------------------
+    def _received(self, payload: bytes) -> None:
+        self.counts["rx_msgs"] += 1
+        self.counts["rx_bytes"] += len(payload)
+
+    def on_control(self, key: str, payload: bytes) -> None:
+        self._received(payload)
+        msg = self.guard.decode(payload, key, expect=Control)
+        if msg is not None and msg.kind == "stop":
+            self.stopped = True
+
+    def on_sense(self, key: str, payload: bytes) -> None:
+        """Keep a ``Sense`` for me of a tick after mine, never far ahead (a far-future tick is
+        hostile: it would make me reject every genuine one)."""
+        self._received(payload)
+        lo = max(self.tick + 1, 0)
+        msg = self.guard.decode(payload, key, expect=Sense, tick_window=(lo, lo + SENSE_WINDOW_TICKS))
+        if msg is not None and msg.robot == self.robot_id:
+            self._senses.setdefault(msg.tick, msg)
+
+    def on_liveliness(self, key: str, alive: bool) -> None:
+        try:
+            rid = self.keys.robot_of(key)
+        except ValueError:
+            return  # simworld's token, or garbage
+        # replace, never mutate: a driver may read the set from another thread
+        self.gone = (self.gone - {rid}) if alive else (self.gone | {rid})
+
+    def on_beacon(self, key: str, payload: bytes, now_ns: int = 0) -> None:
+        """A beacon, taken during a tick (between ``begin_tick`` and ``decide``)."""
+        self._received(payload)
+        self.counts["rx_pose"] += 1
+        try:
+            cx, cy, _rid = self.keys.parse_pose_key(key)
+            if (cx, cy) not in self._cells and (cx, cy) not in self._previous_cells:
+                self.counts["rx_pose_outside_cells"] += 1  # the router delivered a cell I never held
+        except ValueError:
+            pass
+        t = self.tick
+        window = (t - 1, t + 1) if self.clock == "lockstep" else (max(t - 20, 0), t + 20)
+        try:
+            b = codec.decode(payload, key, expect=Beacon, tick_window=window)
+            if b.gossip:
+                parse_payload(b.gossip)  # a beacon whose gossip is malformed is rejected whole
+        except WireError as exc:
+            self.guard.count(exc.reason, key, exc.detail)
+            return
+        except GossipFormatError as exc:
+            self.guard.count("bad_gossip", key, str(exc))
+            return
+        if b.sent_ns and now_ns:
+            self.latency.add((now_ns - b.sent_ns) / 1e3)
+        if b.sender == self.robot_id:
+            return
+        if self.clock == "lockstep":
+            if b.tick < t:
+                self.counts["rx_pose_late"] += 1
+                return
+            self._early.setdefault(b.tick, {}).setdefault(b.sender, b)
+            return
+        old = self._latest.get(b.sender)
+        superseded: Optional[Beacon] = b
+        if old is None or b.tick > old.tick:
+            self._latest[b.sender] = b
+            superseded = old
+        # a beacon superseded before I used it keeps its gossip (census records, epochs)
+        if superseded is not None and superseded.tick > self._used.get(superseded.sender, -1) and superseded.gossip:
+            p = parse_payload(superseded.gossip)
+            if p.records or p.epoch is not None or p.want:
+                self._gossip_backlog.append(superseded)
+
+    # -- the tick ------------------------------------------------------------------------------
+    def next_sense(self) -> Optional[Sense]:
+        """The ``Sense`` to act on next, or None: lockstep the earliest tick after mine (others
+        stay for later), real time the newest (older ones are dropped)."""
+        lo = self.tick + 1
+        for old in [k for k in self._senses if k < lo]:
+            del self._senses[old]
+        if not self._senses:
+            return None
+        tick = min(self._senses) if self.clock == "lockstep" else max(self._senses)
+        sense = self._senses.pop(tick)
+        if self.clock == "realtime":
+            self._senses.clear()
+        return sense
+
+    def begin_tick(self, sense: Sense, now_ns: int = 0) -> Outgoing:
+        """Start tick ``sense.tick``: returns my beacon to publish. ``now_ns``: CLOCK_MONOTONIC
+        at publish, for latency only (0 in-process, so the bytes stay a function of the run)."""
+        self.tick = sense.tick
+        self._sense = sense
+        self._want = frozenset(sense.in_range) - {self.robot_id}
+        self._move_subscriptions(sense.x_m, sense.y_m)
+        beacon = dataclasses.replace(self.agent.beacon(sense), sent_ns=now_ns)
+        self.counts["gossip_tx_bytes"] += len(beacon.gossip)
+        cx, cy = self.grid.cell_of(sense.x_m, sense.y_m)
+        return [self._out(self.keys.pose(cx, cy, self.robot_id), codec.encode(beacon))]
+
+    def ready(self) -> bool:
+        """Lockstep: the beacons this tick's decision reads are all in (a robot whose liveliness
+        is gone is not waited for: its beacon will not come). Real time: always."""
+        if self.clock != "lockstep":
+            return True
+        have = self._early.get(self.tick, {})
+        return self._want - self.gone <= have.keys()
+
+    def decide(self, timed_out: bool = False) -> Outgoing:
+        """Decide tick ``t`` on what is in; returns ``Cmd(t)`` (and a report every 20 ticks).
+        ``timed_out``: the driver's wait for ``ready()`` ran out (counted)."""
+        sense, t = self._sense, self.tick
+        assert sense is not None, "decide() without begin_tick()"
+        want = self._want
+        if self.clock == "lockstep":
+            have = self._early.pop(t, {})
+            for old in [k for k in self._early if k < t]:
+                del self._early[old]
+            if timed_out:
+                self.counts["beacon_timeouts"] += 1
+            elif not want <= have.keys():
+                self.counts["waits_cut_by_liveliness"] += 1
+            heard = [have[s] for s in sorted(want) if s in have]
+        else:
+            heard = [b for s, b in sorted(self._latest.items()) if s in want and b.tick >= t - 2]
+        # a superseded beacon counts only if its sender was in my range at its tick: the bus
+        # delivers whatever my cells hold, the radio model (range, partitions) is simworld's
+        # in_range; a tick I skipped or forgot gives no range, so its beacons do not count
+        self._in_range_at[t] = want
+        for old in [k for k in self._in_range_at if k < t - BACKLOG_RANGE_TICKS]:
+            del self._in_range_at[old]
+        backlog = [b for b in self._gossip_backlog if b.sender in self._in_range_at.get(b.tick, ())]
+        self._gossip_backlog = []
+        for b in heard:
+            self._used[b.sender] = b.tick
+        self.counts["beacons_used"] += len(heard)
+        self.counts["gossip_backlog_used"] += len(backlog)
+        d = self.agent.decide(sense, heard, backlog, self.gone)
+        cmd = Cmd(sender=self.robot_id, tick=t, heading_rad=wrap_heading_rad(d.command.heading_rad),
+                  speed_mps=max(d.command.speed_mps, 0.0), epoch=d.epoch, group=d.group,
+                  is_pilot=d.is_pilot, pilot_id=d.pilot_id, followed_epoch=d.followed_epoch)
+        out = [self._out(self.keys.cmd(self.robot_id), codec.encode(cmd))]
+        self._sense = None
+        self.counts["ticks"] += 1
+        if t % REPORT_EVERY_TICKS == 0:
+            out.append(self.report())
+        return out
+
+    def report(self) -> tuple[str, bytes]:
+        """My counters as a ``Report`` (key, payload)."""
+        counts = dict(self.counts)
+        counts.update(self.guard.snapshot())
+        counts["rx_rejected"] = self.guard.rejected
+        counts.update(self.latency.as_counts())
+        g = self.agent.grouping
+        if isinstance(g, GossipGrouping):
+            counts["gossip_rejected"] = g.rejected
+            counts["gossip_quiet_beacons"] = g.quiet_beacons
+            counts["gossip_quiet_bytes"] = g.quiet_bytes
+            counts["gossip_epochs_started"] = g.epochs_started
+            counts.update({f"gossip_ev_{cause}": n for cause, n in g.events.items()})
+        report = Report(sender=self.robot_id, tick=max(self.tick, 0), counts=counts)
+        return self._out(self.keys.report(self.robot_id), codec.encode(report))
+
+    # -- internals -----------------------------------------------------------------------------
+    def _out(self, key: str, payload: bytes) -> tuple[str, bytes]:
+        self.counts["tx_msgs"] += 1
+        self.counts["tx_bytes"] += len(payload)
+        return key, payload
+
+    def _move_subscriptions(self, x_m: float, y_m: float) -> None:
+        """The cells covering my hearing disc; samples of a cell just dropped may still be in
+        flight, so the previous set still counts as mine for ``rx_pose_outside_cells``."""
+        cells = self.grid.cells_covering(x_m, y_m, self.hear_radius_m)
+        cellset = frozenset(cells)
+        if cellset != self._cells:
+            self._previous_cells = self._cells
+            self._cells = cellset
+            self.pose_exprs = tuple(self.keys.cell_subscription(cx, cy) for cx, cy in cells)
