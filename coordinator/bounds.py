@@ -1,4 +1,4 @@
-"""Lower bounds for the comparison bench (``shared/reference/algorithms.md`` §4.3) and its random cases.
+"""Lower bounds for the comparison bench (``docs/algorithms.md`` §4.3) and its random cases.
 
 Distances are obstacle-aware octile distances on the 8-connected free grid (1 m cells, cell (i, j) centred on
 (i, j), arrays indexed [x, y]); a diagonal move is allowed only when both cells it cuts past are free (no corner

@@ -1,7 +1,7 @@
 """CPU and memory of the processes of a run, sampled from ``/proc`` (Linux only).
 
 CPU is ``utime + stime`` of ``/proc/<pid>/stat`` (all threads of the process; the kernel scales
-these to the scheduler's exact runtime, /work/shared/reference/zenoh.md section "How things were
+these to the scheduler's exact runtime, docs/zenoh.md section "How things were
 measured"). Percentages are of **one core** (a 2-core machine has 200 %). Peak RSS is ``VmHWM``
 of ``/proc/<pid>/status``. Per-thread CPU (``/proc/<pid>/task/<tid>/stat``, named by ``comm``:
 ``python`` is the main thread, ``rx-0``/``net-0``/``tx-0``/``app-*`` are zenoh's) tells Python

@@ -17,7 +17,7 @@ K = Keys("run_1-A")
 
 # ------------------------------------------------------------------ key expression semantics
 
-# reference/zenoh.md section 2, verified there by delivery through a router
+# docs/zenoh.md section 2, verified there by delivery through a router
 ZENOH_MD_TABLE = [
     ("swarm/pose/3/4/*", "swarm/pose/3/4/r1", True),
     ("swarm/pose/3/4/*", "swarm/pose/3/5/r2", False),

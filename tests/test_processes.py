@@ -11,11 +11,12 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from coordinator.check import check_run
 from coordinator.runtime.run import run_scenario
-from simworld.scenario import load_scenario, load_scenario_text
+from simworld.scenario import ScenarioError, load_scenario, load_scenario_text
 
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parent.parent
@@ -38,8 +39,6 @@ position = [8, 44]
 rect = [14, 28, 34, 29]
 """
 
-RANDOM_B = RANDOM_A.replace('"rand-a"', '"rand-b"').replace("seed = 11", "seed = 23").replace(
-    "count = 6", "count = 7")
 
 
 def _run(scenario, out: Path, runtime: str, faults=None):
@@ -70,10 +69,29 @@ def _no_tracebacks(run_dir: Path) -> None:
         assert "Traceback" not in log.read_text(errors="replace"), f"{log.name} has a traceback"
 
 
-@pytest.mark.parametrize("name", ["paper-4.1", "paper-4.2", "paper-4.3", "rand-a", "rand-b"])
+def random_scenario(k: int):
+    """Seeded random case k: 9-25 robots, 1-3 targets, 0-2 bars in a 40 x 40 m world, 15 s: small
+    enough that groups form, capture and hold (a holding robot commands its sensed heading)."""
+    rng = np.random.default_rng(np.random.SeedSequence(2026, spawn_key=(k,)))
+    robots = int(rng.integers(9, 26))
+    targets = [[float(v) for v in np.round(rng.uniform(4, 36, 2), 1)] for _ in range(int(rng.integers(1, 4)))]
+    bars = [[int(x), int(y), int(x) + int(rng.integers(3, 10)), int(y)]
+            for x, y in rng.integers(8, 28, (int(rng.integers(0, 3)), 2))]
+    lines = [f'name = "rand-{k:02d}"', f"seed = {k}", "[world]", "size_m = [40, 40]", "max_time_s = 15",
+             "[robots]", f"count = {robots}", "region = [2, 2, 38, 38]"]
+    lines += [f"[[targets]]\nposition = {t}" for t in targets]
+    lines += [f"[[obstacles]]\nrect = {r}" for r in bars]
+    try:
+        return load_scenario_text("\n".join(lines) + "\n", f"rand-{k:02d}")
+    except ScenarioError:  # a target inside a bar: move the bars out of the way
+        return load_scenario_text("\n".join(lines[:8 + len(targets)]) + "\n", f"rand-{k:02d}")
+
+
+@pytest.mark.parametrize("name", ["paper-4.1", "paper-4.2", "paper-4.3", *(f"rand-{k:02d}" for k in range(20))])
 def test_lockstep_processes_reproduce_inproc_trajectories(name, tmp_path):
-    scenario = {"rand-a": lambda: load_scenario_text(RANDOM_A, "rand-a"),
-                "rand-b": lambda: load_scenario_text(RANDOM_B, "rand-b")}.get(name, lambda: load_scenario(name))()
+    """The house issue's contract: both runtimes run the same nodes, so a lockstep process run
+    is the in-process run, bit for bit, on the paper's scenarios and 20 seeded random ones."""
+    scenario = random_scenario(int(name[5:])) if name.startswith("rand-") else load_scenario(name)
     inproc = _run(scenario, tmp_path / "inproc", "inproc")
     procs = _run(scenario, tmp_path / "processes", "processes")
     assert procs["trajectory_sha256"] == inproc["trajectory_sha256"]

@@ -9,7 +9,7 @@ its owner drains from its own loop (or, for rare events, to a cheap callback). N
 ever runs on a network thread; decoding happens in the owner's loop through
 ``wire.codec.RejectCounter``.
 
-Key expressions follow zenoh (reference/zenoh.md section 2): chunks are separated by ``/``;
+Key expressions follow zenoh (docs/zenoh.md section 2): chunks are separated by ``/``;
 ``*`` is exactly one chunk, ``**`` zero or more chunks, ``$*`` any run of characters inside a
 chunk; chunks starting with ``@`` are verbatim and only matched literally.
 """

@@ -110,6 +110,7 @@ class MemoryNetwork:
         self._seq = itertools.count()
         self._endpoints: dict[str, MemoryBus] = {}
         self._subs: list[_Sub] = []
+        self._routes: dict[str, list[_Sub]] = {}  # key -> matching subscriptions, in declaration order
         self._tokens: list[_Token] = []
         self._watchers: list[_Watcher] = []
         self._drops: list[Rule] = []
@@ -183,16 +184,19 @@ class MemoryNetwork:
         now: list[tuple[Target, str, bytes]] = []
         with self._lock:
             self.stats["published"] += 1
-            for sub in self._subs:
-                if not key_matches(sub.key_expr, key):
-                    continue
+            route = self._routes.get(key)
+            if route is None:
+                if len(self._routes) > 65_536:  # keys a hostile publisher invents: keep the cache bounded
+                    self._routes.clear()
+                route = self._routes[key] = [s for s in self._subs if key_matches(s.key_expr, key)]
+            for sub in route:
                 if sub.remote_only and sub.bus is sender:
                     continue
-                if self._blocked(sender.name, sub.bus.name):
+                if self._partitions and self._blocked(sender.name, sub.bus.name):
                     self.stats["partitioned"] += 1
                     continue
-                if any(key_matches(r.params["key_expr"], key) and self.rng.random() < r.params["probability"]
-                       for r in self._drops):
+                if self._drops and any(key_matches(r.params["key_expr"], key)
+                                       and self.rng.random() < r.params["probability"] for r in self._drops):
                     self.stats["dropped"] += 1
                     continue
                 d = 0
@@ -247,6 +251,9 @@ class MemoryNetwork:
             bus._check_open()
             sub = _Sub(bus, key_expr, target, remote_only, next(self._seq))
             self._subs.append(sub)
+            for key, route in self._routes.items():  # the newest subscription goes last, as in _subs
+                if key_matches(key_expr, key):
+                    route.append(sub)
             return sub
 
     def _undeclare_sub(self, sub: _Sub) -> None:
@@ -254,6 +261,9 @@ class MemoryNetwork:
             if sub.active:
                 sub.active = False
                 self._subs.remove(sub)
+                for route in self._routes.values():
+                    if sub in route:
+                        route.remove(sub)
 
     def _declare_token(self, bus: "MemoryBus", key: str) -> _Token:
         check_key(key)
@@ -314,6 +324,7 @@ class MemoryNetwork:
             for s in [s for s in self._subs if s.bus is bus]:
                 s.active = False
                 self._subs.remove(s)
+                self._routes.clear()
             for w in [w for w in self._watchers if w.bus is bus]:
                 w.active = False
                 self._watchers.remove(w)

@@ -151,9 +151,8 @@ class ShoalBrain:
             dists = np.hypot(nb[:, 0] - pos[0], nb[:, 1] - pos[1])
             # eq. 18's Avr(i): mean distance to the group-mates heard [R §5 item 20]
             mates = set(role.mates)
-            mate_d = dists[[n.robot_id in mates for n in obs.neighbours if n.robot_id != self.robot_id]] \
-                if mates else dists
-            avr = float(mate_d.mean()) if mate_d.size else math.inf
+            mate_xy = nb[[n.robot_id in mates for n in others]] if mates else nb
+            avr = fz.mean_distance_m(pos, mate_xy)
             self._alpha_A = fz.adapt_alpha(self._alpha_A, avr, fz.negative_neighbour_sum(att, centre),
                                            fo.R_d_m, fo.kappa_m, fo.U_per_s * self.dt_s)
             f_A = fz.attractive_force(self._cell_xy(patch, fz.attract_command(att, centre)), pos, fo.C_A)

@@ -1,5 +1,5 @@
 """FIRA baseline brain (Connor, Joordens & Champion 2023, as quoted by Li & Yang 2024 eqs. 20-21), built
-exactly per ``shared/reference/algorithms.md`` §1.3. Coefficients come from ``FiraParams`` unchanged: the
+exactly per ``docs/algorithms.md`` §1.3. Coefficients come from ``FiraParams`` unchanged: the
 baseline is not tuned.
 
 Behaviour vectors (2-D, robot i at p, dimensionless "acceleration" units):

@@ -109,11 +109,12 @@ def negative_neighbour_sum(activity: np.ndarray, index: Tuple[int, int]) -> floa
 
 def mean_distance_m(pos_xy_m: Sequence[float], others_xy_m: np.ndarray) -> float:
     """Avr(i) of eq. 18: mean Euclidean distance from ``pos_xy_m`` to ``others_xy_m`` (k, 2);
-    +inf when k = 0 (no neighbour heard: eq. 18 then gives +U)."""
+    +inf when k = 0 (no neighbour heard: eq. 18 then gives +U). The sum is exactly rounded
+    (``math.fsum``), so the result does not depend on the order of the rows."""
     o = np.asarray(others_xy_m, dtype=np.float64).reshape(-1, 2)
     if o.shape[0] == 0:
         return math.inf
-    return float(np.hypot(o[:, 0] - pos_xy_m[0], o[:, 1] - pos_xy_m[1]).mean())
+    return math.fsum(np.hypot(o[:, 0] - pos_xy_m[0], o[:, 1] - pos_xy_m[1]).tolist()) / o.shape[0]
 
 
 def adapt_alpha(alpha_A: float, avr_m: float, neg_sum: float, R_d_m: float, kappa_m: float,

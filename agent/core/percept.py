@@ -65,6 +65,12 @@ class Observation:
     neighbours: tuple[NeighbourPose, ...]
     role: Optional[Role] = None  # None for brains without sub-groups (FIRA)
 
+    def __post_init__(self) -> None:
+        # canonical order by construction: whatever order a caller built them in, a brain sees
+        # neighbours by robot id and targets by id, so no sum over them depends on arrival order
+        object.__setattr__(self, "neighbours", tuple(sorted(self.neighbours, key=lambda n: n.robot_id)))
+        object.__setattr__(self, "targets", tuple(sorted(self.targets, key=lambda t: t.id)))
+
 
 @dataclass(frozen=True)
 class Command:

@@ -1,4 +1,4 @@
-"""SOM sub-grouping (Li & Yang 2024, eqs. 4-6) as specified in ``shared/reference/algorithms.md`` §3.2.
+"""SOM sub-grouping (Li & Yang 2024, eqs. 4-6) as specified in ``docs/algorithms.md`` §3.2.
 
 Reading (algorithms.md §3.2/§3.4): the *targets* are the inputs, presented once per epoch in
 ``rng.permutation`` order; there is one output neuron per robot whose 2-D weight ``V_i`` is a virtual
