@@ -31,6 +31,7 @@ canonical order), so a run is a function of (scenario, seed) while no wait runs 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Optional
 
 from agent.config import RobotConfig
@@ -44,6 +45,8 @@ from wire.messages import Beacon, Cmd, Control, Report, Sense, wrap_heading_rad
 
 Outgoing = list[tuple[str, bytes]]  # (key, payload) to publish, in order
 
+POSE_SLACK = 0.01  # relative slack on V_max x ticks x dt for a neighbour's pose jump
+POSE_TOLERANCE_M = 1e-6
 SENSE_WINDOW_TICKS = 50  # a Sense this far ahead of my tick is hostile (or I was paused that long)
 REPORT_EVERY_TICKS = 20
 BACKLOG_RANGE_TICKS = 8  # real time: whom I had in range is remembered this long
@@ -85,6 +88,8 @@ class RobotNode:
         self._previous_cells: frozenset[tuple[int, int]] = frozenset()
         self.pose_exprs: tuple[str, ...] = ()
         self._move_subscriptions(*config.start_xy_m)
+        self._step_m = config.physics.V_max_mps * config.dt_s  # the furthest a robot moves in a tick
+        self._pose_seen: dict[int, tuple[int, float, float]] = {}  # sender -> (tick, x, y) last accepted
 
     # -- inputs --------------------------------------------------------------------------------
     def _received(self, payload: bytes) -> None:
@@ -140,6 +145,11 @@ class RobotNode:
             self.latency.add((now_ns - b.sent_ns) / 1e3)
         if b.sender == self.robot_id:
             return
+        implausible = self._implausible(b)
+        if implausible is not None:
+            self.guard.count(implausible, key, f"r{b.sender} tick {b.tick}")
+            return
+        self._pose_seen[b.sender] = (b.tick, b.x_m, b.y_m)
         if self.clock == "lockstep":
             if b.tick < t:
                 self.counts["rx_pose_late"] += 1
@@ -156,6 +166,25 @@ class RobotNode:
             p = parse_payload(superseded.gossip)
             if p.records or p.epoch is not None or p.want:
                 self._gossip_backlog.append(superseded)
+
+    def _implausible(self, b: Beacon) -> Optional[str]:
+        """Why a well-formed beacon cannot be true, or None. Guards no ACL can give: a pilot
+        sighting newer than the beacon carrying it; a pose further from the sender's last one
+        than V_max allows over the ticks between them (or a second, different pose for the same
+        tick); a robot simworld has in my range whose pose lies outside my hearing disc."""
+        if b.pilot_id >= 0 and b.pilot_tick > b.tick:
+            return "future_sighting"
+        seen = self._pose_seen.get(b.sender)
+        if seen is not None:
+            ticks = abs(b.tick - seen[0])
+            reach = self._step_m * ticks * (1 + POSE_SLACK) + POSE_TOLERANCE_M
+            if math.hypot(b.x_m - seen[1], b.y_m - seen[2]) > reach:
+                return "teleport"
+        sense = self._sense
+        if sense is not None and b.sender in self._want and b.tick == sense.tick and \
+                math.hypot(b.x_m - sense.x_m, b.y_m - sense.y_m) > self.hear_radius_m:
+            return "out_of_range"
+        return None
 
     # -- the tick ------------------------------------------------------------------------------
     def next_sense(self) -> Optional[Sense]:

@@ -152,12 +152,14 @@ def read_config(source: str) -> RobotConfig:
 
 
 def main(argv=None) -> int:
+    from wire.zenoh_bus import add_client_arguments
+
     p = argparse.ArgumentParser(prog="python -m agent", description="one Shoal robot process")
     p.add_argument("--config", default="-", help="the RobotConfig as JSON: '-' (stdin, default) or a file")
     p.add_argument("--robot", type=int, required=True,
                    help="my robot id: must be the config's (and names the process in ps)")
     p.add_argument("--run-id", required=True)
-    p.add_argument("--connect", default="tcp/127.0.0.1:7447")
+    add_client_arguments(p)
     # lockstep is deterministic only while no wait runs out (timeouts are counted): generous bounds;
     # garbage:all at 280 KB/robot/tick made 0.5 s run out on 2 cores
     p.add_argument("--beacon-wait-s", type=float, default=2.0)
@@ -168,9 +170,9 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.WARNING, format=f"r{config.robot_id} %(levelname)s %(message)s")
     sigterm_as_keyboard_interrupt()
     watch_parent()
-    from wire.zenoh_bus import ZenohBus
+    from wire.zenoh_bus import open_client_or_exit
 
-    bus = ZenohBus(args.connect, name=f"r{config.robot_id}")
+    bus = open_client_or_exit(args, f"r{config.robot_id}")
     driver = RobotDriver(RobotNode(config, Keys(args.run_id)), bus)
     driver.stamp_time = True
     try:

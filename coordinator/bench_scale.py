@@ -149,7 +149,9 @@ class RunObserver:
                     self.reports.setdefault(msg.sender, []).append((time.monotonic(), msg.tick, dict(msg.counts)))
 
         try:
-            self._bus = ZenohBus(sampler.endpoint, name="bench-observer")
+            observer = Path(sampler.run_dir) / "secrets" / "observer.json5"  # the run's read-only identity
+            self._bus = ZenohBus(sampler.endpoint, name="bench-observer",
+                                 config_path=observer if observer.exists() else None)
             self._subs = [self._bus.subscribe(keys.tick(), on_tick),
                           self._bus.subscribe(keys.report_all(), on_report)]
             if self.timeline is not None:

@@ -22,7 +22,7 @@ def cmd_run(args) -> int:
 
     scenario = _scenario(args)
     run_dir, metrics = run_scenario(scenario, args.runtime, args.method, args.out, args.fault,
-                                    args.clock, args.quiet, sys.argv)
+                                    args.clock, args.quiet, sys.argv, args.security)
     print(run_dir)
     print(summary_line(metrics))
     return 130 if metrics["end_reason"] == "interrupted" else 0
@@ -111,6 +111,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="kill:r3@5, pause:r3@5+3, garbage:all@0+60, kill:pilot@4, partition:x<35@3+6")
     r.add_argument("--quiet", action="store_true", help="no progress line")
+    sec = r.add_mutually_exclusive_group()
+    sec.add_argument("--tls", dest="security", action="store_const", const="tls", default="usrpwd",
+                     help="processes runtime: TLS with mutual authentication (per-run CA) on top of "
+                          "the default per-identity credentials and ACL")
+    sec.add_argument("--insecure", dest="security", action="store_const", const="insecure",
+                     help="processes runtime: a plain router, no credentials, no ACL")
     r.set_defaults(fn=cmd_run)
 
     s = sub.add_parser("scenarios", help="list the built-in scenarios")

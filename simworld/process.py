@@ -120,10 +120,12 @@ class SimworldDriver:
 
 
 def main(argv=None) -> int:
+    from wire.zenoh_bus import add_client_arguments, open_client_or_exit
+
     p = argparse.ArgumentParser(prog="python -m simworld", description="the Shoal world process")
     p.add_argument("--run-dir", type=Path, required=True)
     p.add_argument("--run-id", required=True)
-    p.add_argument("--connect", default="tcp/127.0.0.1:7447")
+    add_client_arguments(p)
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
     p.add_argument("--header", default="-",
                    help="extra tick-log header fields as a JSON object: '-' (stdin, default) or a file")
@@ -136,11 +138,9 @@ def main(argv=None) -> int:
     watch_parent()
     header = json.loads(sys.stdin.read() if args.header == "-" else Path(args.header).read_text())
     scenario = load_scenario(args.run_dir / "scenario.toml")
-    from wire.zenoh_bus import ZenohBus
-
     # simworld's own lease is longer than a robot's: robots are detected by *their* lease (1 s);
     # a starved simworld must not lose its own session and with it every token
-    bus = ZenohBus(args.connect, name="simworld", lease_ms=3000)
+    bus = open_client_or_exit(args, "simworld", lease_ms=3000)
     keys = Keys(args.run_id)
     t0 = time.monotonic()  # CLOCK_MONOTONIC is system-wide: comparable across processes
     writer = TickLogWriter(args.run_dir / "ticks.log")

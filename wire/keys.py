@@ -149,6 +149,14 @@ class Keys:
         """Every pose of the run. For simworld and the recorder only, never for a robot."""
         return f"{self.root}/{POSE}/**"
 
+    def pose_of(self, robot_id: int) -> str:
+        """Every pose key of one robot, in any cell (what only that robot may publish)."""
+        return f"{self.root}/{POSE}/*/*/{_check_robot(robot_id)}"
+
+    def pose_cells(self) -> str:
+        """Every cell subscription (``cell_subscription``) a robot may declare."""
+        return f"{self.root}/{POSE}/*/*/*"
+
     def cell_subscription(self, cx: int, cy: int) -> str:
         """Every robot's pose in cell (cx, cy)."""
         return f"{self.root}/{POSE}/{_check_cell(cx)}/{_check_cell(cy)}/*"

@@ -40,6 +40,7 @@ import atexit
 import collections
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -76,6 +77,8 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> ze
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"zenoh config {path} not found")
+    if not os.access(path, os.R_OK):
+        raise ValueError(f"zenoh config {path} is not readable")
     try:
         cfg = zenoh.Config.from_file(str(path))
         for k, v in (overrides or {}).items():
@@ -83,6 +86,66 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> ze
     except zenoh.ZError as e:
         raise ValueError(f"bad zenoh config {path}: {e}") from None
     return cfg
+
+
+CONNECT_TIMEOUT_SECURE_MS = 10_000  # an authenticated client that is refused fails instead of retrying forever
+
+
+def write_config(path: str | Path, base: str | Path, overrides: dict[str, Any]) -> Path:
+    """Write a complete zenoh config: ``base`` (a json5 file of ``deploy/``) with
+    ``{"a/b/c": value}`` overrides, as JSON (a json5 subset) readable by ``load_config``. The file
+    is created 0600: it may hold a password or key paths."""
+    cfg = load_config(base, overrides)
+    path = Path(path)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(str(cfg))
+    return path
+
+
+def client_overrides(endpoint: str, user: str | None = None, password: str | None = None,
+                     tls: dict[str, str] | None = None) -> dict[str, Any]:
+    """Overrides of ``deploy/client.json5`` for one identity: usrpwd credentials and, with TLS,
+    ``tls`` = {"root_ca_certificate", "connect_certificate", "connect_private_key"} paths."""
+    out: dict[str, Any] = {"connect/endpoints": _endpoints(endpoint)}
+    if user is not None:
+        out["transport/auth/usrpwd"] = {"user": user, "password": password}
+        out["connect/timeout_ms"] = CONNECT_TIMEOUT_SECURE_MS
+    if tls is not None:
+        out["transport/link/tls"] = {**tls, "enable_mtls": True}
+    return out
+
+
+def router_overrides(endpoint: str, dictionary_file: str | None = None, password: str | None = None,
+                     acl: dict[str, Any] | None = None, tls: dict[str, str] | None = None) -> dict[str, Any]:
+    """Overrides of ``deploy/router.json5``: usrpwd with a dictionary file, an ACL section
+    (``wire.acl.run_acl``) and, with TLS, ``tls`` = {"root_ca_certificate",
+    "listen_certificate", "listen_private_key"} paths (mutual authentication required)."""
+    out: dict[str, Any] = {"listen/endpoints": _endpoints(endpoint)}
+    if dictionary_file is not None:
+        out["transport/auth/usrpwd"] = {"user": "router", "password": password, "dictionary_file": dictionary_file}
+    if acl is not None:
+        out["access_control"] = acl
+    if tls is not None:
+        out["transport/link/tls"] = {**tls, "enable_mtls": True}
+    return out
+
+
+def add_client_arguments(parser: Any) -> None:
+    """``--connect`` and ``--zenoh-config`` for a process's argparse parser."""
+    parser.add_argument("--connect", default=DEFAULT_ENDPOINT, help="router endpoint (default %(default)s)")
+    parser.add_argument("--zenoh-config", default=None,
+                        help="this identity's zenoh client config (credentials; default: deploy/client.json5)")
+
+
+def open_client_or_exit(args: Any, name: str, lease_ms: int | None = None) -> "ZenohBus":
+    """A ``ZenohBus`` from ``add_client_arguments``' options; a missing, unreadable or
+    malformed config, or a refused session, ends the process (exit 2) naming the cause."""
+    try:
+        return ZenohBus(args.connect, config_path=args.zenoh_config, lease_ms=lease_ms, name=name)
+    except (FileNotFoundError, ValueError, BusError) as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr, flush=True)
+        raise SystemExit(2) from None
 
 
 def _endpoints(ep: str | Sequence[str]) -> list[str]:

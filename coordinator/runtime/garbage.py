@@ -99,13 +99,13 @@ class GarbageSource:
             self._next_oversize_s = now_s + 1.0
 
 
-def run_garbage(connect: str, run_id: str, duration_s: float, robots: int, rate_hz: float = 10.0,
-                seed: int = 0) -> int:
-    from wire.zenoh_bus import ZenohBus
+def run_garbage(args, rate_hz: float = 10.0, seed: int = 0) -> int:
+    from wire.zenoh_bus import open_client_or_exit
 
-    keys = Keys(run_id)
-    source = GarbageSource(keys, robots, seed)
-    with ZenohBus(connect, name="garbage") as bus:
+    keys = Keys(args.run_id)
+    source = GarbageSource(keys, args.robots, seed)
+    duration_s = args.duration_s
+    with open_client_or_exit(args, "garbage") as bus:
         ticks = Inbox()
         sub = bus.subscribe(keys.tick(), ticks)
         tick = 0
@@ -128,15 +128,17 @@ def run_garbage(connect: str, run_id: str, duration_s: float, robots: int, rate_
 
 
 def main(argv=None) -> int:
+    from wire.zenoh_bus import add_client_arguments
+
     p = argparse.ArgumentParser(prog="python -m coordinator.runtime.garbage")
-    p.add_argument("--connect", required=True)
+    add_client_arguments(p)
     p.add_argument("--run-id", required=True)
     p.add_argument("--duration-s", type=float, required=True)
     p.add_argument("--robots", type=int, required=True)
     args = p.parse_args(argv)
     sigterm_as_keyboard_interrupt()
     watch_parent()
-    return run_garbage(args.connect, args.run_id, args.duration_s, args.robots)
+    return run_garbage(args)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,8 @@ from typing import Callable, Optional
 
 from coordinator.runtime.configs import header_fields, robot_configs
 from coordinator.runtime.faults import ClaimTracker, FaultInjector, FaultPlan
+from coordinator.runtime.trust import create_trust
+from wire.acl import COORDINATOR, FAULT_INJECTOR, SIMWORLD, robot_identity
 from simworld.scenario import Scenario
 from wire import codec
 from wire.bus import Inbox
@@ -41,11 +43,11 @@ def free_port() -> int:
 class Router:
     """A zenoh router in its own process, on loopback (``python -m wire.router``)."""
 
-    def __init__(self, log_path: Path, port: Optional[int] = None):
-        self.port = port or free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+    def __init__(self, log_path: Path, endpoint: str, config: Optional[Path] = None):
+        self.endpoint = endpoint
         self._log = open(log_path, "wb")
-        self.proc = subprocess.Popen([sys.executable, "-m", "wire.router", "--listen", self.endpoint],
+        extra = ["--config", str(config)] if config is not None else []
+        self.proc = subprocess.Popen([sys.executable, "-m", "wire.router", "--listen", self.endpoint, *extra],
                                      stdout=subprocess.PIPE, stderr=self._log, start_new_session=True,
                                      env=dict(os.environ, SHOAL_PARENT_PID=str(os.getpid())))
         deadline = time.monotonic() + 20
@@ -90,27 +92,35 @@ class Swarm:
     """The children of one run."""
 
     def __init__(self, scenario: Scenario, run_dir: Path, method: str, clock: str, run_id: str,
-                 router_port: Optional[int] = None):
+                 security: str = "usrpwd", fault_injector: bool = False):
         self.run_dir = run_dir
         logs = run_dir / "logs"
         logs.mkdir(exist_ok=True)
-        self.router = Router(logs / "router.log", router_port)
+        self.trust = create_trust(run_dir, Keys(run_id), range(len(scenario.robots)), security, free_port(),
+                                  fault_injector)
+        self.router = Router(logs / "router.log", self.trust.endpoint, self.trust.router_config)
         self.endpoint = self.router.endpoint
         self.run_id = run_id
         self._files = []
-        common = ["--run-id", run_id, "--connect", self.endpoint]
         env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
         header = header_fields(scenario, method, "processes", clock)
+        header["security"] = security
         self.simworld = self._spawn([sys.executable, "-m", "simworld", "--run-dir", str(run_dir), "--clock", clock,
-                                     *common], logs / "simworld.log", env, stdin_json=header)
+                                     *self.common_args(SIMWORLD)], logs / "simworld.log", env, stdin_json=header)
         self.robots: dict[int, subprocess.Popen] = {}
         # a robot reads no file of the run: its RobotConfig comes on its standard input
         for rid, config in robot_configs(scenario, method, clock).items():
-            self.robots[rid] = self._spawn([sys.executable, "-m", "agent", "--robot", str(rid), *common],
-                                           logs / f"robot-{rid}.log",
-                                           env, stdin_json=config.as_dict())
+            self.robots[rid] = self._spawn([sys.executable, "-m", "agent", "--robot", str(rid),
+                                            *self.common_args(robot_identity(rid))],
+                                           logs / f"robot-{rid}.log", env, stdin_json=config.as_dict())
         self.extra: list[subprocess.Popen] = []
         self.write_pids()
+
+    def common_args(self, identity: str) -> list[str]:
+        """The run id, the router and, when secure, the path of the identity's own zenoh config."""
+        config = self.trust.client_config(identity)
+        return ["--run-id", self.run_id, "--connect", self.endpoint,
+                *(["--zenoh-config", str(config)] if config is not None else [])]
 
     def write_pids(self) -> None:
         """``logs/pids.json``: every child of the run, so anyone can check none outlives it."""
@@ -146,6 +156,7 @@ class Swarm:
         self.router.stop()
         for f in self._files:
             f.close()
+        self.trust.remove()
 
 
 class SignalActuator:
@@ -170,20 +181,29 @@ class SignalActuator:
 
     def start_garbage(self, duration_s: float) -> None:
         s = self.swarm
-        s.spawn_extra([sys.executable, "-m", "coordinator.runtime.garbage", "--connect", s.endpoint,
-                       "--run-id", s.run_id, "--duration-s", str(duration_s),
+        s.spawn_extra([sys.executable, "-m", "coordinator.runtime.garbage", *s.common_args(FAULT_INJECTOR),
+                       "--duration-s", str(duration_s),
                        "--robots", str(self.robot_count)], "garbage")
 
 
 def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPlan, clock: str,
-                  progress: Optional[Callable[[dict], None]]) -> tuple[str, dict]:
-    """Run to the end; returns (how it ended, extra metrics: ``messages``, ``processes``)."""
+                  progress: Optional[Callable[[dict], None]], security: str = "usrpwd",
+                  on_start: Optional[Callable[[dict], None]] = None) -> tuple[str, dict]:
+    """Run to the end; returns (how it ended, extra metrics: ``messages``, ``processes``).
+    ``on_start({"router", "run_id", "security"})`` once the router and the children are up."""
     from wire.zenoh_bus import ZenohBus
 
     run_id = f"{scenario.name.replace('.', '-')}-{secrets.token_hex(3)}"
     keys = Keys(run_id)
-    swarm = Swarm(scenario, run_dir, method, clock, run_id)
-    bus = ZenohBus(swarm.endpoint, name="coordinator")
+    swarm = Swarm(scenario, run_dir, method, clock, run_id, security,
+                  fault_injector=any(f.kind == "garbage" for f in plan.faults))
+    try:
+        bus = ZenohBus(swarm.endpoint, name="coordinator", config_path=swarm.trust.client_config(COORDINATOR))
+    except BaseException:
+        swarm.stop()
+        raise
+    if on_start is not None:
+        on_start({"router": swarm.endpoint, "run_id": run_id, "security": security})
     ticks, cmds, reports = Inbox(), Inbox(), Inbox()
     subs = [bus.subscribe(keys.tick(), ticks), bus.subscribe(keys.cmd_all(), cmds),
             bus.subscribe(keys.report_all(), reports)]
@@ -253,7 +273,7 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
     reason = _end_reason(run_dir) or ended
     return reason, {"messages": message_metrics(run_dir, latest_reports),
                     "processes": {"robots": len(swarm.robots), "router": swarm.endpoint, "run_id": run_id,
-                                  "ended": ended}}
+                                  "security": security, "ended": ended}}
 
 
 def _end_reason(run_dir: Path) -> Optional[str]:

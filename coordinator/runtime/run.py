@@ -69,13 +69,25 @@ def summary_line(metrics: dict) -> str:
 
 def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "shoal",
                  out: Optional[Path] = None, faults: Optional[list[str]] = None, clock: str = "lockstep",
-                 quiet: bool = False, argv: Optional[list[str]] = None) -> tuple[Path, dict]:
+                 quiet: bool = False, argv: Optional[list[str]] = None,
+                 security: str = "usrpwd") -> tuple[Path, dict]:
+    """Run ``scenario`` into a run directory; returns it and the metrics. ``security``: the
+    processes runtime's mode (``coordinator.runtime.trust``); the in-process runtime has no
+    network to secure."""
     plan = FaultPlan.parse(faults or [], robot_ids=range(len(scenario.robots)))
     run_dir = make_run_dir(out, scenario)
     (run_dir / "scenario.toml").write_text(scenario.to_toml())
     progress = None if quiet else print_progress
     started = time.time()
     extra: dict = {}
+    run_info = {"runtime": runtime, "clock": clock, "method": method, "faults": faults or [],
+                "argv": argv or sys.argv}
+
+    def on_start(network: dict) -> None:
+        """The run's network is up: record where it is (live viewers read this)."""
+        run_info.update(network)
+        (run_dir / "run.json").write_text(json.dumps({"ended": None, **run_info}, indent=2) + "\n")
+
     if runtime == "inproc":
         from coordinator.runtime.inproc import run_inproc
 
@@ -83,14 +95,13 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
     elif runtime == "processes":
         from coordinator.runtime.processes import run_processes
 
-        ended, extra = run_processes(scenario, run_dir, method, plan, clock, progress)
+        ended, extra = run_processes(scenario, run_dir, method, plan, clock, progress, security, on_start)
     else:
         raise ValueError(f"unknown runtime {runtime!r}")
     if progress:
         sys.stderr.write("\n")
     wall = time.time() - started
-    (run_dir / "run.json").write_text(json.dumps({
-        "ended": ended, "wall_s": round(wall, 3), "runtime": runtime, "clock": clock,
-        "method": method, "faults": faults or [], "argv": argv or sys.argv}, indent=2) + "\n")
+    (run_dir / "run.json").write_text(json.dumps({"ended": ended, "wall_s": round(wall, 3), **run_info},
+                                                 indent=2) + "\n")
     metrics = finish_run(run_dir, extra, quiet)
     return run_dir, metrics

@@ -1,0 +1,141 @@
+"""Per-run identities: credentials, certificates and zenoh configs in ``RUN_DIR/secrets/``.
+
+Security modes of the processes runtime:
+
+- ``usrpwd`` (the default): every identity of the run (``wire.acl.identities``) gets a fresh
+  random password; the router checks it (``transport/auth/usrpwd``) and enforces the run's
+  default-deny ACL (``wire.acl.run_acl``), so a client without credentials cannot open a
+  session and an identity can publish and subscribe only where its role allows.
+- ``tls``: the same, over TLS with mutual authentication: a per-run CA (``cryptography``),
+  a router certificate for the loopback address and one client certificate per identity
+  (CN = identity).
+- ``insecure``: a plain router, no credentials (today's behaviour before identities).
+
+``RUN_DIR/secrets/`` is 0700 and every file in it 0600: ``router.json5`` and its password
+dictionary, ``<identity>.json5`` (a complete zenoh client config per identity), and with TLS the
+CA, keys and certificates. A process is told the path of its own config, never a secret on its
+command line or in its environment. ``remove`` deletes the folder when the run ends.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import secrets
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Optional
+
+from wire.acl import identities, run_acl
+from wire.keys import Keys
+from wire.zenoh_bus import CLIENT_CONFIG, ROUTER_CONFIG, client_overrides, router_overrides, write_config
+
+MODES = ("usrpwd", "tls", "insecure")
+
+
+@dataclass(frozen=True)
+class RunTrust:
+    mode: str
+    endpoint: str
+    folder: Optional[Path]  # None when insecure
+
+    def client_config(self, identity: str) -> Optional[Path]:
+        """The zenoh client config of ``identity`` (None when insecure)."""
+        return None if self.folder is None else self.folder / f"{identity}.json5"
+
+    @property
+    def router_config(self) -> Optional[Path]:
+        return None if self.folder is None else self.folder / "router.json5"
+
+    def remove(self) -> None:
+        if self.folder is not None:
+            shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def _private_file(path: Path, data: bytes) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+
+
+def create_trust(run_dir: Path, keys: Keys, robot_ids: Iterable[int], mode: str, port: int,
+                 fault_injector: bool = False) -> RunTrust:
+    """Make the run's identities for a router on loopback ``port``; returns where they are."""
+    if mode not in MODES:
+        raise ValueError(f"security mode must be one of {', '.join(MODES)}, got {mode!r}")
+    scheme = "tls" if mode == "tls" else "tcp"
+    endpoint = f"{scheme}/127.0.0.1:{port}"
+    if mode == "insecure":
+        return RunTrust(mode, endpoint, None)
+    folder = Path(run_dir) / "secrets"
+    folder.mkdir(mode=0o700)
+    os.chmod(folder, 0o700)
+    names = identities(robot_ids, fault_injector)
+    passwords = {name: secrets.token_urlsafe(24) for name in names}
+    dictionary = folder / "users.txt"
+    _private_file(dictionary, "".join(f"{n}:{pw}\n" for n, pw in passwords.items()).encode())
+    tls_router = tls_clients = None
+    if mode == "tls":
+        tls_router, tls_clients = _make_certificates(folder, names)
+    acl = run_acl(keys, names)
+    write_config(folder / "router.json5", ROUTER_CONFIG,
+                 router_overrides(endpoint, str(dictionary), secrets.token_urlsafe(24), acl, tls_router))
+    for name in names:
+        write_config(folder / f"{name}.json5", CLIENT_CONFIG,
+                     client_overrides(endpoint, name, passwords[name], tls_clients[name] if tls_clients else None))
+    return RunTrust(mode, endpoint, folder)
+
+
+def _make_certificates(folder: Path, names: list[str]) -> tuple[dict[str, str], dict[str, dict[str, str]]]:
+    """A per-run CA, the router's certificate (SAN 127.0.0.1 and localhost) and one client
+    certificate per identity (CN = identity). Returns the router's and each client's TLS paths."""
+    import ipaddress
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    now = datetime.datetime.now(datetime.timezone.utc)
+    valid = (now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=2))
+
+    def key_pem(key) -> bytes:
+        return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                 serialization.NoEncryption())
+
+    def cert(subject: str, key, issuer_name, issuer_key, *, ca: bool = False, server: bool = False):
+        b = (x509.CertificateBuilder().subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject)]))
+             .issuer_name(issuer_name).public_key(key.public_key()).serial_number(x509.random_serial_number())
+             .not_valid_before(valid[0]).not_valid_after(valid[1])
+             .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True))
+        if server:
+            b = b.add_extension(x509.SubjectAlternativeName(
+                [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False)
+        if not ca:
+            usage = ExtendedKeyUsageOID.SERVER_AUTH if server else ExtendedKeyUsageOID.CLIENT_AUTH
+            b = b.add_extension(x509.ExtendedKeyUsage([usage]), critical=False)
+        return b.sign(issuer_key, hashes.SHA256())
+
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "shoal-run-ca")])
+    ca_cert = cert("shoal-run-ca", ca_key, ca_name, ca_key, ca=True)
+    ca_path = folder / "ca.crt"
+    _private_file(ca_path, ca_cert.public_bytes(serialization.Encoding.PEM))
+
+    def issue(name: str, server: bool) -> tuple[str, str]:
+        key = ec.generate_private_key(ec.SECP256R1())
+        c = cert(name, key, ca_name, ca_key, server=server)
+        crt, pem = folder / f"{name}.crt", folder / f"{name}.key"
+        _private_file(crt, c.public_bytes(serialization.Encoding.PEM))
+        _private_file(pem, key_pem(key))
+        return str(crt), str(pem)
+
+    crt, pem = issue("router", server=True)
+    router = {"root_ca_certificate": str(ca_path), "listen_certificate": crt, "listen_private_key": pem}
+    clients = {}
+    for name in names:
+        crt, pem = issue(name, server=False)
+        clients[name] = {"root_ca_certificate": str(ca_path), "connect_certificate": crt,
+                         "connect_private_key": pem}
+    return router, clients
