@@ -97,6 +97,8 @@ class Swarm:
         self.router = Router(logs / "router.log", router_port)
         self.endpoint = self.router.endpoint
         self.run_id = run_id
+        # live viewers (``shoal view --live``) find the run here before simworld starts
+        (run_dir / "live.json").write_text(json.dumps({"endpoint": self.endpoint, "run_id": run_id}) + "\n")
         self._files = []
         common = ["--run-id", run_id, "--connect", self.endpoint]
         env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
