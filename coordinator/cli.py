@@ -63,6 +63,27 @@ def cmd_plot_field(args) -> int:
     return 0
 
 
+def cmd_view(args) -> int:
+    from coordinator.view.server import view_forever
+
+    return view_forever(args.run_dir, live=args.live, run_id=args.run_id, port=args.port,
+                        open_browser=args.open, zenoh_config=args.zenoh_config)
+
+
+def cmd_plot_anim(args) -> int:
+    from coordinator.view.anim import write_animation
+
+    print(write_animation(Path(args.run), args.out, every=args.every, fps=args.fps, dpi=args.dpi))
+    return 0
+
+
+def cmd_export(args) -> int:
+    from coordinator.view.export import export_rosbag2
+
+    print(export_rosbag2(Path(args.run_dir), args.out))
+    return 0
+
+
 def cmd_bench(args) -> int:
     out = Path(args.out) if args.out else None
     if args.bench == "brain":
@@ -132,6 +153,30 @@ def build_parser() -> argparse.ArgumentParser:
     pf.add_argument("--tick", type=int, required=True)
     pf.add_argument("--out", type=Path, default=None)
     pf.set_defaults(fn=cmd_plot_field)
+
+    pa = plsub.add_parser("anim", help="an animation of the run (GIF, or MP4 with ffmpeg)")
+    pa.add_argument("run")
+    pa.add_argument("-o", "--out", type=Path, default=None, help="FILE.gif or FILE.mp4 (default RUN/anim.gif)")
+    pa.add_argument("--every", type=int, default=None, help="one frame every K ticks (default: about 200 frames)")
+    pa.add_argument("--fps", type=float, default=20.0)
+    pa.add_argument("--dpi", type=int, default=80)
+    pa.set_defaults(fn=cmd_plot_anim)
+
+    v = sub.add_parser("view", help="watch a run in the browser: its replay, or live")
+    v.add_argument("run_dir", nargs="?", help="the run directory (live: read for what the stream missed)")
+    v.add_argument("--live", nargs="?", const="", default=None, metavar="ENDPOINT",
+                   help="live from the router at ENDPOINT (alone: from RUN_DIR/live.json)")
+    v.add_argument("--run-id", default="*", help="live: the run to show ('*': the first one heard)")
+    v.add_argument("--port", type=int, default=0, help="default: a free port")
+    v.add_argument("--open", action="store_true", help="open the system browser")
+    v.add_argument("--zenoh-config", default=None, help="live: a zenoh client config (json5)")
+    v.set_defaults(fn=cmd_view)
+
+    ex = sub.add_parser("export", help="export a run for other tools")
+    ex.add_argument("run_dir")
+    ex.add_argument("--format", choices=["rosbag2"], required=True)
+    ex.add_argument("-o", "--out", type=Path, default=None, help="bag directory (default RUN_DIR/rosbag2)")
+    ex.set_defaults(fn=cmd_export)
 
     b = sub.add_parser("bench", help="benchmarks: print numbers and write files")
     b.add_argument("bench", choices=["compare", "brain", "params", "scale", "gossip", "reelect"])
