@@ -3,6 +3,9 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# the viewer's tests drive Debian's headless Chromium (coordinator/view/headless.py)
+BROWSER_STAMP := $(VENV)/.chromium
+SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
 
 .PHONY: run test test-fast clean
 
@@ -12,14 +15,21 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	touch $(STAMP)
 
+$(BROWSER_STAMP): | $(STAMP)
+	@if [ ! -x /usr/bin/chromium ] || [ ! -x /usr/bin/chromedriver ]; then \
+		$(SUDO) apt-get update -q && \
+		$(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium chromium-driver; \
+	fi
+	touch $(BROWSER_STAMP)
+
 # OUT=dir writes the run directory there (default: runs/<time>-paper-4.3/)
 run: $(STAMP)
 	$(BIN)/shoal run paper-4.3 $(if $(OUT),--out $(OUT),)
 
-test: $(STAMP)
+test: $(STAMP) $(BROWSER_STAMP)
 	$(BIN)/pytest -q
 
-test-fast: $(STAMP)
+test-fast: $(STAMP) $(BROWSER_STAMP)
 	$(BIN)/pytest -q -m "not slow"
 
 clean:

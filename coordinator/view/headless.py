@@ -7,6 +7,9 @@
 - ``wait_state(driver, predicate)``: polls ``window.shoal`` until ``predicate(state)`` holds.
 - ``python -m coordinator.view.headless fps``: serves a synthetic N-robot replay, plays it and
   prints the page's own ``window.shoal.fps`` and ``draw_ms``.
+- ``python -m coordinator.view.headless lag``: runs a scenario with robot processes, follows it
+  with a live view and prints how many ticks the page is behind the tick log on disk (sampled:
+  page first, then the file, so a sample includes one browser round trip).
 - ``python -m coordinator.view.headless shot RUN_DIR --tick T -o FILE.png``: a screenshot.
 
 Selenium is a test dependency (``pip install -e '.[test]'``); ``make test`` installs Chromium.
@@ -130,6 +133,56 @@ def screenshot(url: str, out: Path, tick: int, query: str = "", width: int = 140
     return out
 
 
+def last_logged_tick(path: Path) -> Optional[int]:
+    from wire.ticklog import read_ticklog
+
+    last = None
+    if not path.is_file():
+        return None
+    for rec in read_ticklog(path):
+        if rec.get("k") == "tick":
+            last = rec["t"]
+    return last
+
+
+def measure_lag(scenario: str, clock: str, out: Path) -> dict:
+    """Run ``scenario`` (processes runtime) into ``out``, follow it live, sample the lag."""
+    import subprocess
+
+    from coordinator.view.server import start_live_view
+
+    proc = subprocess.Popen([sys.executable, "-m", "coordinator", "run", scenario, "--runtime", "processes",
+                             "--clock", clock, "--out", str(out), "--quiet"], stdout=subprocess.DEVNULL)
+    driver = chromium_driver()
+    stop = None
+    lags: list[int] = []
+    try:
+        while not (out / "live.json").exists():
+            if proc.poll() is not None:
+                raise RuntimeError("the run ended before writing live.json")
+            time.sleep(0.02)
+        url, stop = start_live_view(None, None, out)
+        driver.get(url)
+        while True:
+            s = state(driver)
+            if s is not None and s["ended"]:
+                break
+            on_disk = last_logged_tick(out / "ticks.log")
+            if s is not None and s["last_tick"] is not None and on_disk is not None and s["following"]:
+                lags.append(on_disk - s["last_tick"])
+            time.sleep(0.05)
+        proc.wait(60)
+    finally:
+        driver.quit()
+        if stop is not None:
+            stop()
+        if proc.poll() is None:
+            proc.kill()
+    lags.sort()
+    return {"samples": len(lags), "median": statistics.median(lags) if lags else None,
+            "p90": lags[int(0.9 * (len(lags) - 1))] if lags else None, "max": max(lags) if lags else None}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m coordinator.view.headless", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="what", required=True)
@@ -139,6 +192,9 @@ def main(argv=None) -> int:
     f.add_argument("--seconds", type=float, default=8.0)
     f.add_argument("--speed", type=float, default=4.0)
     f.add_argument("--query", default="", help="extra page options, e.g. 'links=1&sensing=1&trails=-1'")
+    lg = sub.add_parser("lag", help="ticks a live view is behind a processes run")
+    lg.add_argument("--scenario", default="paper-4.2")
+    lg.add_argument("--clock", choices=["lockstep", "realtime"], default="realtime")
     s = sub.add_parser("shot", help="a screenshot of a run's page paused at a tick")
     s.add_argument("run_dir")
     s.add_argument("--tick", type=int, required=True)
@@ -160,6 +216,12 @@ def main(argv=None) -> int:
         print(f"{res['robots']} robots, {res['frames']} ticks, speed {args.speed}x"
               f"{' (' + args.query + ')' if args.query else ''}: page fps median {res['fps_median']:.1f} "
               f"(min {res['fps_min']:.1f}, {res['samples']} samples), draw {res['draw_ms_median']:.2f} ms/frame")
+        return 0
+    if args.what == "lag":
+        with tempfile.TemporaryDirectory(prefix="shoal-lag-") as tmp:
+            res = measure_lag(args.scenario, args.clock, Path(tmp) / "run")
+        print(f"{args.scenario} ({args.clock}, processes): live view behind the tick log by median {res['median']} "
+              f"p90 {res['p90']} max {res['max']} ticks ({res['samples']} samples)")
         return 0
     server = serve_replay(args.run_dir)
     try:

@@ -7,7 +7,7 @@ Contract:
 - Serves exactly: ``/`` (the page), ``/view.js``, ``/view.css`` (package data, read once), and the
   run's data: ``/run.json?from=I`` (``RunStore.snapshot``: the info and the frames from index I)
   and ``/events?from=I`` (a Server-Sent Events stream: one message, the same JSON as
-  ``run.json``, each time frames arrive, the status changes or the run ends; ``id:`` is the frame
+  ``run.json`` but with the info only in the stream's first message that has it, each time frames arrive, the status changes or the run ends; ``id:`` is the frame
   count, so a reconnecting ``EventSource`` resumes where it was). Everything else is 404. No file
   path from a request ever reaches the file system.
 - Does no work per drawn frame: a replay's ``run.json`` is serialised once; live frames once each
@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import threading
 import time
 from importlib import resources
@@ -107,11 +108,12 @@ class ViewServer:
         sent = _start_index(request)
         resp = web.StreamResponse(headers={"Content-Type": "text/event-stream", **_HEADERS})
         await resp.prepare(request)
-        status = None
+        status, info_sent = None, False
         try:
             while not store.closed:
                 if store.count > sent or store.status != status or store.end is not None:
-                    msg = store.snapshot(sent).decode()
+                    msg = store.snapshot(sent, with_info=not info_sent).decode()
+                    info_sent = info_sent or store.info_json is not None
                     sent, status = store.count, store.status
                     await resp.write(f"id: {sent}\ndata: {msg}\n\n".encode())
                     if store.end is not None:
@@ -212,7 +214,7 @@ def start_live_view(endpoint: Optional[str], run_id: Optional[str] = "*", run_di
         endpoint, found = live_target(run_dir)
         run_id = run_id if run_id not in (None, "*") else found
     run_id = run_id or "*"
-    if "/" not in endpoint:
+    if not re.match(r"[a-z][a-z0-9-]*/\S+\Z", endpoint):
         raise ValueError(f"endpoint must look like tcp/127.0.0.1:7447, got {endpoint!r}")
     holder: dict[str, LiveFeed] = {}
 
@@ -244,6 +246,8 @@ def view_forever(run_dir: Optional[str], *, live: Optional[str] = None, run_id: 
             raise ValueError(f"cannot listen on {HOST}:{port}: {e}") from None
         url, stop = server.url, server.stop
     else:
+        if live and run_dir is None and Path(live).is_dir():  # `shoal view --live RUN_DIR`
+            live, run_dir = "", live
         try:
             url, stop = start_live_view(live or None, run_id, run_dir, port, config_path=zenoh_config)
         except OSError as e:

@@ -128,15 +128,16 @@ class RunStore:
             self._filling = False
 
     # -- reading -------------------------------------------------------------------------
-    def snapshot(self, start: int = 0) -> bytes:
+    def snapshot(self, start: int = 0, with_info: bool = True) -> bytes:
         """``run.json`` and each event-stream message: ``{info, start, count, end, live, status,
-        run_id, frames}`` with the frames from index ``start`` on."""
-        if start == 0 and self._snapshot0 is not None:
+        run_id, frames}`` with the frames from index ``start`` on; ``info`` is null until the header
+        is known, or when ``with_info`` is false (a stream sends it once)."""
+        if start == 0 and with_info and self._snapshot0 is not None:
             return self._snapshot0
         start = max(0, min(start, len(self.frames)))
         rest = _dumps({"start": start, "count": len(self.frames), "end": self.end, "live": self.live,
                        "status": self.status, "run_id": self.run_id})
-        info = self.info_json if self.info_json is not None else "null"
+        info = self.info_json if self.info_json is not None and with_info else "null"
         return ('{"info":' + info + "," + rest[1:-1] + ',"frames":[' + ",".join(self.frames[start:])
                 + "]}").encode()
 

@@ -336,10 +336,11 @@
   }
 
   function drawOverlay(c, f) {
+    const text = `t ${f.s.toFixed(1)} s · tick ${f.t} · epoch ${f.ep} · phase ${f.ph}`;
     c.font = "12px system-ui, sans-serif"; c.textAlign = "left"; c.textBaseline = "top";
-    c.fillStyle = "rgba(255,255,255,0.85)"; c.fillRect(8, 8, 250, 20);
+    c.fillStyle = "rgba(255,255,255,0.85)"; c.fillRect(8, 8, c.measureText(text).width + 12, 20);
     c.fillStyle = "#1d2329";
-    c.fillText(`t ${f.s.toFixed(1)} s · tick ${f.t} · epoch ${f.ep} · phase ${f.ph}`, 14, 12);
+    c.fillText(text, 14, 12);
   }
 
   function draw(now) {
@@ -463,7 +464,7 @@
     $("epoch").textContent = String(f.ep); $("phase").textContent = String(f.ph);
     $("readout").textContent = `tick ${f.t} · ${fmtS(f.s)}` + (S.follow ? " · following live" : "");
     $("play").classList.toggle("playing", S.playing || S.follow);
-    $("fps").textContent = `${S.fps.toFixed(0)} fps · ${S.drawMs.toFixed(1)} ms/frame`;
+    $("fps").textContent = S.playing && S.fps > 0 ? `${S.fps.toFixed(0)} fps · ${S.drawMs.toFixed(1)} ms/frame` : "";
     const key = `${S.idx}:${n}:${S.events.length}`;
     if (key === S.panelKey) return;
     S.panelKey = key;
