@@ -215,6 +215,26 @@ def test_server_serves_only_the_page_and_the_runs_data_on_loopback(split_server,
     assert b"<canvas" in get(url, "/")[1] and b"http" not in get(url, "/")[1].replace(b"http-equiv", b"")
 
 
+def test_shoal_view_prints_its_url_serves_and_stops_on_ctrl_c(runs):
+    import signal
+
+    proc = subprocess.Popen([sys.executable, "-m", "coordinator", "view", str(runs["split"])],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("shoal view: http://127.0.0.1:"), line
+        url = line.split()[2]
+        status, body, _ = get(url, "/run.json")
+        assert status == 200 and json.loads(body)["info"]["scenario"] == "paper-4.2"
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(15) == 0
+        assert "Traceback" not in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 # -- the page in headless Chromium ---------------------------------------------------------
 
 

@@ -90,9 +90,12 @@ class LiveFeed:
     # -- loop side -----------------------------------------------------------------------
     def _connected(self) -> None:
         if self.store.info is None:
-            self.store.set_status(f"live on {self.endpoint}: waiting for run {self.run_id}")
+            which = "the first run" if self.run_id == "*" else f"run {self.run_id}"
+            self.store.set_status(f"live on {self.endpoint}: waiting for {which}")
         if self.run_dir is not None:
             self._backfill()
+        if self.store.end is not None:  # the file already held the whole run
+            self.stop()
 
     def _take(self, key: str, payload: bytes) -> None:
         store = self.store

@@ -400,16 +400,15 @@
       }
       c.stroke();
     }
-    // fault intervals
-    const open = new Map();
+    // fault intervals: from the fault to its fault_end (or its duration; none for a kill)
+    const ends = new Map();
+    for (const e of S.events) if (e.kind === "fault_end") ends.set(e.spec || e.fault_kind, e.t);
+    c.fillStyle = "rgba(214,39,40,0.18)";
     for (const e of S.events) {
-      if (e.kind === "fault") open.set(e.spec || e.fault_kind, e);
-      if (e.kind === "fault_end" || e.kind === "fault") {
-        const start = e.kind === "fault" ? e : open.get(e.spec || e.fault_kind);
-        if (!start) continue;
-        let tEnd = e.kind === "fault_end" ? e.t : (start.duration_s ? start.t + start.duration_s / S.info.dt_s : null);
-        if (tEnd !== null) { c.fillStyle = "rgba(214,39,40,0.18)"; c.fillRect(tlX(start.t), laneY(2) - 5, Math.max(2, tlX(tEnd) - tlX(start.t)), 10); }
-      }
+      if (e.kind !== "fault") continue;
+      const key = e.spec || e.fault_kind;
+      const tEnd = ends.has(key) && ends.get(key) >= e.t ? ends.get(key) : (e.duration_s ? e.t + e.duration_s / S.info.dt_s : null);
+      if (tEnd !== null) c.fillRect(tlX(e.t), laneY(2) - 5, Math.max(2, tlX(tEnd) - tlX(e.t)), 10);
     }
     for (const e of S.events) {
       const lane = LANES[e.kind]; if (lane === undefined) continue;
