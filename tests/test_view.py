@@ -19,10 +19,10 @@ import pytest
 
 from coordinator.cli import main
 from coordinator.view.export import TOPIC_GROUPS, TOPIC_OBSTACLES, TOPIC_PILOTS, TOPIC_ROBOTS, TOPIC_TARGETS
-from coordinator.view.export import export_rosbag2, robot_topic, stamp_ns
+from coordinator.view.export import robot_topic, stamp_ns
 from coordinator.view.headless import chromium_driver, missing_browser, state, wait_state
 from coordinator.view.live import LiveFeed
-from coordinator.view.replay import RunDirError, RunInfo, find_param, load_run
+from coordinator.view.replay import RunInfo, find_param, load_run
 from coordinator.view.server import serve_replay, start_live_view
 from coordinator.view.store import RunStore
 from coordinator.view.synthetic import write_synthetic_run

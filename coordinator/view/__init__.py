@@ -13,4 +13,6 @@
 - ``synthetic``: a synthetic tick log of many robots (fps bench, tests).
 """
 
-from coordinator.view.replay import RunDirError  # noqa: F401
+from coordinator.view.replay import RunDirError
+
+__all__ = ["RunDirError"]

@@ -181,8 +181,8 @@ class ViewServer:
 def serve_replay(run_dir: Path | str, port: int = 0) -> ViewServer:
     """Load ``RUN_DIR/ticks.log`` (``RunDirError`` if it cannot be replayed) and serve its page;
     returns the started server (``server.url``, ``server.stop()``)."""
-    replay = load_run(run_dir)
-    server = ViewServer(lambda: RunStore.from_replay(replay), port)
+    store = RunStore.from_replay(load_run(run_dir))  # serialised here, before the server starts
+    server = ViewServer(lambda: store, port)
     server.start()
     return server
 
