@@ -93,6 +93,7 @@ def test_replay_frames_hold_the_logged_poses_groups_and_pilots(runs):
     run = runs["split"]
     replay = load_run(run)
     ticks = logged_ticks(run)
+    assert replay.info.comm_radius_m > 0 and replay.info.sensing_radius_m > 0 and replay.info.capture_radius_m > 0
     assert [f.t for f in replay.frames] == sorted(ticks)
     assert replay.end["reason"] == "foraged"
     for f in replay.frames[::25] + replay.frames[-1:]:
@@ -123,8 +124,12 @@ def test_radii_are_read_whatever_the_params_layout():
     assert find_param({"brain": {"x": {"comm_radius_m": 12.5}}}, "comm_radius_m") == 12.5
     assert find_param({"sensing": {"comm_radius_m": "far"}}, "comm_radius_m") is None
     assert find_param(None, "comm_radius_m") is None
-    info = RunInfo.from_header({"k": "header", "world": [10, 10], "robots": [0], "targets": [],
-                                "obstacles": [[0, "disc", 5.0, 5.0, 4.0]]})
+    base = {"k": "header", "world": [10, 10], "robots": [0], "targets": [], "obstacles": [[0, "disc", 5.0, 5.0, 4.0]]}
+    old = RunInfo.from_header({**base, "params": {"sensing": {"comm_radius_m": 100.0, "sensing_radius_m": 8.0}}})
+    new = RunInfo.from_header({**base, "physics": {"comm_radius_m": 25.0, "sensing_radius_m": 6.0},
+                               "brain": {"gossip": {"range_margin_m": 1.0}}})
+    assert (old.comm_radius_m, old.sensing_radius_m, new.comm_radius_m, new.sensing_radius_m) == (100, 8, 25, 6)
+    info = RunInfo.from_header(base)
     assert info.comm_radius_m is None and info.sensing_radius_m is None
     cells = sum(int(r[3] - r[1]) for r in info.obstacles[0].rects)  # 1 m columns
     assert cells == sum(1 for x in range(10) for y in range(10) if ((x - 5) ** 2 + (y - 5) ** 2) / 4 <= 1)

@@ -5,8 +5,9 @@ page, ``shoal plot anim`` and ``shoal export`` agree on it:
 
 - ``RunInfo.from_header(header)``: the static world (size, obstacles as rectangles in metres per
   phase, targets with their phase and delay, robot ids, dt) and the radii a viewer draws
-  (communication, sensing, capture), read defensively from the header's ``params`` whatever its
-  layout (``find_param``), ``None`` when absent.
+  (communication, sensing, capture), read defensively from the header whatever its layout
+  (``physics`` today, ``params.sensing`` in older logs, anywhere else: ``find_param``), ``None``
+  when absent.
 - ``ReplayState.feed(tick_record) -> Frame``: the state at tick ``t``: the poses exactly as logged,
   each live robot's group and whether it is a pilot (its latest command; -1 / False before any),
   the current epoch and phase, every target's state (hidden: its phase has not begun or its delay
@@ -51,11 +52,12 @@ def group_colour(group: int) -> str:
 
 
 def find_param(params: Any, name: str, prefer: Sequence[str] = ()) -> Optional[float]:
-    """The number stored under key ``name`` anywhere in a nested params mapping, or None.
+    """The number stored under key ``name`` anywhere in a nested mapping, or None.
 
-    ``prefer`` lists section names tried first (``("sensing", "physics")``), so a layout that
-    moves ``comm_radius_m`` from ``params.sensing`` to ``params.physics`` (or anywhere else)
-    keeps working; a non-numeric or non-finite value counts as absent.
+    ``prefer`` lists section names tried first (``("physics",)``), then the mapping itself, then
+    every nested mapping depth-first, so a layout that moves ``comm_radius_m`` (from
+    ``params.sensing`` to ``physics``, or anywhere else) keeps working; a non-numeric or
+    non-finite value counts as absent.
     """
     if not isinstance(params, Mapping):
         return None
@@ -135,15 +137,17 @@ class RunInfo:
             raise RunDirError(f"malformed tick-log header ({type(e).__name__}: {e})") from None
         if not (w > 0 and h > 0 and dt > 0):
             raise RunDirError(f"malformed tick-log header: world {w} x {h} m, dt {dt} s")
-        params = header.get("params")
+        # the radii, wherever the header keeps them: ``physics`` (today), ``params.sensing`` (older logs)
+        def radius(name: str) -> Optional[float]:
+            return find_param(header, name, ("physics",))
+
         return cls(
             scenario=str(header.get("scenario", "?")), seed=header.get("seed"),
             method=header.get("method"), runtime=header.get("runtime"), clock=header.get("clock"),
             robots=robots, dt_s=dt, width_m=w, height_m=h, max_time_s=_number(header.get("max_time_s")),
             targets=targets, obstacles=obstacles,
-            comm_radius_m=find_param(params, "comm_radius_m", ("sensing", "physics")),
-            sensing_radius_m=find_param(params, "sensing_radius_m", ("sensing", "physics")),
-            capture_radius_m=find_param(params, "capture_radius_m", ("sensing", "physics")))
+            comm_radius_m=radius("comm_radius_m"), sensing_radius_m=radius("sensing_radius_m"),
+            capture_radius_m=radius("capture_radius_m"))
 
     def to_json(self) -> dict:
         """The page's ``info`` object (plain JSON types)."""

@@ -35,12 +35,12 @@ def write_synthetic_run(run_dir: Path | str, robots: int = 100, ticks: int = 120
             for r in range(robots)}
     alive = set(pose)
     victim = robots // 2
-    params = {"sensing": {"sensing_radius_m": 8.0, "comm_radius_m": comm_radius_m, "capture_radius_m": capture,
-                          "robot_collision_m": 0.5}, "force": {"V_max_mps": vmax}}
+    physics = {"V_max_mps": vmax, "sensing_radius_m": 8.0, "comm_radius_m": comm_radius_m,
+               "capture_radius_m": capture, "robot_collision_m": 0.5}
     with TickLogWriter(run_dir / "ticks.log") as log:
         log.write({"k": "header", "scenario": f"synthetic-{robots}", "seed": seed, "robots": sorted(pose), "dt_s": dt,
                    "world": [w, h], "targets": targets, "obstacles": obstacles, "max_time_s": ticks * dt,
-                   "params": params, "method": "synthetic", "runtime": "synthetic", "clock": "lockstep"})
+                   "physics": physics, "method": "synthetic", "runtime": "synthetic", "clock": "lockstep"})
         captured: set[int] = set()
         phase, pending, epoch = 0, [], -1
         for t in range(ticks):
