@@ -24,7 +24,7 @@ from typing import Callable, Optional
 from coordinator.runtime.configs import header_fields, robot_configs
 from coordinator.runtime.faults import ClaimTracker, FaultInjector, FaultPlan
 from coordinator.runtime.trust import create_trust
-from wire.acl import COORDINATOR, FAULT_INJECTOR, SIMWORLD, robot_identity
+from wire.acl import COORDINATOR, FAULT_INJECTOR, OBSERVER, SIMWORLD, robot_identity
 from simworld.scenario import Scenario
 from wire import codec
 from wire.bus import Inbox
@@ -101,6 +101,11 @@ class Swarm:
         self.router = Router(logs / "router.log", self.trust.endpoint, self.trust.router_config)
         self.endpoint = self.router.endpoint
         self.run_id = run_id
+        # live viewers (``shoal view --live``) find the run here before simworld starts, and the
+        # read-only observer identity they connect as (None when insecure)
+        observer = self.trust.client_config(OBSERVER)
+        (run_dir / "live.json").write_text(json.dumps({"endpoint": self.endpoint, "run_id": run_id,
+                                                       "zenoh_config": str(observer) if observer else None}) + "\n")
         self._files = []
         env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
         header = header_fields(scenario, method, "processes", clock)
