@@ -22,7 +22,7 @@ def cmd_run(args) -> int:
 
     scenario = _scenario(args)
     run_dir, metrics = run_scenario(scenario, args.runtime, args.method, args.out, args.fault,
-                                    args.clock, args.quiet, sys.argv, args.security)
+                                    args.clock, args.quiet, sys.argv, args.security, args.view)
     print(run_dir)
     print(summary_line(metrics))
     return 130 if metrics["end_reason"] == "interrupted" else 0
@@ -132,6 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="kill:r3@5, pause:r3@5+3, garbage:all@0+60, kill:pilot@4, partition:x<35@3+6")
     r.add_argument("--quiet", action="store_true", help="no progress line")
+    r.add_argument("--view", nargs="?", type=int, const=0, default=None, metavar="PORT",
+                   help="processes runtime: watch the run live in the browser (printed URL; PORT default: free)")
     sec = r.add_mutually_exclusive_group()
     sec.add_argument("--tls", dest="security", action="store_const", const="tls", default="usrpwd",
                      help="processes runtime: TLS with mutual authentication (per-run CA) on top of "

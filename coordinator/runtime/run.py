@@ -70,10 +70,11 @@ def summary_line(metrics: dict) -> str:
 def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "shoal",
                  out: Optional[Path] = None, faults: Optional[list[str]] = None, clock: str = "lockstep",
                  quiet: bool = False, argv: Optional[list[str]] = None,
-                 security: str = "usrpwd") -> tuple[Path, dict]:
+                 security: str = "usrpwd", view_port: Optional[int] = None) -> tuple[Path, dict]:
     """Run ``scenario`` into a run directory; returns it and the metrics. ``security``: the
     processes runtime's mode (``coordinator.runtime.trust``); the in-process runtime has no
-    network to secure."""
+    network to secure. ``view_port``: serve a live view of a processes run on that port (0: any
+    free one) while it runs (``coordinator.view``)."""
     plan = FaultPlan.parse(faults or [], robot_ids=range(len(scenario.robots)))
     run_dir = make_run_dir(out, scenario)
     (run_dir / "scenario.toml").write_text(scenario.to_toml())
@@ -87,6 +88,14 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
         """The run's network is up: record where it is (live viewers read this)."""
         run_info.update(network)
         (run_dir / "run.json").write_text(json.dumps({"ended": None, **run_info}, indent=2) + "\n")
+        if view_port is not None:
+            from coordinator.view.server import start_live_view
+
+            url, stop = start_live_view(None, None, run_dir, view_port)
+            stops.append(stop)
+            print(f"shoal view: {url}", file=sys.stderr, flush=True)
+
+    stops: list = []
 
     if runtime == "inproc":
         from coordinator.runtime.inproc import run_inproc
@@ -95,7 +104,11 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
     elif runtime == "processes":
         from coordinator.runtime.processes import run_processes
 
-        ended, extra = run_processes(scenario, run_dir, method, plan, clock, progress, security, on_start)
+        try:
+            ended, extra = run_processes(scenario, run_dir, method, plan, clock, progress, security, on_start)
+        finally:
+            for stop in stops:
+                stop()
     else:
         raise ValueError(f"unknown runtime {runtime!r}")
     if progress:
