@@ -23,6 +23,13 @@ Format (all lengths in metres, 1 m grid cells; rectangles are inclusive cell bou
     [params]                 # optional overrides by name: the world's physics (wire.physics,
                              # e.g. comm_radius_m) and the robots' brain (agent.core.params, e.g. mu)
 
+Beyond types and shapes the loader checks that the start is a state the world can run from: every
+robot inside the world, off every phase-0 obstacle and at least ``robot_collision_m`` from every
+other robot; every target inside the world, off every obstacle of its phase and of the phases
+before it and, when visible at start (phase 0, no delay), farther than ``capture_radius_m`` from
+every robot; ``count`` placement fails at once when the region cannot hold the robots.
+Parameter values must lie in the ranges declared beside their defaults (``wire.strict_config``).
+
 simworld knows the physics names; brain names are checked by whoever builds the robots' configs,
 through ``load_scenario(..., brain_check=...)`` (the coordinator passes
 ``BrainParams.with_overrides``), so a misspelt name still fails at load time with the file.
@@ -31,16 +38,18 @@ through ``load_scenario(..., brain_check=...)`` (the coordinator passes
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
 from wire.messages import MAX_TARGETS
 from wire.physics import Physics
+from wire.strict_config import ParamError, ParamTypeError
 
 
 class ScenarioError(ValueError):
@@ -264,6 +273,25 @@ def load_scenario_text(text: str, source: str = "<memory>", brain_check: Optiona
         if p not in phases_with_targets:
             raise r.fail("targets", f"at least one target in every phase 0..{max(phases_with_targets)} (phase {p} has none)")
 
+    overrides = data.get("params", {})
+    if not isinstance(overrides, dict):
+        raise r.fail("params", "a table of parameter overrides")
+    physics_part = {k: v for k, v in overrides.items() if k in Physics.names()}
+    brain_part = {k: v for k, v in overrides.items() if k not in Physics.names()}
+    try:
+        physics = Physics().with_overrides(physics_part)
+        if brain_check is not None:
+            brain_check(brain_part)
+    except KeyError as exc:
+        raise ScenarioError(f"{source}: unknown key 'params.{exc.args[0]}'; expected a physics name "
+                            f"({', '.join(sorted(Physics.names()))}) or a brain parameter name of "
+                            "agent.core.params (e.g. A, mu, patch_radius_cells)") from None
+    except (ParamError, ParamTypeError) as exc:
+        got = f", got {exc.got!r}" if isinstance(exc, ParamError) else f", got {exc.got}"
+        raise ScenarioError(f"{source}: key 'params.{exc.name}': expected {exc.expected}{got}") from None
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{source}: key 'params': {exc}") from None
+
     robots_raw = data["robots"]
     if not isinstance(robots_raw, dict):
         raise r.fail("robots", "a table")
@@ -290,45 +318,97 @@ def load_scenario_text(text: str, source: str = "<memory>", brain_check: Optiona
         if not (0 <= x0 < x1 <= width - 1 and 0 <= y0 < y1 <= height - 1):
             raise r.fail("robots.region", "[x0, y0, x1, y1] inside the world with x0 < x1, y0 < y1", robots_raw["region"])
         robots = place_robots(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0x5C,))),
-                              count, (x0, y0, x1, y1), phase0_mask, source)
-
-    overrides = data.get("params", {})
-    if not isinstance(overrides, dict):
-        raise r.fail("params", "a table of parameter overrides")
-    physics_part = {k: v for k, v in overrides.items() if k in Physics.names()}
-    brain_part = {k: v for k, v in overrides.items() if k not in Physics.names()}
-    try:
-        Physics().with_overrides(physics_part)
-        if brain_check is not None:
-            brain_check(brain_part)
-    except KeyError as exc:
-        raise ScenarioError(f"{source}: unknown key 'params.{exc.args[0]}'; expected a physics name "
-                            f"({', '.join(sorted(Physics.names()))}) or a brain parameter name of "
-                            "agent.core.params (e.g. A, mu, patch_radius_cells)") from None
-    except (TypeError, ValueError) as exc:
-        raise ScenarioError(f"{source}: key 'params': {exc}") from None
+                              count, (x0, y0, x1, y1), phase0_mask, source,
+                              min_gap_m=max(1.0, physics.robot_collision_m),
+                              keep_out=[(t.x_m, t.y_m, physics.capture_radius_m) for t in targets
+                                        if t.phase == 0 and t.delay_s == 0])
+    robots_key = "robots.positions" if "positions" in robots_raw else "robots.region"
+    _check_start(r, robots, robots_key, targets, base, physics)
 
     return Scenario(name, seed, width, height, dt_s, max_time_s, tuple(robots), tuple(targets),
                     tuple(obstacles), dict(overrides), source)
 
 
+def _check_start(r: _Reader, robots: list, robots_key: str, targets: list, base: Scenario,
+                 physics: Physics) -> None:
+    """The start is a state the world can run from: no two robots closer than the collision
+    distance, no target inside an obstacle of its phase, no target visible at start (phase 0, no
+    delay) already within capture distance of a robot."""
+    pts = np.asarray(robots, dtype=float).reshape(-1, 2)
+    if len(pts) > 1:
+        from scipy.spatial import cKDTree
+
+        close = sorted(cKDTree(pts).query_pairs(physics.robot_collision_m, eps=0.0))
+        close = [(a, b) for a, b in close if math.dist(pts[a], pts[b]) < physics.robot_collision_m]
+        if close:
+            a, b = close[0]
+            where = f"{robots_key}[{a}] and [{b}]" if robots_key == "robots.positions" else robots_key
+            raise r.fail(where, f"robots at least robot_collision_m = {physics.robot_collision_m:g} m apart "
+                                f"at start ({len(close)} pair(s) closer)",
+                         [list(robots[a]), list(robots[b])])
+    masks: dict[int, np.ndarray] = {}
+    for t in targets:
+        key = f"targets[{t.target_id}].position"
+        mask = masks.setdefault(t.phase, base.obstacle_mask(t.phase))
+        if mask[int(round(t.x_m)), int(round(t.y_m))]:
+            raise r.fail(key, f"a point outside every obstacle of phases 0..{t.phase}", [t.x_m, t.y_m])
+        if t.phase == 0 and t.delay_s == 0 and len(pts):
+            d = np.hypot(pts[:, 0] - t.x_m, pts[:, 1] - t.y_m)
+            i = int(np.argmin(d))
+            if d[i] <= physics.capture_radius_m:
+                raise r.fail(key, f"a target farther than capture_radius_m = {physics.capture_radius_m:g} m "
+                                  f"from every robot at start (robot {i} is {d[i]:.2f} m away)", [t.x_m, t.y_m])
+
+
+def packing_bound(width_m: float, height_m: float, gap_m: float) -> int:
+    """An upper bound on how many points pairwise >= ``gap_m`` apart fit in a ``width_m`` x
+    ``height_m`` rectangle (Groemer's inequality for a convex region of area A and perimeter P:
+    ``N <= 2 A / (sqrt(3) d^2) + P / (2 d) + 1``)."""
+    area, perimeter = width_m * height_m, 2 * (width_m + height_m)
+    return int(2 * area / (math.sqrt(3) * gap_m**2) + perimeter / (2 * gap_m) + 1)
+
+
 def place_robots(rng: np.random.Generator, count: int, region: tuple[float, float, float, float],
-                 obstacle_mask: np.ndarray, source: str = "<memory>", min_gap_m: float = 1.0
-                 ) -> list[tuple[float, float]]:
-    """``count`` points in ``region`` on free cells, pairwise >= ``min_gap_m`` apart, from ``rng``."""
+                 obstacle_mask: np.ndarray, source: str = "<memory>", min_gap_m: float = 1.0,
+                 keep_out: Sequence[tuple[float, float, float]] = ()) -> list[tuple[float, float]]:
+    """``count`` points in ``region`` on free cells, pairwise >= ``min_gap_m`` apart and outside
+    the ``keep_out`` discs (x, y, radius: the capture discs of the targets visible at start), from
+    ``rng``: candidates drawn uniformly (x then y, rounded to mm), each kept when it is on a free
+    cell and far enough from those kept, up to ``count * 2000`` candidates. A region that cannot
+    hold ``count`` such points (``packing_bound``, free cells) fails at once."""
     x0, y0, x1, y1 = region
+    fail = f"{source}: key 'robots.region': expected room for {count} robots {min_gap_m:g} m apart on free cells"
+    bound = packing_bound(x1 - x0, y1 - y0, min_gap_m)
+    cells = obstacle_mask[int(round(x0)) : int(round(x1)) + 1, int(round(y0)) : int(round(y1)) + 1]
+    free = int(cells.size - cells.sum())
+    if count > bound or free == 0:
+        raise ScenarioError(f"{fail}; a {x1 - x0:g} x {y1 - y0:g} m region holds at most {bound}"
+                            + (" and has no free cell" if free == 0 else ""))
     placed: list[tuple[float, float]] = []
-    for _ in range(count * 2000):
-        if len(placed) == count:
-            break
-        x, y = float(round(rng.uniform(x0, x1), 3)), float(round(rng.uniform(y0, y1), 3))
-        if obstacle_mask[int(round(x)), int(round(y))]:
-            continue
-        if all((x - px) ** 2 + (y - py) ** 2 >= min_gap_m**2 for px, py in placed):
+    grid: dict[tuple[int, int], list[tuple[float, float]]] = {}  # cells of side min_gap_m
+    gap2 = min_gap_m**2
+    budget = count * 2000
+    batch = 4096
+    while budget > 0 and len(placed) < count:
+        n = min(batch, budget)
+        budget -= n
+        xy = rng.uniform((x0, y0), (x1, y1), size=(n, 2))  # the same stream as x, y draws in turn
+        for fx, fy in xy.tolist():
+            x, y = float(round(fx, 3)), float(round(fy, 3))
+            if obstacle_mask[int(round(x)), int(round(y))]:
+                continue
+            if any((x - kx) ** 2 + (y - ky) ** 2 <= kr * kr for kx, ky, kr in keep_out):
+                continue
+            gx, gy = int(x // min_gap_m), int(y // min_gap_m)
+            if any((x - px) ** 2 + (y - py) ** 2 < gap2
+                   for i in (gx - 1, gx, gx + 1) for j in (gy - 1, gy, gy + 1) for px, py in grid.get((i, j), ())):
+                continue
             placed.append((x, y))
+            grid.setdefault((gx, gy), []).append((x, y))
+            if len(placed) == count:
+                break
     if len(placed) < count:
-        raise ScenarioError(f"{source}: key 'robots.region': expected room for {count} robots "
-                            f"{min_gap_m} m apart on free cells, placed only {len(placed)}")
+        raise ScenarioError(f"{fail}, placed only {len(placed)}")
     return placed
 
 
@@ -337,16 +417,54 @@ def builtin_names() -> list[str]:
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
-def load_scenario(name_or_path: str | Path, brain_check: Optional[BrainCheck] = None) -> Scenario:
+def is_path_spelling(name_or_path: str | Path) -> bool:
+    """Whether a scenario argument means a file: a ``Path``, or a name with a ``/`` (``./x``) or
+    ending in ``.toml``. Anything else is a built-in's name."""
+    if isinstance(name_or_path, Path):
+        return True
+    text = str(name_or_path)
+    return "/" in text or os.sep in text or text.endswith(".toml")
+
+
+def read_scenario_file(path: Path) -> str:
+    """The text of a scenario file; ``ScenarioError`` naming the file for a missing, unreadable,
+    non-UTF-8 file or a directory."""
+    if path.is_dir():
+        raise ScenarioError(f"{path}: is a directory, not a scenario file")
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such scenario file") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read the scenario file: {exc.strerror or exc}") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {exc.start}, line {line}); a scenario "
+                            "file is TOML, which is UTF-8") from None
+
+
+def load_scenario(name_or_path: str | Path, brain_check: Optional[BrainCheck] = None,
+                  on_clash: Optional[Callable[[str], Any]] = None) -> Scenario:
     """A built-in scenario by name (``shoal scenarios`` lists them) or a TOML file by path.
+
+    A ``Path``, or a string with a ``/`` or ending in ``.toml``, is a file (``./paper-4.1`` is the
+    file of that name); a bare name is a built-in, even when a file of that name exists in the
+    current directory: then ``on_clash(message)`` is told (the CLI prints it). A bare name that
+    is no built-in is an error that suggests ``./NAME`` when such a file exists.
     ``brain_check(brain_overrides)`` validates the brain parameters (module docstring)."""
-    path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists():
-        if not path.is_file():
-            raise ScenarioError(f"{path}: no such scenario file")
-        return load_scenario_text(path.read_text(encoding="utf-8"), str(path), brain_check)
+    if is_path_spelling(name_or_path):
+        path = Path(name_or_path)
+        return load_scenario_text(read_scenario_file(path), str(path), brain_check)
     name = str(name_or_path)
-    if name not in builtin_names():
-        raise ScenarioError(f"{name}: not a built-in scenario ({', '.join(builtin_names())}) nor a file")
+    names = builtin_names()
+    local = Path(name)
+    if name not in names:
+        hint = f"; for the file in this directory write ./{name}" if local.exists() else ""
+        raise ScenarioError(f"{name}: not a built-in scenario ({', '.join(names)}){hint}")
+    if on_clash is not None and local.exists():
+        on_clash(f"'{name}' is the built-in scenario; ./{name} in this directory is not used "
+                 f"(write ./{name} to run the file)")
     res = resources.files("simworld") / "scenarios" / f"{name}.toml"
     return load_scenario_text(res.read_text(encoding="utf-8"), f"builtin:{name}", brain_check)

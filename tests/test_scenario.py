@@ -4,6 +4,7 @@ round trip."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import pytest
@@ -117,8 +118,8 @@ def test_unknown_key_lists_the_allowed_keys(tmp_path):
     (GOOD.replace("position = [25, 15]", "position = [25, 15, 1]"), "targets[0].position", "a list of 2 numbers"),
     (GOOD.replace("size_m = [30, 20]", 'size_m = [30, "20"]'), "world.size_m", "an integer"),
     (GOOD.replace("dt_s = 0.1", "dt_s = -0.1"), "world.dt_s", "a number > 0"),
-    (GOOD + "[params]\nA = \"big\"\n", "params", "A: expected float"),
-    (GOOD + "[params]\npatch_radius_cells = 2.5\n", "params", "patch_radius_cells: expected int"),
+    (GOOD + "[params]\nA = \"big\"\n", "params.A", "expected float, got str"),
+    (GOOD + "[params]\npatch_radius_cells = 2.5\n", "params.patch_radius_cells", "expected int, got float"),
 ])
 def test_wrong_type_names_file_key_and_expectation(tmp_path, text, key, expected):
     msg = error_of(tmp_path, text)
@@ -244,3 +245,121 @@ def test_too_many_targets_fail_with_the_limit():
             + "[[targets]]\nposition = [20, 20]\n" * 256)
     with pytest.raises(ScenarioError, match=r"many.toml: key 'targets': expected at most 255 targets"):
         load_scenario_text(text, "many.toml")
+
+
+# -- the start must be a state the world can run from (issue #13) ------------------------------
+
+
+@pytest.mark.parametrize("positions, pair", [("[[2, 2], [4, 2], [2, 2]]", "robots.positions[0] and [2]"),
+                                             ("[[2, 2], [4, 2], [4.3, 2.2]]", "robots.positions[1] and [2]")])
+def test_robots_closer_than_the_collision_distance_at_start(tmp_path, positions, pair):
+    msg = error_of(tmp_path, GOOD.replace("[[2, 2], [4, 2]]", positions))
+    assert f"key '{pair}'" in msg and "at least robot_collision_m = 0.5 m apart" in msg
+
+
+def test_collision_distance_is_the_scenarios_own(tmp_path):
+    text = GOOD.replace("[[2, 2], [4, 2]]", "[[2, 2], [3, 2]]")
+    assert load_run_scenario(write(tmp_path, text, "ok.toml")).robots == ((2.0, 2.0), (3.0, 2.0))
+    msg = error_of(tmp_path, text + "[params]\nrobot_collision_m = 1.2\n")
+    assert "robot_collision_m = 1.2 m" in msg
+
+
+def test_target_inside_an_obstacle(tmp_path):
+    msg = error_of(tmp_path, GOOD.replace("position = [25, 15]", "position = [11, 9]"))
+    assert "key 'targets[0].position'" in msg and "outside every obstacle of phases 0..0" in msg
+    later = GOOD + "[[targets]]\nposition = [28, 2]\nphase = 1\n[[obstacles]]\nrect = [27, 1, 29, 3]\nphase = 1\n"
+    msg = error_of(tmp_path, later)
+    assert "key 'targets[1].position'" in msg and "phases 0..1" in msg
+    # a phase-0 target may lie where a later obstacle appears (it is foraged before)
+    ok = GOOD + "[[targets]]\nposition = [28, 2]\nphase = 1\n[[obstacles]]\nrect = [24, 14, 26, 16]\nphase = 1\n"
+    assert len(load_run_scenario(write(tmp_path, ok, "ok.toml")).targets) == 2
+
+
+def test_robot_on_its_target(tmp_path):
+    msg = error_of(tmp_path, GOOD.replace("position = [25, 15]", "position = [4.5, 3]"))
+    assert "key 'targets[0].position'" in msg and "farther than capture_radius_m = 1.5 m" in msg
+    assert "robot 1 is 1.12 m away" in msg
+    delayed = GOOD.replace("position = [25, 15]", "position = [4.5, 3]\ndelay_s = 5")
+    assert load_run_scenario(write(tmp_path, delayed, "ok.toml")).targets[0].delay_s == 5.0
+
+
+def test_count_placement_keeps_clear_of_the_targets():
+    text = REGION.replace("position = [25, 15]", "position = [5, 10]").replace("count = 12", "count = 60")
+    s = load_scenario_text(text, "x")
+    assert min(math.hypot(x - 5, y - 10) for x, y in s.robots) > 1.5
+
+
+@pytest.mark.parametrize("override, key, expected", [
+    ("mu = nan", "params.mu", "expected a finite number in (0, 10000], got nan"),
+    ("A = inf", "params.A", "a finite number in (0, 10000], got inf"),
+    ("V_max_mps = -inf", "params.V_max_mps", "got -inf"),
+    ("patch_radius_cells = 100000", "params.patch_radius_cells", "an integer in [2, 200], got 100000"),
+    ("comm_radius_m = 0", "params.comm_radius_m", "in (0, 10000], got 0.0"),
+    ("alpha_A0 = 1.5", "params.alpha_A0", "in [0, 1], got 1.5"),
+    ("silence_ticks = 0", "params.silence_ticks", "an integer in [1, 10000], got 0"),
+    ('pilot_choice = "best"', "params.pilot_choice", "one of 'random', 'first_locked', got 'best'"),
+])
+def test_parameters_outside_their_range(tmp_path, override, key, expected):
+    msg = error_of(tmp_path, GOOD + f"[params]\n{override}\n")
+    assert f"key '{key}': " in msg and expected in msg
+
+
+def test_every_parameter_declares_its_range_and_every_default_is_in_it():
+    from agent.core.params import BrainParams
+    from wire import strict_config
+    from wire.physics import Physics
+
+    groups = [Physics, *(f.default_factory for f in dataclasses.fields(BrainParams))]
+    for cls in groups:
+        types = strict_config.field_types(cls)
+        for name, rng in strict_config.field_ranges(cls).items():
+            assert rng is not None or types[name] is bool, f"{cls.__name__}.{name} declares no range"
+        strict_config.check_fields(cls())
+
+
+def test_a_huge_region_count_fails_at_once(tmp_path):
+    import time
+
+    text = REGION.replace("count = 12", "count = 1000")  # a 9 x 19 m region
+    t0 = time.process_time()
+    msg = error_of(tmp_path, text)
+    assert time.process_time() - t0 < 1.0
+    assert "key 'robots.region'" in msg and "room for 1000 robots" in msg and "holds at most" in msg
+
+
+def test_a_dense_but_possible_count_still_places(tmp_path):
+    text = REGION.replace("count = 12", "count = 80")
+    assert len(load_scenario_text(text, "x").robots) == 80
+
+
+# -- files and names ---------------------------------------------------------------------------
+
+
+def test_a_non_utf8_file_names_the_file(tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(GOOD.replace('name = "t"', 'name = "t" # caf\xe9').encode("latin-1"))
+    with pytest.raises(ScenarioError) as info:
+        load_run_scenario(path)
+    assert str(path) in str(info.value) and "not UTF-8" in str(info.value) and "line 1" in str(info.value)
+
+
+def test_a_directory_is_not_a_scenario(tmp_path):
+    with pytest.raises(ScenarioError, match=f"{tmp_path}: is a directory"):
+        load_run_scenario(tmp_path)
+    with pytest.raises(ScenarioError, match="is a directory"):
+        load_run_scenario(str(tmp_path) + "/")
+
+
+def test_a_path_is_a_file_and_a_bare_name_a_builtin(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    write(tmp_path, GOOD.replace('name = "t"', 'name = "local"'), "paper-4.1")
+    notes = []
+    assert load_scenario("./paper-4.1").name == "local"
+    assert load_scenario(Path("paper-4.1")).name == "local"
+    assert load_scenario("paper-4.1", on_clash=notes.append).name == "paper-4.1"
+    assert len(notes) == 1 and "./paper-4.1" in notes[0] and "not used" in notes[0]
+    write(tmp_path, GOOD, "mine")
+    with pytest.raises(ScenarioError, match="mine: not a built-in scenario .*write ./mine"):
+        load_scenario("mine")
+    with pytest.raises(ScenarioError, match="no such scenario file"):
+        load_scenario("paper-4.1.toml")  # .toml: a file, never the built-in

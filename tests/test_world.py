@@ -160,7 +160,7 @@ def test_sensing_reports_exactly_the_obstacle_cells_within_the_radius(x, y):
     rng = np.random.default_rng(5)
     rects = "\n".join(f"[[obstacles]]\nrect = [{a}, {b}, {a + 1}, {b}]"
                       for a, b in rng.integers(0, 27, size=(60, 2)) if b < 19)
-    w = World(scenario([(29.0, 19.0)], targets=((29, 18),), obstacles=rects))
+    w = World(scenario([(29.0, 19.0)], targets=((29, 10),), obstacles=rects))
     w.robots[0].x_m, w.robots[0].y_m = x, y  # sensing reads the pose only
     got = np.array(w.sense(0).obstacle_cells, dtype=np.int64).reshape(-1, 2)
     R = Physics().sensing_radius_m

@@ -15,22 +15,26 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from wire import strict_config
+from wire.strict_config import param
 
 
 @dataclass(frozen=True)
 class Physics:
-    V_max_mps: float = 1.4  # maximum speed, the clamp of eqs. 1-2 [P §4]
-    sensing_radius_m: float = 8.0  # obstacle cells within this range are sensed each tick [A: the
-    # paper assumes full knowledge; we make it local]
-    comm_radius_m: float = 100.0  # robots within this range hear each other's beacons: the paper's
-    # star topology with no range limit covers its 70x70 arena [R §5 item 4]; scaling runs set less
-    capture_radius_m: float = 1.5  # d_f: a target is foraged by a robot within it; SOM snap [R §7]
-    robot_collision_m: float = 0.5  # two robots closer than this collide [issue core]
+    """Each field: its default, then its meaningful range (``wire.strict_config.param``)."""
+
+    V_max_mps: float = param(1.4, gt=0, le=100)  # maximum speed, the clamp of eqs. 1-2 [P §4]
+    sensing_radius_m: float = param(8.0, gt=0, le=70)  # obstacle cells within this range are
+    # sensed each tick [A: the paper assumes full knowledge; we make it local]; at most 70 m: a
+    # full disc of obstacle cells must fit in one Sense (16384 cells, wire.messages)
+    comm_radius_m: float = param(100.0, gt=0, le=1e4)  # robots within this range hear each other's
+    # beacons: the paper's star topology with no range limit covers its 70x70 arena [R §5 item 4];
+    # scaling runs set less
+    capture_radius_m: float = param(1.5, gt=0, le=100)  # d_f: a target is foraged by a robot within
+    # it; SOM snap [R §7]
+    robot_collision_m: float = param(0.5, gt=0, le=10)  # two robots closer than this collide [issue core]
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            if not getattr(self, f.name) > 0:
-                raise ValueError(f"{f.name} must be > 0, got {getattr(self, f.name)!r}")
+        strict_config.check_fields(self)
 
     @staticmethod
     def names() -> frozenset[str]:
