@@ -18,10 +18,11 @@ is_pilot, pilot_id, followed_epoch] and ``poses`` = [rid, x, y, heading] (``wire
     robots are linked when they are within ``physics.comm_radius_m`` (inclusive) and no
     active partition rule separates them. A partition is active from the tick whose events hold its
     ``fault`` (fault_kind "partition", target ``x<35`` or ``y<35``) up to, excluding, the tick whose
-    events hold its ``fault_end``; as in ``World`` the latest started rule applies and any end
-    clears it. Participants are the robots with a pose at t, minus robots hit by a ``kill`` fault
-    (from its tick on: a killed process may linger in the world until simworld drops it) and
-    robots hit by a ``pause`` fault (from its tick up to, excluding, its ``fault_end``).
+    events hold its ``fault_end``; as in ``simworld.session`` overlapping partitions compose (a
+    pair is cut when any active rule separates it) and an end removes its own rule only.
+    Participants are the robots with a pose at t, minus robots hit by a ``kill`` fault (from its
+    tick on: a killed process may linger in the world until simworld drops it) and robots hit by
+    a ``pause`` fault (from its tick up to, excluding, its ``fault_end``).
 
     A component's *clock* ``t0`` is the tick since which it has had exactly its current member
     set, or the latest tick at which a target appeared (a new target starts an epoch everywhere),
@@ -72,7 +73,6 @@ from scipy.sparse.csgraph import connected_components, shortest_path
 from scipy.spatial import cKDTree
 
 from agent.core.epoch import format_epoch
-from coordinator.metrics import load_run
 
 __all__ = ["check_run", "check_log", "agreement_bound_ticks", "comm_timeline", "TickGraph",
            "partition_rule"]
@@ -85,9 +85,16 @@ def agreement_bound_ticks(diameter: int, silence_ticks: int, beat_silence_ticks:
 
 
 def check_run(run_dir: Path) -> list[str]:
-    """Every invariant violation of the run in ``run_dir`` (see the module doc)."""
-    header, ticks, _end = load_run(Path(run_dir))
-    return check_log(header, ticks)
+    """Every invariant violation of the run in ``run_dir`` (see the module doc), after the log
+    itself (``wire.logcheck``): a damaged log's first violation is ``[log] <the damage>``, and
+    the invariants are checked on the ticks before the damage only."""
+    from wire.logcheck import scan_ticklog
+
+    scan = scan_ticklog(Path(run_dir) / "ticks.log")
+    out = [f"[log] {scan.damage}"] if scan.damage is not None else []
+    if scan.header is not None:
+        out += check_log(scan.header, scan.ticks)
+    return out
 
 
 def check_log(header: dict, ticks: list[dict]) -> list[str]:
@@ -169,7 +176,7 @@ def partition_rule(target: str) -> tuple[int, float]:
 class TickGraph:
     """The communication graph of one tick: ``ids`` participants (sorted), ``pairs`` int (k, 2)
     indices into ``ids`` of the linked pairs (each once), ``excluded`` robots with a pose but hit
-    by a kill/pause, ``partition`` the spec of the active partition (None: none)."""
+    by a kill/pause, ``partition`` the specs of the active partitions joined by `` + `` (None: none)."""
 
     tick: int
     ids: list[int]
@@ -212,7 +219,7 @@ class TickGraph:
 def comm_timeline(header: dict, ticks: list[dict]) -> Iterator[tuple[dict, TickGraph]]:
     """(tick record, its communication graph) for every tick record, replaying the faults."""
     radius = float(_param(header, "physics", "comm_radius_m"))
-    partition: Optional[tuple[str, int, float]] = None  # (spec, axis, threshold)
+    partitions: list[tuple[str, int, float]] = []  # (spec, axis, threshold) of each active rule
     paused: dict[str, set[int]] = {}  # pause spec -> robots
     killed: set[int] = set()
     for rec in ticks:
@@ -222,14 +229,17 @@ def comm_timeline(header: dict, ticks: list[dict]) -> Iterator[tuple[dict, TickG
             if kind == "fault":
                 if fk == "partition":
                     axis, thr = partition_rule(ev["target"])
-                    partition = (ev.get("spec", ev["target"]), axis, thr)
+                    partitions.append((ev.get("spec", ev["target"]), axis, thr))
                 elif fk == "kill":
                     killed |= set(ev.get("robots", []))
                 elif fk == "pause":
                     paused[ev.get("spec", "pause")] = set(ev.get("robots", []))
             elif kind == "fault_end":
-                if fk == "partition":
-                    partition = None
+                if fk == "partition":  # ends its own rule only (simworld.session.set_partition)
+                    spec = ev.get("spec", ev["target"])
+                    mine = next((i for i, p in enumerate(partitions) if p[0] == spec), None)
+                    if mine is not None:
+                        del partitions[mine]
                 elif fk == "pause":
                     paused.pop(ev.get("spec", "pause"), None)
         out = killed.union(*paused.values())
@@ -239,11 +249,12 @@ def comm_timeline(header: dict, ticks: list[dict]) -> Iterator[tuple[dict, TickG
         if len(ids) > 1:
             xy = np.array([pts[r] for r in ids])
             pairs = cKDTree(xy).query_pairs(radius, output_type="ndarray").astype(np.int64).reshape(-1, 2)
-            if partition is not None and len(pairs):
-                side = xy[:, partition[1]] < partition[2]
-                pairs = pairs[side[pairs[:, 0]] == side[pairs[:, 1]]]
+            for _spec, axis, thr in partitions:
+                if len(pairs):
+                    side = xy[:, axis] < thr
+                    pairs = pairs[side[pairs[:, 0]] == side[pairs[:, 1]]]
         yield rec, TickGraph(rec["t"], ids, pairs, out & set(pts),
-                             partition[0] if partition is not None else None)
+                             " + ".join(p[0] for p in partitions) if partitions else None)
 
 
 def _param(header: dict, group: str, name: str):

@@ -1,4 +1,10 @@
-"""The ``shoal`` command line (also ``python -m coordinator``)."""
+"""The ``shoal`` command line (also ``python -m coordinator``).
+
+Exit codes: 0 success; 1 a run or a check found a problem (a run that ended abnormally, a
+damaged tick log, a violated invariant); 2 a usage or input error (a one-line ``shoal: error:``
+message, never a traceback); 130 interrupted (Ctrl-C); 70 a bug in shoal (its traceback and a
+line asking to report it).
+"""
 
 from __future__ import annotations
 
@@ -7,25 +13,170 @@ import dataclasses
 import sys
 from pathlib import Path
 
+DESCRIPTION = """\
+Shoal: distributed swarm middleware for fish-inspired foraging with sub-groups (Li & Yang,
+Biomimetics 2024). Every robot is its own OS process on Eclipse Zenoh; simworld plays the
+world; the coordinator runs experiments, injects faults and records every tick in a run
+directory (scenario.toml, ticks.log, metrics.json, trajectories.png, run.json)."""
+
+EPILOG = """\
+examples:
+  shoal run paper-4.2                      run a built-in scenario (robot processes, lockstep)
+  shoal run ./my.toml --seed 3 --out runs/mine
+  shoal check runs/mine                    verify the tick log, then the invariants
+  shoal report runs/mine                   rebuild metrics.json and the figures from ticks.log
+
+exit status: 0 success, 1 a run or check found a problem, 2 a usage or input error,
+130 interrupted, 70 a bug in shoal (please report it)."""
+
+EXIT_OK, EXIT_PROBLEM, EXIT_USAGE, EXIT_BUG, EXIT_INTERRUPTED = 0, 1, 2, 70, 130
+SEED_MAX = 2**62  # the scenario loader's range for ``seed``
+
+
+class UsageError(ValueError):
+    """A bad argument or input: exit 2 with its message."""
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("shoal")
+    except Exception:  # not installed (a source tree on PYTHONPATH)
+        return "0.1.0"
+
+
+def _seed(text: str) -> int:
+    """argparse type of ``--seed``: an integer in [0, 2^62]."""
+    try:
+        value = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer in [0, 2^62], got {text!r}") from None
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"expected an integer in [0, 2^62], got {text}")
+    return value
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a TCP port in [0, 65535], got {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a TCP port in [0, 65535], got {text}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return value
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        value = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return value
+
+
+def _note(message: str) -> None:
+    print(f"shoal: note: {message}", file=sys.stderr, flush=True)
+
+
+def run_dir_arg(text: str) -> Path:
+    """A run directory given on the command line: it exists, is a directory, holds ticks.log."""
+    path = Path(text)
+    if not path.exists():
+        raise UsageError(f"{path}: no such run directory")
+    if not path.is_dir():
+        raise UsageError(f"{path}: not a run directory (it is a file; give the directory that holds ticks.log)")
+    if not (path / "ticks.log").is_file():
+        raise UsageError(f"{path}: no ticks.log here (not a run directory?)")
+    return path
+
 
 def _scenario(args):
     from coordinator.runtime.configs import load_run_scenario
 
-    scenario = load_run_scenario(args.scenario)
+    scenario = load_run_scenario(args.scenario, runtime=getattr(args, "runtime", None),
+                                 allow_large=getattr(args, "allow_large", False), on_clash=_note)
     if getattr(args, "seed", None) is not None:
         scenario = dataclasses.replace(scenario, seed=args.seed)
     return scenario
 
 
+def _check_run_options(args) -> None:
+    """Options that do not fit the runtime fail here, before anything is loaded or created."""
+    if args.runtime == "inproc":
+        if args.clock == "realtime":
+            raise UsageError("--clock realtime needs --runtime processes: the in-process runtime runs "
+                             "lockstep only (it has no wall clock to keep)")
+        if args.view is not None:
+            raise UsageError("--view needs --runtime processes (watch an in-process run afterwards: "
+                             "shoal view RUN_DIR)")
+        if args.security is not None:
+            raise UsageError(f"--{'tls' if args.security == 'tls' else 'insecure'} needs --runtime processes "
+                             "(the in-process runtime has no network)")
+
+
 def cmd_run(args) -> int:
     from coordinator.runtime.run import run_scenario, summary_line
 
+    _check_run_options(args)
     scenario = _scenario(args)
     run_dir, metrics = run_scenario(scenario, args.runtime, args.method, args.out, args.fault,
-                                    args.clock, args.quiet, sys.argv, args.security, args.view)
+                                    args.clock, args.quiet, sys.argv, args.security or "usrpwd", args.view,
+                                    force=args.force)
     print(run_dir)
     print(summary_line(metrics))
-    return 130 if metrics["end_reason"] == "interrupted" else 0
+    for f in metrics.get("faults", []):
+        if f.get("applied") is False:
+            _note(f"--fault {f.get('kind')}:{f.get('target')}@{f.get('at_s')} did nothing: {f.get('not_applied')}")
+    reason = metrics["end_reason"]
+    if reason == "interrupted":
+        return EXIT_INTERRUPTED
+    return EXIT_OK if reason in ("foraged", "max_time") else EXIT_PROBLEM
+
+
+def cmd_report(args) -> int:
+    from coordinator.runtime.run import report_run, summary_line
+
+    run_dir = run_dir_arg(args.run_dir)
+    metrics, scan = report_run(run_dir)
+    if scan.damage is not None:
+        print(f"[log] {scan.damage}", file=sys.stderr)
+    if metrics is None:
+        print("nothing written: the log has no usable header", file=sys.stderr)
+        return EXIT_PROBLEM
+    print(run_dir / "metrics.json")
+    print(run_dir / "trajectories.png")
+    print(summary_line(metrics))
+    if scan.damage is not None:
+        last = scan.ticks[-1]["t"] if scan.ticks else None
+        print("reported from the ticks before the damage only: "
+              + (f"ticks 0..{last}" if last is not None else "no tick"), file=sys.stderr)
+        return EXIT_PROBLEM
+    return EXIT_OK
 
 
 def cmd_scenarios(args) -> int:
@@ -40,27 +191,42 @@ def cmd_scenarios(args) -> int:
 
 def cmd_check(args) -> int:
     from coordinator.check import check_run
+    from wire.logcheck import scan_ticklog
 
-    violations = check_run(Path(args.run_dir))
+    run_dir = run_dir_arg(args.run_dir)
+    violations = check_run(run_dir)
     for v in violations:
         print(v)
+    if violations and violations[0].startswith("[log] "):
+        scan = scan_ticklog(run_dir / "ticks.log")
+        if scan.header is None:
+            print("invariants not checked: no intact header")
+        else:
+            last = scan.ticks[-1]["t"] if scan.ticks else None
+            print("invariants checked only up to the damage: "
+                  + (f"ticks 0..{last}" if last is not None else "no tick"))
     print(f"{len(violations)} violation(s)" if violations else "all invariants hold")
-    return 1 if violations else 0
+    return EXIT_PROBLEM if violations else EXIT_OK
 
 
 def cmd_router(args) -> int:
     from wire.zenoh_bus import run_router
 
-    run_router(args.listen)
-    return 0
+    code = run_router(args.listen)
+    return EXIT_OK if code == 0 else EXIT_PROBLEM
 
 
 def cmd_plot_field(args) -> int:
     from coordinator.field_plot import plot_run_field
 
-    out = plot_run_field(Path(args.run), args.robot, args.tick, args.out)
-    print(out)
-    return 0
+    run_dir = run_dir_arg(args.run)
+    out = args.out
+    if out is not None and out.exists() and not out.is_dir() and out.suffix.lower() != ".png":
+        raise UsageError(f"--out {out}: exists and is not a directory (give a directory or a FILE.png)")
+    if out is not None and out.suffix.lower() == ".png" and out.is_dir():
+        raise UsageError(f"--out {out}: is a directory, not a .png file")
+    print(plot_run_field(run_dir, args.robot, args.tick, out))
+    return EXIT_OK
 
 
 def cmd_view(args) -> int:
@@ -118,24 +284,43 @@ def cmd_bench(args) -> int:
     return 0 if result is not None else 1
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="shoal", description=__doc__)
-    sub = p.add_subparsers(dest="command", required=True)
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Plain-text descriptions as written (paragraphs, examples), options with their defaults."""
 
-    r = sub.add_parser("run", help="run a scenario and write its run directory")
-    r.add_argument("scenario", help="built-in name (see `shoal scenarios`) or a .toml path")
-    r.add_argument("--runtime", choices=["processes", "inproc"], default="processes")
-    r.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-    r.add_argument("--method", choices=["shoal", "fira"], default="shoal")
-    r.add_argument("--seed", type=int, default=None)
-    r.add_argument("--out", type=Path, default=None)
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="shoal", description=DESCRIPTION, epilog=EPILOG, formatter_class=_Formatter)
+    p.add_argument("--version", action="version", version=f"shoal {_version()}", help="print the version and exit")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("run", help="run a scenario and write its run directory", formatter_class=_Formatter,
+                       description="Run a scenario into a fresh run directory and print it with a one-line summary.")
+    r.add_argument("scenario", help="a built-in name (see `shoal scenarios`), or a scenario file: a path with a "
+                                    "'/' or ending in .toml (./NAME for a file named like a built-in)")
+    r.add_argument("--runtime", choices=["processes", "inproc"], default="processes",
+                   help="processes: one OS process per robot over a zenoh router (default); inproc: every "
+                        "robot in this process on an in-memory bus, same semantics, lockstep only")
+    r.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
+                   help="lockstep: a tick waits for every robot, reproducible (default); realtime: a fixed "
+                        "wall rate of dt_s on each robot's latest command (processes runtime only)")
+    r.add_argument("--method", choices=["shoal", "fira"], default="shoal",
+                   help="the robots' brain: shoal (the paper's, default) or the FIRA baseline")
+    r.add_argument("--seed", type=_seed, default=None, metavar="N",
+                   help="the run's seed, an integer in [0, 2^62] (default: the scenario's)")
+    r.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="the run directory: absent or empty (default: runs/<time>-<scenario>)")
+    r.add_argument("--force", action="store_true",
+                   help="replace an existing non-empty --out DIR, once the new run has started")
+    r.add_argument("--allow-large", action="store_true",
+                   help="processes runtime: allow more robots than the cap (100: one OS process each)")
     r.add_argument("--fault", action="append", default=[], metavar="SPEC",
-                   help="kill:r3@5, pause:r3@5+3, garbage:all@0+60, kill:pilot@4, partition:x<35@3+6")
+                   help="inject a fault (repeatable): kill:r3@5, pause:r3@5+3, garbage:all@0+60, kill:pilot@4, "
+                        "pause:pilot:all@4+3, partition:x<35@3+6 (times in seconds)")
     r.add_argument("--quiet", action="store_true", help="no progress line")
-    r.add_argument("--view", nargs="?", type=int, const=0, default=None, metavar="PORT",
+    r.add_argument("--view", nargs="?", type=_port, const=0, default=None, metavar="PORT",
                    help="processes runtime: watch the run live in the browser (printed URL; PORT default: free)")
     sec = r.add_mutually_exclusive_group()
-    sec.add_argument("--tls", dest="security", action="store_const", const="tls", default="usrpwd",
+    sec.add_argument("--tls", dest="security", action="store_const", const="tls", default=None,
                      help="processes runtime: TLS with mutual authentication (per-run CA) on top of "
                           "the default per-identity credentials and ACL")
     sec.add_argument("--insecure", dest="security", action="store_const", const="insecure",
@@ -145,29 +330,42 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("scenarios", help="list the built-in scenarios")
     s.set_defaults(fn=cmd_scenarios)
 
-    c = sub.add_parser("check", help="check a run's invariants from its tick log")
-    c.add_argument("run_dir")
+    c = sub.add_parser("check", help="verify a run's tick log, then check its invariants",
+                       description="Verify RUN_DIR/ticks.log (framing, records, order, CRCs) and name its first "
+                                   "damage, then check the swarm's invariants on the intact ticks. Exit 1 on "
+                                   "damage or a violation.")
+    c.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (it holds ticks.log)")
     c.set_defaults(fn=cmd_check)
 
+    rp = sub.add_parser("report", help="rebuild a run's metrics.json and figures from its tick log",
+                        description="Rebuild RUN_DIR/metrics.json and trajectories.png from ticks.log alone (as the "
+                                    "run wrote them; the live sections 'messages' and 'processes' are kept). "
+                                    "A damaged log is reported up to its damage, exit 1.")
+    rp.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (it holds ticks.log)")
+    rp.set_defaults(fn=cmd_report)
+
     ro = sub.add_parser("router", help="run a zenoh router (loopback by default)")
-    ro.add_argument("--listen", default="tcp/127.0.0.1:7447")
+    ro.add_argument("--listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
+                    help="the endpoint to listen on (default %(default)s); exit 1 when it cannot")
     ro.set_defaults(fn=cmd_router)
 
     pl = sub.add_parser("plot", help="figures from a run")
-    plsub = pl.add_subparsers(dest="what", required=True)
+    plsub = pl.add_subparsers(dest="what", required=True, metavar="FIGURE")
     pf = plsub.add_parser("field", help="a robot's neural activity landscape (paper fig. 3b)")
-    pf.add_argument("run")
-    pf.add_argument("--robot", type=int, required=True)
-    pf.add_argument("--tick", type=int, required=True)
-    pf.add_argument("--out", type=Path, default=None)
+    pf.add_argument("run", metavar="RUN_DIR", help="a run directory")
+    pf.add_argument("--robot", type=_nonneg_int, required=True, metavar="ID", help="the robot's id")
+    pf.add_argument("--tick", type=_nonneg_int, required=True, metavar="T", help="the tick")
+    pf.add_argument("--out", type=Path, default=None, metavar="PATH",
+                    help="a directory, or FILE.png (default: RUN_DIR/field-r<ID>-t<T>-<field>.png)")
     pf.set_defaults(fn=cmd_plot_field)
 
     pa = plsub.add_parser("anim", help="an animation of the run (GIF, or MP4 with ffmpeg)")
-    pa.add_argument("run")
+    pa.add_argument("run", metavar="RUN_DIR", help="a run directory")
     pa.add_argument("-o", "--out", type=Path, default=None, help="FILE.gif or FILE.mp4 (default RUN/anim.gif)")
-    pa.add_argument("--every", type=int, default=None, help="one frame every K ticks (default: about 200 frames)")
-    pa.add_argument("--fps", type=float, default=20.0)
-    pa.add_argument("--dpi", type=int, default=80)
+    pa.add_argument("--every", type=_positive_int, default=None,
+                    help="one frame every K ticks (default: about 200 frames)")
+    pa.add_argument("--fps", type=_positive_float, default=20.0, help="frames per second (default %(default)s)")
+    pa.add_argument("--dpi", type=_positive_int, default=80, help="resolution (default %(default)s)")
     pa.set_defaults(fn=cmd_plot_anim)
 
     v = sub.add_parser("view", help="watch a run in the browser: its replay, or live")
@@ -175,58 +373,98 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--live", nargs="?", const="", default=None, metavar="ENDPOINT",
                    help="live from the router at ENDPOINT (alone: from RUN_DIR/live.json)")
     v.add_argument("--run-id", default="*", help="live: the run to show ('*': the first one heard)")
-    v.add_argument("--port", type=int, default=0, help="default: a free port")
+    v.add_argument("--port", type=_port, default=0, help="the HTTP port (default: a free port)")
     v.add_argument("--open", action="store_true", help="open the system browser")
     v.add_argument("--zenoh-config", default=None, help="live: a zenoh client config (json5)")
     v.set_defaults(fn=cmd_view)
 
     ex = sub.add_parser("export", help="export a run for other tools")
-    ex.add_argument("run_dir")
-    ex.add_argument("--format", choices=["rosbag2"], required=True)
+    ex.add_argument("run_dir", metavar="RUN_DIR", help="a run directory")
+    ex.add_argument("--format", choices=["rosbag2"], required=True, help="the output format")
     ex.add_argument("-o", "--out", type=Path, default=None, help="bag directory (default RUN_DIR/rosbag2)")
     ex.set_defaults(fn=cmd_export)
 
     b = sub.add_parser("bench", help="benchmarks: print numbers and write files")
-    b.add_argument("bench", choices=["compare", "brain", "params", "scale", "gossip", "reelect"])
-    b.add_argument("--out", default=None)
-    b.add_argument("--cases", type=int, default=None)
-    b.add_argument("--seed", type=int, default=1)
+    b.add_argument("bench", choices=["compare", "brain", "params", "scale", "gossip", "reelect"],
+                   help="which benchmark")
+    b.add_argument("--out", default=None, metavar="DIR", help="output directory (default runs/bench-<name>)")
+    b.add_argument("--cases", type=_positive_int, default=None,
+                   help="compare: cases (default 20); gossip: cases (default 200)")
+    b.add_argument("--seed", type=_seed, default=1, help="compare, gossip: the seed of the cases (default 1)")
     b.add_argument("--robots", dest="robots_arg", default=None,
                    help="compare: robots per case (9); scale: a list like 10,25,50,100")
-    b.add_argument("--targets", type=int, default=2)
-    b.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-    b.add_argument("--seconds", type=float, default=10.0, help="scale: seconds per size")
+    b.add_argument("--targets", type=_positive_int, default=2, help="compare: targets per case (default 2)")
+    b.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep", help="scale: the clock")
+    b.add_argument("--seconds", type=_positive_float, default=10.0, help="scale: seconds per size")
     b.add_argument("--profile", action=argparse.BooleanOptionalAction, default=None,
                    help="scale: py-spy profile of the largest size (default: lockstep only; py-spy's "
                         "sampling and write-out load the machine and would count as late real-time ticks)")
-    b.add_argument("--trials", type=int, default=20)
-    b.add_argument("--runtime", choices=["processes", "inproc"], default="processes")
+    b.add_argument("--trials", type=_positive_int, default=20, help="reelect: trials (default 20)")
+    b.add_argument("--runtime", choices=["processes", "inproc"], default="processes", help="reelect: the runtime")
     b.set_defaults(fn=cmd_bench)
     return p
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.command == "bench":
-        default_cases = {"compare": 20, "gossip": 200}
-        args.cases = args.cases if args.cases is not None else default_cases.get(args.bench, 20)
-        if args.bench == "scale":
-            args.robots_list = args.robots_arg or "10,25,50,100"
-        else:
+def _bench_args(parser: argparse.ArgumentParser, args) -> None:
+    default_cases = {"compare": 20, "gossip": 200}
+    args.cases = args.cases if args.cases is not None else default_cases.get(args.bench, 20)
+    if args.bench == "scale":
+        args.robots_list = args.robots_arg or "10,25,50,100"
+        try:
+            sizes = [int(n) for n in args.robots_list.split(",")]
+        except ValueError:
+            sizes = []
+        if not sizes or min(sizes) < 1:
+            parser.error(f"argument --robots: expected a list of robot counts like 10,25,50, got {args.robots_list!r}")
+    else:
+        try:
             args.robots = int(args.robots_arg) if args.robots_arg else 9
+        except ValueError:
+            parser.error(f"argument --robots: expected a robot count, got {args.robots_arg!r}")
+        if args.robots < 1:
+            parser.error(f"argument --robots: expected a robot count >= 1, got {args.robots}")
+
+
+def _user_error(exc: BaseException) -> str | None:
+    """The one-line message of a user or input error; None for anything else (a bug)."""
+    from coordinator.runtime.faults import FaultSpecError
+    from simworld.scenario import ScenarioError
+    from wire.bus import BusError
+
+    if isinstance(exc, OSError):
+        name = exc.filename if exc.filename is not None else ""
+        return f"{name}: {exc.strerror}" if name and exc.strerror else (str(exc) or type(exc).__name__)
+    if isinstance(exc, (UsageError, ScenarioError, FaultSpecError, BusError, ValueError)):
+        return str(exc) or type(exc).__name__
+    return None
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)  # a usage error exits 2 with argparse's message
+    if args.command == "bench":
+        _bench_args(parser, args)
     try:
         return args.fn(args)
     except KeyboardInterrupt:
         print("\ninterrupted", file=sys.stderr)
-        return 130
-    except Exception as exc:  # clear one-line errors for user mistakes
-        from coordinator.runtime.faults import FaultSpecError
-        from simworld.scenario import ScenarioError
+        return EXIT_INTERRUPTED
+    except Exception as exc:
+        from coordinator.runtime.run import RunFailed
 
-        if isinstance(exc, (ScenarioError, FaultSpecError, ValueError, FileNotFoundError)):
-            print(f"shoal: error: {exc}", file=sys.stderr)
-            return 2
-        raise
+        if isinstance(exc, RunFailed):
+            print(f"shoal: run failed: {exc}", file=sys.stderr)
+            return EXIT_PROBLEM
+        message = _user_error(exc)
+        if message is not None:
+            print(f"shoal: error: {message}", file=sys.stderr)
+            return EXIT_USAGE
+        import traceback
+
+        traceback.print_exc()
+        print(f"shoal: internal error ({type(exc).__name__}): this is a bug in shoal, not in your input; "
+              "please report it with the command line and the traceback above", file=sys.stderr)
+        return EXIT_BUG
 
 
 if __name__ == "__main__":

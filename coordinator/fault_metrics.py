@@ -1,7 +1,10 @@
 """What each injected fault did, computed from the tick log (``metrics.json`` ``faults``).
 
-For each fault: ``kind``, ``target``, ``at_s``, ``robots`` (who was hit), and, in seconds after
-``at_s``:
+For each fault of the run (the header's ``fault_plan``, every ``--fault``): ``kind``, ``target``,
+``at_s``, ``robots`` (who was hit), ``applied`` (False, with ``not_applied`` saying why, for a
+fault that did nothing: its time came after the end of the run, or a kill/pause found no running
+robot to hit, e.g. ``kill:pilot`` with no pilot or ``kill:r3`` after r3 died), and, in seconds
+after ``at_s``:
 
 - ``detected_after_s``: the first sign the system noticed: simworld dropped a hit robot (a
   ``death`` event), or any live robot reported an epoch newer than the newest at ``at_s``.
@@ -25,7 +28,7 @@ from typing import Optional
 from agent.core.epoch import epoch_counter
 
 
-def fault_outcomes(header: dict, ticks: list[dict]) -> list[dict]:
+def fault_outcomes(header: dict, ticks: list[dict], end: Optional[dict] = None) -> list[dict]:
     faults = []
     for i, rec in enumerate(ticks):
         for ev in rec["ev"]:
@@ -37,7 +40,14 @@ def fault_outcomes(header: dict, ticks: list[dict]) -> list[dict]:
         hit = set(f.get("robots", []))
         dur = f.get("duration_s")
         row = {"kind": f["fault_kind"], "target": f["target"], "at_s": at, "duration_s": dur,
-               "robots": sorted(hit), "detected_after_s": None, "recovered_after_s": None}
+               "robots": sorted(hit), "applied": True, "detected_after_s": None, "recovered_after_s": None}
+        if f["fault_kind"] in ("kill", "pause") and not hit:
+            row["applied"] = False
+            row["not_applied"] = (f"no running robot was {f['target']} at {at:g} s"
+                                  if f["target"].startswith("pilot") else
+                                  f"robot {f['target'][1:]} was not running at {at:g} s")
+            out.append(row)
+            continue
         before = [r for r in ticks if r["s"] < at - 1e-9]  # hit robots are gone from the fault tick
         after = [r for r in ticks if r["s"] > at + 1e-9]
         base_epoch = max((c[3] for r in before[-1:] for c in r["cmds"]), default=-1)
@@ -97,7 +107,33 @@ def fault_outcomes(header: dict, ticks: list[dict]) -> list[dict]:
                 break
         row["pilot_hit"] = hit_pilot
         out.append(row)
-    return out
+    return out + never_applied(header, faults, ticks, end)
+
+
+def never_applied(header: dict, started: list[dict], ticks: list[dict], end: Optional[dict]) -> list[dict]:
+    """Rows for the faults of the header's ``fault_plan`` that never started: the run ended (or
+    its log stops) before their time."""
+    from coordinator.runtime.faults import parse_fault
+
+    left: dict[str, int] = {}
+    for f in started:
+        left[f.get("spec", "")] = left.get(f.get("spec", ""), 0) + 1
+    last_s = end["s"] if end is not None else (ticks[-1]["s"] if ticks else 0.0)
+    how = "the run ended" if end is not None else "the log stops"
+    rows = []
+    for spec in header.get("fault_plan") or []:
+        if left.get(spec, 0) > 0:
+            left[spec] -= 1
+            continue
+        try:
+            f = parse_fault(spec)
+        except ValueError:
+            rows.append({"spec": spec, "applied": False, "not_applied": "not a fault spec this version reads"})
+            continue
+        rows.append({"kind": f.kind, "target": f.target, "at_s": f.at_s, "duration_s": f.duration_s,
+                     "robots": [], "applied": False, "detected_after_s": None, "recovered_after_s": None,
+                     "not_applied": f"{how} at {last_s:g} s, before {f.at_s:g} s"})
+    return rows
 
 
 def _epoch_start(ticks: list[dict], epoch: int) -> Optional[float]:

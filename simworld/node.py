@@ -80,8 +80,8 @@ class SimworldNode:
             return
         if msg.kind == "stop":
             self.stop_requested = True
-        elif msg.kind == "partition":
-            self.session.set_partition(msg.args.get("rule") or None)
+        elif msg.kind == "partition":  # [edges #13] op "end" removes that rule only: partitions compose
+            self.session.set_partition(msg.args.get("rule") or None, end=msg.args.get("op") == "end")
         elif msg.kind == "fault":
             self._note_fault(dict(msg.args))
 

@@ -41,6 +41,7 @@ class WorldSession:
         self.trajectory = TrajectoryHash()
         self._pending: list[dict] = []  # events to log with the next tick record
         self.end_reason: Optional[str] = None
+        self._partitions: list[tuple[str, Any]] = []  # the active partition rules, oldest first
         obstacles = [[o.phase, "rect", *o.rect] if o.rect else [o.phase, "disc", *o.disc]
                      for o in scenario.obstacles]
         self.header = {
@@ -75,15 +76,30 @@ class WorldSession:
             self.world.revive(robot_id)
             self.note("revive", robot=robot_id, why=why)
 
-    def set_partition(self, rule: Optional[str]) -> None:
-        """``"x<35"`` / ``"y<20"``: robots on either side cannot hear each other; None heals."""
+    def set_partition(self, rule: Optional[str], end: bool = False) -> None:
+        """``"x<35"`` / ``"y<20"``: robots on either side cannot hear each other. The rules are a
+        stack: each one applies until its own end (``end=True`` removes that rule only), so
+        overlapping partitions compose (a pair hears each other when no active rule separates
+        it); None heals every one."""
         from simworld.world import half_plane_partition
 
         if rule is None:
-            self.world.set_hearing(None)
+            self._partitions.clear()
+        elif end:
+            for i, (r, _f) in enumerate(self._partitions):
+                if r == rule:
+                    del self._partitions[i]
+                    break
         else:
             axis, threshold = rule.split("<")
-            self.world.set_hearing(half_plane_partition(axis, float(threshold)))
+            self._partitions.append((rule, half_plane_partition(axis, float(threshold))))
+        rules = [f for _r, f in self._partitions]
+        if not rules:
+            self.world.set_hearing(None)
+        elif len(rules) == 1:
+            self.world.set_hearing(rules[0])
+        else:
+            self.world.set_hearing(lambda a, b, world: all(f(a, b, world) for f in rules))
 
     def advance(self, commands: Mapping[int, Cmd], late: Sequence[int] = ()) -> list[Event]:
         """Log tick t and apply the commands (robot -> its ``Cmd`` for tick t); returns the

@@ -15,7 +15,7 @@ from coordinator.check import agreement_bound_ticks, check_run
 from coordinator.cli import main
 from coordinator.field_plot import plot_run_field, plot_run_fields, run_fields
 from coordinator.metrics import compute_metrics, load_run
-from wire.ticklog import TickLogWriter, read_ticklog
+from wire.ticklog import TickLogWriter, TrajectoryHash, read_ticklog
 
 METRIC_KEYS = {"scenario", "seed", "method", "runtime", "robots", "all_foraged", "mission_time_s",
                "mean_travel_m", "mean_arrival_time_s", "captures", "obstacle_collisions", "robot_collisions",
@@ -34,14 +34,21 @@ def cli_run(tmp_path_factory):
 
 
 def copy_run(src: Path, dst: Path, edit=None) -> Path:
-    """A copy of a run directory whose tick log is rewritten through ``edit(record) -> record``."""
+    """A copy of a run directory whose tick log is rewritten through ``edit(record) -> record``
+    (a whole log: the end record's trajectory hash is the edited poses')."""
     shutil.copytree(src, dst)
     if edit is not None:
         records = list(read_ticklog(src / "ticks.log"))
         (dst / "ticks.log").unlink()
+        traj = TrajectoryHash()
         with TickLogWriter(dst / "ticks.log") as w:
             for rec in records:
-                w.write(edit(rec))
+                rec = edit(rec)
+                if rec["k"] == "tick":
+                    traj.add_tick(rec["t"], rec["poses"])
+                elif rec["k"] == "end":
+                    rec["trajectory_sha256"] = traj.hexdigest()
+                w.write(rec)
     return dst
 
 
@@ -287,7 +294,8 @@ def test_truncated_tick_log_still_loads(cli_run, tmp_path):
         assert t2 == ticks[: len(t2)]
         m = compute_metrics(h2, t2, e2)
         assert m["end_reason"] == "crashed" and m["ticks"] == t2[-1]["t"]
-    assert main(["check", str(d)]) == 0
+    # a cut log loads (metrics say "crashed"), and `shoal check` says it is damaged
+    assert main(["check", str(d)]) == 1
 
 
 # -- shoal bench params ------------------------------------------------------------------------

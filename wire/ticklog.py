@@ -12,7 +12,14 @@ Records (key ``k``):
   tick ``t`` before it moves, ``cmds`` [[id, heading, speed, epoch, group, is_pilot, pilot_id,
   followed_epoch]] decided at tick ``t``, ``ev`` the events that happened on arriving at tick ``t``
   (captures, phases, collisions, deaths, faults, epochs), ``late`` commands missed at tick ``t``
-- ``end``: ``reason`` (foraged | max_time | interrupted | error), ``t``, ``s`` and free extras.
+- ``end``: ``reason`` (foraged | max_time | interrupted | coordinator_lost | no_robots | error),
+  ``t``, ``s``, ``trajectory_sha256`` and free extras.
+
+Integrity (``log_format`` 2, written by ``TickLogWriter``): the header carries ``log_format``; the
+end record carries ``frames_crc32``, the CRC-32 of every frame's body before it, and ``crc32``,
+the CRC-32 of its own body without that field. ``wire.logcheck.scan_ticklog`` checks a log
+against all of this (framing, record shapes, order, contiguous ticks, CRCs) and names the first
+damage; ``read_ticklog`` is the lenient reader for logs being written.
 
 Every runtime writes poses the same way, so ``trajectory_sha256`` (sha256 over every robot's pose
 at every tick, packed ``<iiddd`` as tick, id, x, y, heading) is comparable across runtimes.
@@ -22,6 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import struct
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, NamedTuple
@@ -30,6 +38,12 @@ import msgpack
 
 _LEN = struct.Struct("<I")
 _POSE = struct.Struct("<iiddd")
+LOG_FORMAT = 2  # the header's ``log_format``: 2 = CRCs in the end record (module doc)
+_INTEGRITY_FIELDS = ("frames_crc32", "crc32")
+
+
+class TickLogError(ValueError):
+    """A tick log that cannot be read: names the file, the frame and its byte offset."""
 
 
 def encode_record(record: dict[str, Any]) -> bytes:
@@ -39,14 +53,26 @@ def encode_record(record: dict[str, Any]) -> bytes:
 
 
 class TickLogWriter:
+    """Appends records to a new ``ticks.log`` (never to an existing one: two runs never mix in
+    one log) and writes the integrity fields of the module doc."""
+
     def __init__(self, path: Path):
         self.path = Path(path)
-        self._f = open(self.path, "ab", buffering=0)
+        self._f = open(self.path, "xb", buffering=0)
         self.on_frame = None  # optional callable(body: bytes), e.g. publish on ``Keys.log()``
+        self._crcs: list[int] = []
 
     def write(self, record: dict[str, Any]) -> bytes:
         """Append one record; returns its msgpack body (what the ``log`` key streams)."""
+        kind = record.get("k")
+        if kind == "header" and not self._crcs:
+            record = {**record, "log_format": LOG_FORMAT}
+        elif kind == "end":
+            record = {k: v for k, v in record.items() if k not in _INTEGRITY_FIELDS}
+            record["frames_crc32"] = list(self._crcs)
+            record["crc32"] = zlib.crc32(encode_record(record))
         body = encode_record(record)
+        self._crcs.append(zlib.crc32(body))
         self._f.write(_LEN.pack(len(body)) + body)  # one write per frame, unbuffered
         if self.on_frame is not None:
             self.on_frame(body)
@@ -64,15 +90,26 @@ class TickLogWriter:
 
 
 def read_ticklog(path: Path) -> Iterator[dict[str, Any]]:
-    """Every complete record in order; a truncated final frame is ignored."""
+    """Every complete record in order; a truncated final frame is ignored (a log being written,
+    or whose writer crashed). A frame that is not a msgpack map with a ``k`` raises
+    ``TickLogError`` naming the file, the frame and its offset."""
     data = Path(path).read_bytes()
-    pos = 0
+    pos = frame = 0
     while pos + 4 <= len(data):
         (n,) = _LEN.unpack_from(data, pos)
         if pos + 4 + n > len(data):
             return
-        yield msgpack.unpackb(data[pos + 4 : pos + 4 + n], raw=False, strict_map_key=False)
+        try:
+            rec = msgpack.unpackb(data[pos + 4 : pos + 4 + n], raw=False, strict_map_key=False)
+        except Exception as exc:
+            raise TickLogError(f"{path}: frame {frame} (byte {pos}) is not msgpack "
+                               f"({type(exc).__name__}); `shoal check` names the damage") from None
+        if not isinstance(rec, dict) or not isinstance(rec.get("k"), str):
+            raise TickLogError(f"{path}: frame {frame} (byte {pos}) is not a tick-log record; "
+                               "`shoal check` names the damage")
+        yield rec
         pos += 4 + n
+        frame += 1
 
 
 class PoseRecord(NamedTuple):

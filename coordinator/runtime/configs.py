@@ -9,11 +9,11 @@ record in the tick-log header.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Optional, Sequence
 
 from agent.config import RobotConfig
 from agent.core.params import BrainParams
-from simworld.scenario import Scenario, load_scenario
+from simworld.scenario import Scenario, ScenarioError, load_scenario
 from wire.physics import Physics
 
 
@@ -21,9 +21,25 @@ def check_brain_overrides(overrides: dict) -> None:
     BrainParams().with_overrides(overrides)
 
 
-def load_run_scenario(name_or_path: str | Path) -> Scenario:
-    """A scenario whose every ``[params]`` name (physics and brain) is checked at load time."""
-    return load_scenario(name_or_path, brain_check=check_brain_overrides)
+# The processes runtime starts one OS process per robot (~50 MB and ~6 ms of CPU per tick each,
+# README "Scale"): 100 robots already fill the 2-core development machine. Larger swarms need
+# ``--allow-large`` (or the in-process runtime, which has no such cap).
+PROCESSES_MAX_ROBOTS = 100
+
+
+def load_run_scenario(name_or_path: str | Path, runtime: Optional[str] = None, allow_large: bool = False,
+                      on_clash: Optional[Callable[[str], Any]] = None) -> Scenario:
+    """A scenario whose every ``[params]`` name (physics and brain) is checked at load time and,
+    for the processes runtime, whose robot count is at most ``PROCESSES_MAX_ROBOTS`` unless
+    ``allow_large``. ``on_clash``: told when a bare built-in name is also a local file
+    (``simworld.scenario.load_scenario``)."""
+    scenario = load_scenario(name_or_path, brain_check=check_brain_overrides, on_clash=on_clash)
+    n = len(scenario.robots)
+    if runtime == "processes" and n > PROCESSES_MAX_ROBOTS and not allow_large:
+        raise ScenarioError(f"{scenario.source}: key 'robots': expected at most {PROCESSES_MAX_ROBOTS} robots for "
+                            f"the processes runtime (one OS process each), got {n}; --allow-large runs "
+                            "them anyway, --runtime inproc runs them in one process")
+    return scenario
 
 
 def brain_params(scenario: Scenario) -> BrainParams:
@@ -39,9 +55,13 @@ def robot_configs(scenario: Scenario, method: str, clock: str) -> dict[int, Robo
             for rid, (x, y) in enumerate(scenario.robots)}
 
 
-def header_fields(scenario: Scenario, method: str, runtime: str, clock: str) -> dict[str, Any]:
-    """The tick-log header fields the coordinator contributes (simworld adds the world's)."""
-    return {"method": method, "runtime": runtime, "clock": clock, "brain": brain_params(scenario).as_dict()}
+def header_fields(scenario: Scenario, method: str, runtime: str, clock: str,
+                  fault_plan: Sequence[str] = ()) -> dict[str, Any]:
+    """The tick-log header fields the coordinator contributes (simworld adds the world's);
+    ``fault_plan``: the spec of every planned fault, so the log alone tells one that never
+    applied (``coordinator.fault_metrics``)."""
+    return {"method": method, "runtime": runtime, "clock": clock, "brain": brain_params(scenario).as_dict(),
+            "fault_plan": list(fault_plan)}
 
 
 def params_from_header(header: dict) -> tuple[Physics, BrainParams]:

@@ -7,12 +7,14 @@ Spec grammar (repeatable flag)::
     garbage:all@0+60     a separate process publishes malformed/hostile payloads on every key for 60 s
     kill:pilot@4         the pilot of group 0 at that time (pilot:all = every pilot)
     pause:pilot@4+3
-    partition:x<35@3+6   robots on either side of x = 35 cannot hear each other for 6 s (also y<...)
+    partition:x<35@3+6   robots on either side of x = 35 cannot hear each other for 6 s (also y<...);
+                         overlapping partitions compose: each one's end removes its own rule
 
 Every fault kind behaves the same in both runtimes (``FaultInjector``, one actuator per runtime).
 Every applied fault is recorded in the tick log as an event ``fault`` with ``fault_kind``,
-``target``, ``at_s`` (and ``robots`` actually hit); metrics derive ``detected_after_s`` and
-``recovered_after_s`` from the log.
+``target``, ``at_s`` (and ``robots`` actually hit); every planned fault is in the tick-log header
+(``fault_plan``), so metrics also tell a fault that never applied (``coordinator.fault_metrics``),
+and derive ``detected_after_s`` and ``recovered_after_s`` from the log.
 """
 
 from __future__ import annotations
@@ -23,7 +25,9 @@ from dataclasses import dataclass, field
 from typing import Callable, Optional, Protocol
 
 
-_SPEC = re.compile(r"^(kill|pause|garbage|partition):([^@]+)@([0-9.]+)(?:\+([0-9.]+))?$")
+_SPEC = re.compile(r"^([a-z]+):([^@]+)@([^+]*)(?:\+(.*))?$")
+_NUMBER = re.compile(r"^(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)$")
+KINDS = ("kill", "pause", "garbage", "partition")
 
 
 class FaultSpecError(ValueError):
@@ -42,8 +46,17 @@ class Fault:
 
     @property
     def spec(self) -> str:
-        d = f"+{self.duration_s:g}" if self.duration_s is not None else ""
-        return f"{self.kind}:{self.target}@{self.at_s:g}{d}"
+        d = f"+{_seconds(self.duration_s)}" if self.duration_s is not None else ""
+        return f"{self.kind}:{self.target}@{_seconds(self.at_s)}{d}"
+
+
+def _seconds(x: float) -> str:
+    """``5.0`` -> ``"5"``, ``2.5`` -> ``"2.5"``: as short as ``:g`` and, unlike it, never an
+    exponent or a rounding (a spec parses back to the same fault)."""
+    g = f"{x:g}"
+    if "e" not in g and float(g) == x:
+        return g
+    return f"{x:.17f}".rstrip("0").rstrip(".")
 
 
 def parse_fault(spec: str) -> Fault:
@@ -51,7 +64,15 @@ def parse_fault(spec: str) -> Fault:
     if not m:
         raise FaultSpecError(f"--fault {spec!r}: expected KIND:TARGET@T[+D], e.g. kill:r3@5, "
                              "pause:r3@5+3, garbage:all@0+60, kill:pilot@4, partition:x<35@3+6")
-    kind, target, at, dur = m.group(1), m.group(2), float(m.group(3)), m.group(4)
+    kind, target, at_s, dur = m.group(1), m.group(2), m.group(3), m.group(4)
+    if kind not in KINDS:
+        raise FaultSpecError(f"--fault {spec!r}: unknown kind {kind!r}; expected KIND:TARGET@T[+D] with KIND "
+                             f"one of {', '.join(KINDS)}")
+    for what, text in (("time T", at_s), ("duration D", dur)):
+        if text is not None and not _NUMBER.match(text):
+            raise FaultSpecError(f"--fault {spec!r}: the {what} {text!r} is not a number of seconds "
+                                 "(like 5 or 2.5)")
+    at = float(at_s)
     duration = float(dur) if dur is not None else None
     if kind in ("pause", "garbage", "partition") and duration is None:
         raise FaultSpecError(f"--fault {spec!r}: {kind} needs a duration: {kind}:{target}@{at:g}+D")
@@ -62,8 +83,8 @@ def parse_fault(spec: str) -> Fault:
         raise FaultSpecError(f"--fault {spec!r}: target must be rN, pilot or pilot:all")
     if kind == "garbage" and target != "all":
         raise FaultSpecError(f"--fault {spec!r}: garbage targets 'all'")
-    if kind == "partition" and not re.fullmatch(r"[xy]<-?[0-9.]+", target):
-        raise FaultSpecError(f"--fault {spec!r}: partition target must be x<N or y<N")
+    if kind == "partition" and not re.fullmatch(r"[xy]<-?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)", target):
+        raise FaultSpecError(f"--fault {spec!r}: partition target must be x<N or y<N (N a number of metres)")
     return Fault(kind, target, at, duration)
 
 
@@ -156,8 +177,8 @@ class FaultInjector:
                     for rid in f.robots:
                         if self.actuator.running(rid):
                             self.actuator.resume(rid)
-                elif f.kind == "partition":
-                    self.control("partition", tick, rule="")
+                elif f.kind == "partition":  # removes its own rule only: overlapping ones compose
+                    self.control("partition", tick, rule=f.target, op="end")
                 self._note(f, "end")
 
     def _note(self, f: Fault, phase: str) -> None:

@@ -20,7 +20,7 @@ in a process); it is resumed with its token back. A killed robot's endpoint is c
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 from agent.node import RobotNode
 from agent.process import RobotDriver
@@ -44,13 +44,13 @@ RUN_ID = "inproc"
 class InprocRun:
     """One run's nodes on one in-memory network (module docstring)."""
 
-    def __init__(self, scenario: Scenario, run_dir: Path, method: str = "shoal"):
+    def __init__(self, scenario: Scenario, run_dir: Path, method: str = "shoal", fault_plan: Sequence[str] = ()):
         self.scenario = scenario
         self.keys = keys = Keys(RUN_ID)
         self.net = MemoryNetwork(scenario.seed)
         self.writer = TickLogWriter(Path(run_dir) / "ticks.log")
         session = WorldSession(scenario, self.writer.write,
-                               header_fields(scenario, method, "inproc", "lockstep"))
+                               header_fields(scenario, method, "inproc", "lockstep", fault_plan))
         self.sim = SimworldDriver(SimworldNode(session, keys, "lockstep"), self.net.endpoint("simworld"))
         self.robots: dict[int, RobotDriver] = {}
         for rid, config in robot_configs(scenario, method, "lockstep").items():
@@ -140,8 +140,9 @@ def run_inproc(scenario: Scenario, run_dir: Path, method: str = "shoal",
                faults: Optional[FaultPlan] = None,
                progress: Optional[Callable[[dict], None]] = None) -> str:
     """Run ``scenario`` to its end; the tick log is written to ``run_dir``. Returns how it ended."""
-    run = InprocRun(scenario, run_dir, method)
-    injector = FaultInjector(faults or FaultPlan([]), NodeActuator(run), run.control)
+    faults = faults or FaultPlan([])
+    run = InprocRun(scenario, run_dir, method, [f.spec for f in faults.faults])
+    injector = FaultInjector(faults, NodeActuator(run), run.control)
     world = run.session.world
     try:
         while run.session.finished is None:

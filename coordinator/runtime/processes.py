@@ -19,7 +19,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 from coordinator.runtime.configs import header_fields, robot_configs
 from coordinator.runtime.faults import ClaimTracker, FaultInjector, FaultPlan
@@ -92,7 +92,7 @@ class Swarm:
     """The children of one run."""
 
     def __init__(self, scenario: Scenario, run_dir: Path, method: str, clock: str, run_id: str,
-                 security: str = "usrpwd", fault_injector: bool = False):
+                 security: str = "usrpwd", fault_injector: bool = False, fault_plan: Sequence[str] = ()):
         self.run_dir = run_dir
         logs = run_dir / "logs"
         logs.mkdir(exist_ok=True)
@@ -108,7 +108,7 @@ class Swarm:
                                                        "zenoh_config": str(observer) if observer else None}) + "\n")
         self._files = []
         env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
-        header = header_fields(scenario, method, "processes", clock)
+        header = header_fields(scenario, method, "processes", clock, fault_plan)
         header["security"] = security
         self.simworld = self._spawn([sys.executable, "-m", "simworld", "--run-dir", str(run_dir), "--clock", clock,
                                      *self.common_args(SIMWORLD)], logs / "simworld.log", env, stdin_json=header)
@@ -201,7 +201,8 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
     run_id = f"{scenario.name.replace('.', '-')}-{secrets.token_hex(3)}"
     keys = Keys(run_id)
     swarm = Swarm(scenario, run_dir, method, clock, run_id, security,
-                  fault_injector=any(f.kind == "garbage" for f in plan.faults))
+                  fault_injector=any(f.kind == "garbage" for f in plan.faults),
+                  fault_plan=[f.spec for f in plan.faults])
     try:
         bus = ZenohBus(swarm.endpoint, name="coordinator", config_path=swarm.trust.client_config(COORDINATOR))
     except BaseException:

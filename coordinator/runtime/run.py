@@ -2,6 +2,8 @@
 
 A run directory holds ``scenario.toml`` (the scenario as run), ``ticks.log`` (the tick log),
 ``metrics.json``, ``trajectories.png`` and ``run.json`` (how the run ended, the command line).
+It is always a fresh directory (``coordinator.runtime.rundir``); ``report_run`` rebuilds
+``metrics.json`` and the figures from ``ticks.log`` alone (``shoal report``).
 """
 
 from __future__ import annotations
@@ -14,22 +16,23 @@ from typing import Optional
 
 from agent.core.epoch import format_epoch
 from coordinator.runtime.faults import FaultPlan
+from coordinator.runtime.rundir import RunDir
 from coordinator.metrics import compute_metrics, load_run
 from simworld.scenario import Scenario
 
 
-def make_run_dir(out: Optional[Path], scenario: Scenario, base: Path = Path("runs")) -> Path:
-    if out is None:
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        out = base / f"{stamp}-{scenario.name}"
-        n = 1
-        while out.exists():
-            n += 1
-            out = base / f"{stamp}-{scenario.name}-{n}"
-    out.mkdir(parents=True, exist_ok=True)
-    if (out / "ticks.log").exists():
-        (out / "ticks.log").unlink()
-    return out
+class RunFailed(RuntimeError):
+    """A run that could not start: it leaves no directory behind."""
+
+
+def _failure_hint(run_dir: Path, lines: int = 4) -> str:
+    """The last error lines of the run's process logs (they go with its directory)."""
+    found = []
+    for log in sorted((run_dir / "logs").glob("*.log")):
+        for line in log.read_text(errors="replace").splitlines():
+            if "error" in line.lower():
+                found.append(f"{log.name}: {line.strip()[:200]}")
+    return ("; " + " | ".join(found[-lines:])) if found else ""
 
 
 def print_progress(status: dict) -> None:
@@ -44,17 +47,50 @@ def print_progress(status: dict) -> None:
 
 def finish_run(run_dir: Path, extra_metrics: Optional[dict] = None, quiet: bool = False) -> dict:
     """Metrics and figures from the tick log; writes metrics.json and trajectories.png."""
-    from coordinator.figures import plot_trajectories
-    from coordinator.fault_metrics import fault_outcomes
-
     header, ticks, end = load_run(run_dir)
+    return write_report(run_dir, header, ticks, end, extra_metrics)
+
+
+# metrics.json sections a run measures live (the robots' reports, the processes it ran), which its
+# tick log does not hold: ``shoal report`` keeps them from the metrics.json it replaces
+LIVE_SECTIONS = ("messages", "processes")
+
+
+def write_report(run_dir: Path, header: dict, ticks: list[dict], end: Optional[dict],
+                 extra_metrics: Optional[dict] = None) -> dict:
+    """metrics.json and trajectories.png of ``run_dir`` from tick records (and ``extra_metrics``,
+    the run's live sections); returns the metrics."""
+    from coordinator.fault_metrics import fault_outcomes
+    from coordinator.figures import plot_trajectories
+
     metrics = compute_metrics(header, ticks, end)
-    metrics["faults"] = fault_outcomes(header, ticks)
+    metrics["faults"] = fault_outcomes(header, ticks, end)
     if extra_metrics:
         metrics.update(extra_metrics)
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     plot_trajectories(header, ticks, run_dir / "trajectories.png")
     return metrics
+
+
+def report_run(run_dir: Path):
+    """``shoal report``: metrics.json and the figures rebuilt from ``RUN_DIR/ticks.log`` alone
+    (the live sections ``LIVE_SECTIONS`` kept from the metrics.json it replaces). Returns (the
+    metrics or None when the log has no usable header, the ``wire.logcheck.LogScan``); a damaged
+    log is reported up to its damage, with ``log_damage`` in the metrics."""
+    from wire.logcheck import scan_ticklog
+
+    scan = scan_ticklog(run_dir / "ticks.log")
+    if scan.header is None:
+        return None, scan
+    extra: dict = {}
+    try:
+        old = json.loads((run_dir / "metrics.json").read_text())
+        extra = {k: old[k] for k in LIVE_SECTIONS if isinstance(old, dict) and k in old}
+    except (OSError, ValueError):
+        pass
+    if scan.damage is not None:
+        extra["log_damage"] = str(scan.damage)
+    return write_report(run_dir, scan.header, scan.ticks, scan.end, extra), scan
 
 
 def summary_line(metrics: dict) -> str:
@@ -70,18 +106,44 @@ def summary_line(metrics: dict) -> str:
 def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "shoal",
                  out: Optional[Path] = None, faults: Optional[list[str]] = None, clock: str = "lockstep",
                  quiet: bool = False, argv: Optional[list[str]] = None,
-                 security: str = "usrpwd", view_port: Optional[int] = None) -> tuple[Path, dict]:
-    """Run ``scenario`` into a run directory; returns it and the metrics. ``security``: the
-    processes runtime's mode (``coordinator.runtime.trust``); the in-process runtime has no
-    network to secure. ``view_port``: serve a live view of a processes run on that port (0: any
-    free one) while it runs (``coordinator.view``)."""
+                 security: str = "usrpwd", view_port: Optional[int] = None,
+                 force: bool = True) -> tuple[Path, dict]:
+    """Run ``scenario`` into a fresh run directory (``coordinator.runtime.rundir``: ``out`` or
+    ``runs/<time>-<name>``); returns it and the metrics. ``force``: an existing non-empty ``out``
+    is replaced once the new run has started (``shoal run`` passes ``--force``, default off;
+    False: ``RunDirError``). A run that fails before its first tick leaves no directory; one
+    interrupted (Ctrl-C) after it writes its metrics and figures with end reason
+    ``interrupted``. ``security``: the processes runtime's mode (``coordinator.runtime.trust``);
+    the in-process runtime has no network to secure. ``view_port``: serve a live view of a
+    processes run on that port (0: any free one) while it runs (``coordinator.view``)."""
+    if runtime not in ("inproc", "processes"):
+        raise ValueError(f"unknown runtime {runtime!r}")
+    if runtime == "inproc" and clock != "lockstep":
+        raise ValueError(f"the in-process runtime runs lockstep only, not --clock {clock}")
     plan = FaultPlan.parse(faults or [], robot_ids=range(len(scenario.robots)))
-    run_dir = make_run_dir(out, scenario)
+    rundir = RunDir.create(out, scenario.name, force)
+    try:
+        return _run_in(rundir, scenario, runtime, method, plan, faults or [], clock, quiet, argv,
+                       security, view_port)
+    finally:
+        rundir.finish()
+
+
+def _run_in(rundir: RunDir, scenario: Scenario, runtime: str, method: str, plan: FaultPlan, faults: list[str],
+            clock: str, quiet: bool, argv: Optional[list[str]], security: str,
+            view_port: Optional[int]) -> tuple[Path, dict]:
+    run_dir = rundir.path
     (run_dir / "scenario.toml").write_text(scenario.to_toml())
-    progress = None if quiet else print_progress
+    shown = None if quiet else print_progress
+
+    def progress(status: dict) -> None:
+        rundir.started()  # ticks are in the log: the directory this run replaces may go
+        if shown is not None:
+            shown(status)
+
     started = time.time()
     extra: dict = {}
-    run_info = {"runtime": runtime, "clock": clock, "method": method, "faults": faults or [],
+    run_info = {"runtime": runtime, "clock": clock, "method": method, "faults": faults,
                 "argv": argv or sys.argv}
 
     def on_start(network: dict) -> None:
@@ -100,8 +162,13 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
     if runtime == "inproc":
         from coordinator.runtime.inproc import run_inproc
 
-        ended = run_inproc(scenario, run_dir, method, plan, progress)
-    elif runtime == "processes":
+        try:
+            ended = run_inproc(scenario, run_dir, method, plan, progress)
+        except KeyboardInterrupt:  # run_inproc closed the log with end reason "interrupted"
+            ended = "interrupted"
+            if not rundir.has_ticks():
+                raise
+    else:
         from coordinator.runtime.processes import run_processes
 
         try:
@@ -109,10 +176,11 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
         finally:
             for stop in stops:
                 stop()
-    else:
-        raise ValueError(f"unknown runtime {runtime!r}")
-    if progress:
+    if shown is not None:
         sys.stderr.write("\n")
+    if not rundir.has_ticks():
+        raise RunFailed(f"the run ended ({ended}) before its first tick" + _failure_hint(run_dir))
+    rundir.started()
     wall = time.time() - started
     (run_dir / "run.json").write_text(json.dumps({"ended": ended, "wall_s": round(wall, 3), **run_info},
                                                  indent=2) + "\n")
