@@ -212,8 +212,7 @@ def cmd_check(args) -> int:
 def cmd_router(args) -> int:
     from wire.zenoh_bus import run_router
 
-    code = run_router(args.listen)
-    return EXIT_OK if code == 0 else EXIT_PROBLEM
+    return run_router(args.listen)  # 0 once stopped; 2 when it cannot listen (port taken, bad endpoint)
 
 
 def cmd_plot_field(args) -> int:
@@ -346,7 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ro = sub.add_parser("router", help="run a zenoh router (loopback by default)")
     ro.add_argument("--listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
-                    help="the endpoint to listen on (default %(default)s); exit 1 when it cannot")
+                    help="the endpoint to listen on (default %(default)s); exit 2 when it cannot")
     ro.set_defaults(fn=cmd_router)
 
     pl = sub.add_parser("plot", help="figures from a run")

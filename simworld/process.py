@@ -24,24 +24,38 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Optional
+
 from simworld.node import Outgoing, SimworldNode
 from simworld.scenario import load_scenario
 from simworld.session import WorldSession
 from wire.bus import Bus, Inbox
 from wire.keys import Keys
-from wire.lifecycle import sigterm_as_keyboard_interrupt, watch_parent
+from wire.lifecycle import parent_gone, sigterm_as_keyboard_interrupt, watch_parent
 from wire.ticklog import TickLogWriter, encode_record
 
 log = logging.getLogger("shoal.simworld")
 
 
+COORDINATOR_GRACE_S = 2.0  # [edges #13] the world holds still this long for a vanished coordinator
+
+
 class SimworldDriver:
     """One simworld node on one bus. Liveliness callbacks may come from a bus thread: they are
-    queued and handed to the node from the driving thread."""
+    queued and handed to the node from the driving thread.
 
-    def __init__(self, node: SimworldNode, bus: Bus):
+    ``watch_coordinator`` [edges #13]: the coordinator holds a liveliness token
+    (``Keys.alive_coordinator``); once seen, its loss holds the world still (no tick advances)
+    and, unless it is back within ``COORDINATOR_GRACE_S``, ends the run with end reason
+    ``coordinator_lost``, instead of ticking an empty world after the robots died with it."""
+
+    def __init__(self, node: SimworldNode, bus: Bus, watch_coordinator: bool = False):
         self.node, self.bus = node, bus
         keys = node.keys
+        self.watch_coordinator = watch_coordinator
+        self._coordinator_key = keys.alive_coordinator()
+        self.coordinator_seen = False
+        self.coordinator_gone_since: Optional[float] = None  # monotonic time its token vanished
         self.cmd_inbox, self.ctl_inbox = Inbox(), Inbox()
         self._lock = threading.Lock()
         self._liveliness: list[tuple[str, bool]] = []
@@ -59,11 +73,32 @@ class SimworldDriver:
         with self._lock:
             events, self._liveliness = self._liveliness, []
         for key, alive in events:
+            if key == self._coordinator_key:
+                self._coordinator(alive)
+                continue
             self.node.on_liveliness(key, alive)
         for key, payload in self.ctl_inbox.drain():
             self.node.on_control(key, payload)
         for key, payload in self.cmd_inbox.drain():
             self.node.on_cmd(key, payload)
+
+    def _coordinator(self, alive: bool) -> None:
+        if alive:
+            self.coordinator_seen, self.coordinator_gone_since = True, None
+        elif self.coordinator_seen and self.coordinator_gone_since is None:
+            self.coordinator_gone_since = time.monotonic()
+
+    def coordinator_lost(self) -> bool:
+        """Watching, the coordinator's token vanished: hold the world until it is back (False) or
+        the grace is over (True)."""
+        if not self.watch_coordinator or self.coordinator_gone_since is None:
+            return False
+        while time.monotonic() - self.coordinator_gone_since < COORDINATOR_GRACE_S:
+            time.sleep(0.01)
+            self.take_inputs()
+            if self.coordinator_gone_since is None or self.node.stop_requested:
+                return False
+        return True
 
     def publish(self, out: Outgoing) -> None:
         for key, payload in out:
@@ -79,7 +114,7 @@ class SimworldDriver:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             self.take_inputs()
-            if self.node.stop_requested:
+            if self.node.stop_requested or self.coordinator_lost():
                 return False
             if self.node.robots_up():
                 return True
@@ -93,6 +128,8 @@ class SimworldDriver:
             self.take_inputs()
             if node.stop_requested:
                 return node.close("interrupted")
+            if self.coordinator_lost():
+                return node.close("coordinator_lost")
             tick = node.tick
             self.publish(node.begin_tick())
             if node.clock == "lockstep" or tick == 0:
@@ -132,6 +169,8 @@ def main(argv=None) -> int:
     p.add_argument("--deadline-s", type=float, default=3.0,
                    help="lockstep: wait at most this for commands (longer than a robot's beacon wait)")
     p.add_argument("--start-timeout-s", type=float, default=120.0)
+    p.add_argument("--watch-coordinator", action="store_true",
+                   help="end the run (coordinator_lost) when the coordinator's liveliness token is lost")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="simworld %(levelname)s %(message)s")
     sigterm_as_keyboard_interrupt()
@@ -149,16 +188,17 @@ def main(argv=None) -> int:
     log_key = keys.log()
     writer.on_frame = lambda body: bus.publish(log_key, body)  # the live stream, header aside
     node = SimworldNode(session, keys, args.clock, wall_clock=session.wall_clock, t0_monotonic=t0)
-    driver = SimworldDriver(node, bus)
+    driver = SimworldDriver(node, bus, watch_coordinator=args.watch_coordinator)
     reason = "error"
     try:
         if not driver.wait_for_robots(args.start_timeout_s):
-            reason = node.close("no_robots" if not node.stop_requested else "interrupted")
+            reason = node.close("interrupted" if node.stop_requested else
+                                "coordinator_lost" if driver.coordinator_lost() else "no_robots")
         else:
             bus.publish(log_key, encode_record(session.header))  # live viewers: the header first
             reason = driver.run(args.deadline_s, scenario.dt_s)
-    except KeyboardInterrupt:
-        reason = node.close("interrupted")
+    except KeyboardInterrupt:  # [edges #13] SIGTERM from the parent watch: the coordinator died
+        reason = node.close("coordinator_lost" if parent_gone() else "interrupted")
     except BaseException:
         node.close("error")
         raise

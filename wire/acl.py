@@ -13,7 +13,7 @@ robot N         its own pose (any cell), cmd, report; token     pose cells, its 
                 ``alive/N``                                      control; liveliness
 simworld        sense (every robot), tick, log; token            every cmd, control; liveliness
                 ``alive/simworld``
-coordinator     control                                          tick, every cmd, every report
+coordinator     control; token ``alive/coordinator``             tick, every cmd, every report
 observer        nothing                                          everything of the run
 =============== =============================================== ==============================
 
@@ -49,7 +49,7 @@ def _rights(keys: Keys, identity: str) -> tuple[list[str], list[str], list[str]]
         return ([keys.sense_all(), keys.tick(), keys.log()], [keys.alive_simworld()],
                 [keys.cmd_all(), keys.ctl()])
     if identity == COORDINATOR:
-        return [keys.ctl()], [], [keys.tick(), keys.cmd_all(), keys.report_all(), keys.log()]
+        return [keys.ctl()], [keys.alive_coordinator()], [keys.tick(), keys.cmd_all(), keys.report_all(), keys.log()]
     if identity == OBSERVER:
         return [], [], [keys.run_all()]
     if identity == FAULT_INJECTOR:

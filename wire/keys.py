@@ -7,6 +7,8 @@ Key space (one run = one subtree; the protocol version is in the root)::
     shoal/v1/<run>/cmd/<robot>              Cmd       robot -> simworld
     shoal/v1/<run>/alive/<robot>            liveliness token of a robot process
     shoal/v1/<run>/alive/simworld           liveliness token of the simworld process
+    shoal/v1/<run>/alive/coordinator        liveliness token of the coordinator (simworld ends the
+                                            run when it is lost)
     shoal/v1/<run>/ctl                      Control   coordinator -> everyone
     shoal/v1/<run>/report/<robot>           Report    robot -> coordinator
     shoal/v1/<run>/tick                     TickEvent simworld -> coordinator / recorder
@@ -77,6 +79,7 @@ _INT_RE = re.compile(r"(0|-?[1-9][0-9]*)\Z")
 #: channel names (the chunk after ``shoal/v1/<run>/``)
 POSE, SENSE, CMD, ALIVE, CTL, REPORT, TICK, LOG = "pose", "sense", "cmd", "alive", "ctl", "report", "tick", "log"
 SIMWORLD = "simworld"
+COORDINATOR = "coordinator"
 
 
 class MalformedKey(ValueError):
@@ -130,6 +133,11 @@ class Keys:
     def alive_simworld(self) -> str:
         return f"{self.root}/{ALIVE}/{SIMWORLD}"
 
+    def alive_coordinator(self) -> str:
+        """The coordinator's liveliness token: simworld watches it and ends the run (end reason
+        ``coordinator_lost``) when the coordinator is gone."""
+        return f"{self.root}/{ALIVE}/{COORDINATOR}"
+
     def ctl(self) -> str:
         return f"{self.root}/{CTL}"
 
@@ -171,7 +179,7 @@ class Keys:
         return f"{self.root}/{REPORT}/*"
 
     def alive_all(self) -> str:
-        """All liveliness tokens of the run (robots and simworld)."""
+        """All liveliness tokens of the run (robots, simworld and the coordinator)."""
         return f"{self.root}/{ALIVE}/*"
 
     def run_all(self) -> str:
@@ -201,7 +209,8 @@ def parse_key(key: str, run_id: str | None = None) -> tuple:
     """Parse any Shoal key into ``(channel, *fields)``.
 
     Returns ``("pose", cx, cy, robot)``, ``("sense", robot)``, ``("cmd", robot)``,
-    ``("alive", robot)`` or ``("alive", "simworld")``, ``("report", robot)``, ``("ctl",)``,
+    ``("alive", robot)``, ``("alive", "simworld")`` or ``("alive", "coordinator")``,
+    ``("report", robot)``, ``("ctl",)``,
     ``("tick",)``. Raises :class:`MalformedKey` with a readable message otherwise. When
     ``run_id`` is given, the key must belong to that run.
     """
@@ -236,7 +245,7 @@ def _parse_key(key: str, run_id: str | None) -> tuple:
     if ch in (SENSE, CMD, REPORT) and len(rest) == 1:
         return (ch, robot(rest[0]))
     if ch == ALIVE and len(rest) == 1:
-        return (ALIVE, SIMWORLD) if rest[0] == SIMWORLD else (ALIVE, robot(rest[0]))
+        return (ALIVE, rest[0]) if rest[0] in (SIMWORLD, COORDINATOR) else (ALIVE, robot(rest[0]))
     if ch in (CTL, TICK, LOG) and not rest:
         return (ch,)
     raise MalformedKey(f"key {key!r} is not a known Shoal key")

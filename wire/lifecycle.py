@@ -15,6 +15,14 @@ import threading
 import time
 
 
+PARENT_GONE = threading.Event()  # set by ``watch_parent`` just before its SIGTERM
+
+
+def parent_gone() -> bool:
+    """Whether this process is stopping because its parent died (``watch_parent``)."""
+    return PARENT_GONE.is_set()
+
+
 def watch_parent(period_s: float = 0.5) -> None:
     parent = os.environ.get("SHOAL_PARENT_PID")
     if not parent:
@@ -28,6 +36,7 @@ def watch_parent(period_s: float = 0.5) -> None:
             try:
                 os.kill(pid, 0)
             except ProcessLookupError:
+                PARENT_GONE.set()
                 os.kill(os.getpid(), signal.SIGTERM)
                 return
             except PermissionError:

@@ -11,14 +11,16 @@ the first ``Damage`` found (None: the log is whole). A whole log is:
 - the header first and only there; ticks contiguous from 0 (``t`` = previous + 1), each at
   ``s = t * dt_s``, every robot id one of the header's; one end record, last, at the last tick's
   ``t``, whose ``trajectory_sha256`` is the poses' (``TrajectoryHash``);
-- when the header says ``log_format >= 2`` (``TickLogWriter`` writes it): each frame's CRC-32 is
-  the one the end record lists in ``frames_crc32``, and the end record's own ``crc32`` matches it
-  (computed over the end record without that field). So a flipped byte anywhere is found, and
-  where: the first frame whose CRC differs.
+- when the header says ``log_format >= 2`` (``TickLogWriter`` writes it) or a record carries a
+  ``pc``: every record after the header carries the CRC-32 of the previous frame's body in
+  ``pc``, and the end record its own in ``crc32`` (over its body without that field). So a flipped
+  byte anywhere is found, and where: the first frame whose successor's ``pc`` disagrees (the
+  header's ``log_format`` is covered by tick 0's ``pc``).
 
 A damaged log is still useful up to its damage: ``LogScan.ticks`` are the ticks before it (the
-first damaged frame and everything after it are left out), which ``shoal check`` checks and says
-so, and ``shoal report`` turns into metrics.
+first damaged frame and everything after it are left out, and so is a last frame that no
+successor's CRC vouches for), which ``shoal check`` checks and says so, and ``shoal report``
+turns into metrics.
 """
 
 from __future__ import annotations
@@ -154,51 +156,69 @@ def scan_ticklog(path: Path) -> LogScan:
     path = Path(path)
     data = path.read_bytes()
     scan = LogScan(path)
-    frames: list[tuple[int, bytes]] = []  # (offset, body) of every whole frame
+
+    # 1. framing and msgpack, up to the first frame that is not a record
+    offsets: list[int] = []
+    bodies: list[bytes] = []
     records: list[dict] = []
-    damage: Optional[Damage] = None
+    framing: Optional[tuple[int, str]] = None  # (offset, what) of the first broken frame
     pos = 0
     while pos < len(data):
         left = len(data) - pos
-        if left < _LEN:
-            damage = Damage(len(frames), pos, f"{left} trailing byte(s), not a whole frame")
-            break
-        n = int.from_bytes(data[pos : pos + _LEN], "little")
-        if n > left - _LEN:
-            damage = Damage(len(frames), pos, f"a frame of {n} bytes with only {left - _LEN} left (truncated)")
-            break
-        body = data[pos + _LEN : pos + _LEN + n]
+        n = int.from_bytes(data[pos : pos + _LEN], "little") if left >= _LEN else 0
         try:
+            _need(left >= _LEN, f"{left} trailing byte(s), not a whole frame")
+            _need(n <= left - _LEN, f"a frame of {n} bytes with only {left - _LEN} left (truncated)")
+            body = data[pos + _LEN : pos + _LEN + n]
             rec = _decode(body)
         except _Bad as bad:
-            damage = Damage(len(frames), pos, str(bad))
+            framing = (pos, str(bad))
             break
-        frames.append((pos, body))
+        offsets.append(pos)
+        bodies.append(body)
         records.append(rec)
         pos += _LEN + n
-    scan.frames = len(frames)
+    scan.frames = len(records)
 
-    # the order and the records themselves, frame by frame up to the framing damage
+    # 2. frame by frame: the CRC chain, the record, its place in the order
     header: Optional[dict] = None
     ticks: list[dict] = []
     end: Optional[dict] = None
-    robots: set = set()
-    first_bad: Optional[Damage] = None
+    chained = False  # the log carries the CRC chain (log_format >= 2, or a 'pc' seen)
+    damage: Optional[Damage] = None
+    verified = -1  # the last frame a successor's 'pc' vouches for (chained logs)
     for i, rec in enumerate(records):
-        offset = frames[i][0]
         last_t = ticks[-1]["t"] if ticks else None
+        k = rec["k"]
         try:
-            k = rec["k"]
             if i == 0:
                 _need(k == "header", f"the first frame is a '{k}' record, not the header")
                 _check_header(rec)
                 header = rec
-                robots = set(rec["robots"])
+                fmt = rec.get("log_format", 1)
+                chained = _is_int(fmt) and fmt >= LOG_FORMAT
                 continue
+        except _Bad as bad:
+            damage = Damage(0, 0, str(bad))
+            break
+        try:
+            _need(not chained or "pc" in rec, f"a '{k}' record without 'pc' in a log with the CRC chain")
+        except _Bad as bad:
+            damage = Damage(i, offsets[i], str(bad), last_t)
+            break
+        if "pc" in rec:
+            chained = True
+            if rec["pc"] != zlib.crc32(bodies[i - 1]):
+                before = ticks[-2]["t"] if len(ticks) >= 2 else None
+                damage = Damage(i - 1, offsets[i - 1], "the frame was altered: its CRC-32 is not the one the next "
+                                "frame carries (or that frame's 'pc' was)", before)
+                break
+            verified = i - 1
+        try:
             _need(end is None, f"a '{k}' record after the end record")
             _need(k != "header", "a second header")
             if k == "tick":
-                _check_tick(rec, robots)
+                _check_tick(rec, set(header["robots"]))  # type: ignore[index]
                 want = 0 if last_t is None else last_t + 1
                 t = rec["t"]
                 _need(t == want, (f"tick {t} again (a duplicate frame)" if last_t is not None and t <= last_t
@@ -211,71 +231,42 @@ def scan_ticklog(path: Path) -> LogScan:
                 _check_end(rec)
                 _need(last_t is not None, "an end record before any tick")
                 _need(rec["t"] == last_t, f"the end record is at tick {rec['t']}, the last tick is {last_t}")
+                if chained or "crc32" in rec:
+                    _need(rec.get("crc32") == end_crc32(rec),
+                          "the end record was altered: its CRC-32 does not match it")
+                    verified = i
                 end = rec
         except _Bad as bad:
-            first_bad = Damage(i, offset, str(bad), last_t)
+            damage = Damage(i, offsets[i], str(bad), last_t)
             break
-    if first_bad is not None:
-        damage = first_bad  # it precedes any framing damage (which is at or after len(records))
-    elif damage is None and end is None:
+
+    # 3. what the frames do not say themselves
+    last_t = ticks[-1]["t"] if ticks else None
+    if damage is None and framing is not None:
+        what = f"{len(data) - framing[0]} trailing byte(s) after the end record" if end is not None else framing[1]
+        damage = Damage(len(records), framing[0], what, last_t)
+    if damage is None and end is None:
         if header is None:
             damage = Damage(0, 0, "an empty file: no header")
         else:
-            last = ticks[-1]["t"] if ticks else None
-            damage = Damage(len(frames), len(data), "no end record: the log stops "
-                            + (f"after tick {last}" if last is not None else "after the header")
-                            + " (its writer died, or the file was cut)", last)
-    elif damage is not None:
-        what = f"{len(data) - damage.offset} trailing byte(s) after the end record" if end is not None else damage.what
-        damage = Damage(damage.frame, damage.offset, what, ticks[-1]["t"] if ticks else None)
+            damage = Damage(len(records), len(data), "no end record: the log stops "
+                            + (f"after tick {last_t}" if last_t is not None else "after the header")
+                            + " (its writer died, or the file was cut)", last_t)
+    if damage is None and isinstance(end.get("trajectory_sha256"), str):  # type: ignore[union-attr]
+        traj = TrajectoryHash()
+        for rec in ticks:
+            traj.add_tick(rec["t"], rec["poses"])
+        if traj.hexdigest() != end["trajectory_sha256"]:  # type: ignore[index]
+            damage = Damage(len(records) - 1, offsets[-1], "the poses do not hash to the end record's "
+                            "trajectory_sha256 (a tick was altered)", last_t)
 
-    # integrity: CRCs (log_format >= 2) locate an altered frame; the trajectory hash covers poses
-    if end is not None and damage is None:
-        crc_damage = _check_crcs(header, end, frames, ticks)  # type: ignore[arg-type]
-        if crc_damage is not None:
-            damage = crc_damage
-        else:
-            scan.integrity = int(header.get("log_format", 1)) >= 2  # type: ignore[union-attr]
-            if isinstance(end.get("trajectory_sha256"), str):
-                traj = TrajectoryHash()
-                for rec in ticks:
-                    traj.add_tick(rec["t"], rec["poses"])
-                if traj.hexdigest() != end["trajectory_sha256"]:
-                    damage = Damage(len(frames) - 1, frames[-1][0],
-                                    "the poses do not hash to the end record's trajectory_sha256 (a tick was "
-                                    "altered)", ticks[-1]["t"])
-
-    # the intact prefix: the frames before the first damaged one (frame 0 the header, frame j + 1
-    # tick j, the end record last)
+    # 4. the intact prefix: the frames before the first damaged one (frame 0 the header, frame j + 1
+    # tick j, the end record last); with the CRC chain, only frames a CRC vouches for
     if damage is not None:
-        header = header if damage.frame > 0 else None
-        ticks = ticks[: max(damage.frame - 1, 0)]
-        end = end if end is not None and len(records) - 1 < damage.frame else None
+        keep = min(damage.frame, verified + 1) if chained else damage.frame
+        header = header if keep > 0 else None
+        ticks = ticks[: max(keep - 1, 0)]
+        end = end if end is not None and len(records) - 1 < keep else None
     scan.header, scan.ticks, scan.end, scan.damage = header, ticks, end, damage
+    scan.integrity = chained and damage is None
     return scan
-
-
-def _check_crcs(header: dict, end: dict, frames: list[tuple[int, bytes]], ticks: list[dict]) -> Optional[Damage]:
-    """The first frame whose CRC-32 differs from the end record's list (None: all match or the
-    log predates CRCs)."""
-    fmt = header.get("log_format", 1)
-    if not _is_int(fmt) or fmt < LOG_FORMAT:
-        return None
-    end_offset = frames[-1][0]
-    last_t = ticks[-1]["t"] if ticks else None
-    crcs, own = end.get("frames_crc32"), end.get("crc32")
-    if not isinstance(crcs, list) or not _is_int(own):
-        return Damage(len(frames) - 1, end_offset, "the end record has no CRCs (frames_crc32, crc32), which "
-                      f"log_format {fmt} writes", last_t)
-    if end_crc32(end) != own:
-        return Damage(len(frames) - 1, end_offset, "the end record's CRC-32 does not match it (the record "
-                      "was altered)", last_t)
-    if len(crcs) != len(frames) - 1:
-        return Damage(len(frames) - 1, end_offset, f"the end record lists {len(crcs)} frame CRCs for "
-                      f"{len(frames) - 1} frames", last_t)
-    for i, ((offset, body), want) in enumerate(zip(frames[:-1], crcs)):
-        if zlib.crc32(body) != want:
-            before = [r["t"] for r in ticks[: max(i - 1, 0)]]
-            return Damage(i, offset, "the frame's CRC-32 differs from the end record's (the frame was altered)",
-                          before[-1] if before else None)
-    return None

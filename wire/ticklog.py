@@ -15,11 +15,12 @@ Records (key ``k``):
 - ``end``: ``reason`` (foraged | max_time | interrupted | coordinator_lost | no_robots | error),
   ``t``, ``s``, ``trajectory_sha256`` and free extras.
 
-Integrity (``log_format`` 2, written by ``TickLogWriter``): the header carries ``log_format``; the
-end record carries ``frames_crc32``, the CRC-32 of every frame's body before it, and ``crc32``,
-the CRC-32 of its own body without that field. ``wire.logcheck.scan_ticklog`` checks a log
-against all of this (framing, record shapes, order, contiguous ticks, CRCs) and names the first
-damage; ``read_ticklog`` is the lenient reader for logs being written.
+Integrity (``log_format`` 2, written by ``TickLogWriter``): the header carries ``log_format``;
+every later record carries ``pc``, the CRC-32 of the previous frame's body (a chain: an altered
+frame is found by its successor), and the end record ``crc32``, the CRC-32 of its own body
+without that field. ``wire.logcheck.scan_ticklog`` checks a log against all of this (framing,
+record shapes, order, contiguous ticks, CRCs) and names the first damage; ``read_ticklog`` is
+the lenient reader for logs being written.
 
 Every runtime writes poses the same way, so ``trajectory_sha256`` (sha256 over every robot's pose
 at every tick, packed ``<iiddd`` as tick, id, x, y, heading) is comparable across runtimes.
@@ -39,7 +40,7 @@ import msgpack
 _LEN = struct.Struct("<I")
 _POSE = struct.Struct("<iiddd")
 LOG_FORMAT = 2  # the header's ``log_format``: 2 = CRCs in the end record (module doc)
-_INTEGRITY_FIELDS = ("frames_crc32", "crc32")
+_INTEGRITY_FIELDS = ("pc", "crc32")
 
 
 class TickLogError(ValueError):
@@ -60,19 +61,20 @@ class TickLogWriter:
         self.path = Path(path)
         self._f = open(self.path, "xb", buffering=0)
         self.on_frame = None  # optional callable(body: bytes), e.g. publish on ``Keys.log()``
-        self._crcs: list[int] = []
+        self._prev_crc: int | None = None  # CRC-32 of the last frame's body (None: no frame yet)
 
     def write(self, record: dict[str, Any]) -> bytes:
         """Append one record; returns its msgpack body (what the ``log`` key streams)."""
-        kind = record.get("k")
-        if kind == "header" and not self._crcs:
-            record = {**record, "log_format": LOG_FORMAT}
-        elif kind == "end":
-            record = {k: v for k, v in record.items() if k not in _INTEGRITY_FIELDS}
-            record["frames_crc32"] = list(self._crcs)
+        record = {k: v for k, v in record.items() if k not in _INTEGRITY_FIELDS}
+        if self._prev_crc is None:
+            if record.get("k") == "header":
+                record["log_format"] = LOG_FORMAT
+        else:
+            record["pc"] = self._prev_crc
+        if record.get("k") == "end":
             record["crc32"] = zlib.crc32(encode_record(record))
         body = encode_record(record)
-        self._crcs.append(zlib.crc32(body))
+        self._prev_crc = zlib.crc32(body)
         self._f.write(_LEN.pack(len(body)) + body)  # one write per frame, unbuffered
         if self.on_frame is not None:
             self.on_frame(body)

@@ -111,7 +111,8 @@ class Swarm:
         header = header_fields(scenario, method, "processes", clock, fault_plan)
         header["security"] = security
         self.simworld = self._spawn([sys.executable, "-m", "simworld", "--run-dir", str(run_dir), "--clock", clock,
-                                     *self.common_args(SIMWORLD)], logs / "simworld.log", env, stdin_json=header)
+                                     "--watch-coordinator", *self.common_args(SIMWORLD)], logs / "simworld.log",
+                                    env, stdin_json=header)
         self.robots: dict[int, subprocess.Popen] = {}
         # a robot reads no file of the run: its RobotConfig comes on its standard input
         for rid, config in robot_configs(scenario, method, clock).items():
@@ -208,6 +209,8 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
     except BaseException:
         swarm.stop()
         raise
+    # simworld watches this token: it ends the run (coordinator_lost) when the coordinator is gone
+    bus.declare_token(keys.alive_coordinator())
     if on_start is not None:
         on_start({"router": swarm.endpoint, "run_id": run_id, "security": security})
     ticks, cmds, reports = Inbox(), Inbox(), Inbox()
