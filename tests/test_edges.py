@@ -522,9 +522,40 @@ def test_a_sigkilled_coordinator_ends_the_run_in_seconds(tmp_path):
     assert time.monotonic() - killed_at < 10, "simworld outlived its coordinator"
     scan = scan_ticklog(out / "ticks.log")
     assert scan.damage is None and scan.end["reason"] == "coordinator_lost"
-    # no empty world: every tick but the final one has the robots in it
-    assert all(len(r["poses"]) == 9 for r in scan.ticks[:-1])
+    # no empty world ticking on: once robots drop out (they die with the coordinator), a tick or two
+    counts = [len(r["poses"]) for r in scan.ticks]
+    first_short = next((i for i, n in enumerate(counts) if n < 9), len(counts))
+    assert len(counts) - first_short <= 3, counts[-12:]
     assert "coordinator_lost" in (out / "logs" / "simworld.log").read_text()
+    res = run_shoal("report", str(out))  # the coordinator wrote no metrics: the log alone has them
+    assert res.returncode == 0 and "end: coordinator_lost" in res.stdout, res.stderr
+    assert json.loads((out / "metrics.json").read_text())["end_reason"] == "coordinator_lost"
+
+
+@pytest.mark.slow
+def test_a_stopped_coordinator_is_lost_through_its_token_past_the_acl(tmp_path):
+    """SIGSTOP keeps the coordinator's process (no parent watch fires) but its zenoh lease runs
+    out: simworld sees the token vanish through the run's ACL, holds, then ends the run."""
+    out = tmp_path / "s"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    p = subprocess.Popen([sys.executable, "-m", "coordinator", "run", "paper-4.2", "--out", str(out), "--quiet"],
+                         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not ((out / "ticks.log").is_file()
+                                                   and (out / "ticks.log").stat().st_size > 40_000):
+            time.sleep(0.1)
+        p.send_signal(signal.SIGSTOP)
+        stopped_at = time.monotonic()
+        log = out / "logs" / "simworld.log"
+        while time.monotonic() - stopped_at < 20 and "simworld ended" not in log.read_text():
+            time.sleep(0.1)
+        lost_after = time.monotonic() - stopped_at
+    finally:
+        p.send_signal(signal.SIGCONT)
+    stdout, _err = p.communicate(timeout=120)
+    assert "simworld ended: coordinator_lost" in log.read_text() and lost_after < 8, lost_after
+    assert p.returncode == 1 and "end: coordinator_lost" in stdout  # a run that ended abnormally
 
 
 # -- the router --------------------------------------------------------------------------------
