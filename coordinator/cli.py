@@ -151,7 +151,8 @@ def cmd_run(args) -> int:
     print(summary_line(metrics))
     for f in metrics.get("faults", []):
         if f.get("applied") is False:
-            _note(f"--fault {f.get('kind')}:{f.get('target')}@{f.get('at_s')} did nothing: {f.get('not_applied')}")
+            _note(f"--fault {f.get('kind')}:{f.get('target')}@{f.get('at_s', 0):g} did nothing: "
+                  f"{f.get('not_applied')}")
     reason = metrics["end_reason"]
     if reason == "interrupted":
         return EXIT_INTERRUPTED
