@@ -32,7 +32,7 @@ is_pilot, pilot_id, followed_epoch] and ``poses`` = [rid, x, y, heading] (``wire
     ids embed the robot that started the census, so two components never legitimately share one).
 
 The bound (ticks are rounds in lockstep: a tick-t decision reads the tick-t beacons, so a gossip
-record made while deciding tick t reaches hop k while deciding tick t+k; ``agent.core.gossip``):
+record made while deciding tick t reaches hop k while deciding tick t+k; docs/gossip.md §8):
 
 - the change is noticed by some member x at the latest at ``t0 + max(s, h) - 1``: a robot that
   stops being heard from t0 leaves its neighbours' adjacency at ``t0 + s - 1`` (s =
@@ -56,7 +56,7 @@ its hop distance to the source (at most D) before it starts a census, and a robo
 after an assignment for a new source's first beat before it counts that source's silence, so a
 change within that long of the previous component's grouping (its clock + its bound + 2·its D)
 gets 2·D more.
-Not covered (``agent.core.gossip``, *limits*): without liveliness, a member that dies unseen at
+Not covered (docs/gossip.md §9, *limits*): without liveliness, a member that dies unseen at
 the edge of everyone's range, and the census timeout that recovers from it.
 """
 

@@ -9,9 +9,8 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from agent.core.epoch import epoch_counter
-from agent.core.gossip import (GossipFormatError, GossipGrouping, GossipPayload, central_assignment,
-                               encode_payload, parse_payload, quantise_m)
-from agent.core.delta_census import DeltaBlock, DeltaEntry, View
+from agent.core.gossip import (DeltaBlock, DeltaEntry, GossipFormatError, GossipGrouping, GossipPayload, View,
+                               central_assignment, encode_payload, parse_payload, quantise_m)
 from agent.core.params import BrainParams
 from conftest import beacon, sense, target
 from wire.physics import Physics
@@ -263,7 +262,7 @@ def test_backlog_beacons_give_their_gossip_but_not_their_hearing():
     old = beacon(sender=0, tick=net.tick, xy=net.points[0], gossip=blob)
     far.incoming(s, [], backlog=[old])
     assert {0, 1, 2} <= set(far.records) and far.epoch is not None and far.epoch.key() >= full.epoch.key()
-    assert 0 not in far._last_heard  # heard nobody this tick
+    assert 0 not in far._neighbours.last_heard  # heard nobody this tick
 
 
 def test_a_pilot_that_hears_a_newer_epoch_steps_down_until_it_catches_up():
@@ -386,20 +385,18 @@ def test_after_any_fault_sequence_every_component_agrees_with_the_central_som(
 def test_a_clamped_heartbeat_age_is_no_beat():
     """Ages are clamped below 0xFFFF on the wire; a clamped age must not count as a fresh beat
     (two robots passing it back and forth would otherwise keep a dead source alive)."""
-    from agent.core.gossip import GossipPayload, encode_payload
-
     node = GossipGrouping(0, BrainParams(), 3, 0.1)
     s = sense(tick=100_000, xy=(10.0, 10.0), targets=(target(0, 40.0, 40.0),), in_range=(1,))
     node.outgoing(s)
     blob = encode_payload(GossipPayload(0, (), None, ((7, 0xFFFE), (8, 5)), -1, ()))
     node.incoming(s, [beacon(sender=1, tick=s.tick, xy=(12.0, 10.0), gossip=blob)])
-    assert 7 not in node._beat and node._beat[8] == s.tick - 5
+    assert 7 not in node._heartbeats.latest and node._heartbeats.latest[8] == s.tick - 5
 
 
 def test_history_stays_bounded_when_ticks_are_skipped(monkeypatch):
-    import agent.core.gossip as gossip
+    from agent.core.gossip import history
 
-    monkeypatch.setattr(gossip, "_HISTORY_TICKS", 50)
+    monkeypatch.setattr(history, "HISTORY_TICKS", 50)
     node = GossipGrouping(0, BrainParams(), 3, 0.1)
     for tick in range(0, 2000, 3):  # a robot that misses two ticks in three (paused, lagging)
         s = sense(tick=tick, xy=(10.0, 10.0), targets=(target(0, 40.0, 40.0),))

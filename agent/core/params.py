@@ -114,7 +114,7 @@ class GossipParams:
     range_margin_m: float = 1.0  # a neighbour that fell silent closer than comm_radius_m minus this
     # (and minus both robots' travel during silence_ticks) cannot have driven out of range: it left
     view_refresh_ticks: int = 600  # a delta census reuses its base view's positions (module
-    # agent.core.delta_census); once they are older than this, an event takes a full census instead
+    # docs/gossip.md §4); once they are older than this, an event takes a full census instead
     census_stall_ticks: int = 6  # an incomplete census that got no new record this long is blocked
     # (a link it flooded over broke, a listed robot died before answering): start a new one. In a
     # fixed graph records arrive at most 2 ticks apart (d(i,y) + d(y,me) moves by <= 2 per hop)

@@ -1,0 +1,88 @@
+"""History: where I was and whom I heard at each tick, and when I last heard each neighbour.
+
+Contract. A census answer is made from this history alone, so it is a pure function of the
+robot's past: ``History`` keeps the last ``HISTORY_TICKS`` ticks (a snapshot older than that is
+answered from the oldest kept); ``Neighbourhood`` says whom I hear now and whom I just lost.
+docs/gossip.md §3.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+
+HISTORY_TICKS = 6000  # ticks of history kept (10 min at 10 Hz)
+
+
+class History:
+    """My (x, y, heard) per tick, ``heard`` sorted; ticks only grow (a paused robot skips some)."""
+
+    def __init__(self) -> None:
+        self.ticks_kept = HISTORY_TICKS
+        self.first_tick: int | None = None
+        self._at: dict[int, tuple[float, float, tuple[int, ...]]] = {}  # tick -> (x, y, heard), in tick order
+
+    def __len__(self) -> int:
+        return len(self._at)
+
+    def __iter__(self) -> Iterator[int]:
+        """The ticks held, oldest first."""
+        return iter(self._at)
+
+    def note(self, tick: int, x_m: float, y_m: float, heard: tuple[int, ...]) -> None:
+        if self.first_tick is None:
+            self.first_tick = tick
+        self._at[tick] = (x_m, y_m, heard)
+        while self._at:
+            oldest = next(iter(self._at))
+            if oldest > tick - self.ticks_kept:
+                break
+            del self._at[oldest]
+
+    def state_at(self, tick: int) -> tuple[float, float, tuple[int, ...]]:
+        """My (x, y, heard) at ``tick``: the latest I had at or before it; before my first tick my
+        earliest position and nobody heard (I was not there)."""
+        if tick in self._at:
+            return self._at[tick]
+        earlier = [t for t in self._at if t <= tick]
+        if earlier:
+            return self._at[max(earlier)]
+        x, y, _ = self._at[min(self._at)]
+        return x, y, ()
+
+    def heard_at(self, tick: int) -> tuple[int, ...]:
+        """Whom I heard at ``tick`` exactly (nobody if I did not run then: paused, or a skipped tick)."""
+        h = self._at.get(tick)
+        return h[2] if h is not None else ()
+
+
+class Neighbourhood:
+    """When and where I last heard each robot, and whom I count as a neighbour now."""
+
+    def __init__(self) -> None:
+        self.last_heard: dict[int, int] = {}  # robot -> tick
+        self.last_xy: dict[int, tuple[float, float]] = {}  # robot -> where it was then (metres)
+        self.nbrs: tuple[int, ...] = ()  # sorted
+
+    def heard(self, robot: int, tick: int, x_m: float, y_m: float) -> None:
+        self.last_heard[robot] = tick
+        self.last_xy[robot] = (x_m, y_m)
+
+    def update(self, tick: int, silence_ticks: int) -> list[int]:
+        """Recount my neighbours at ``tick`` (the robots heard within ``silence_ticks``); returns
+        those lost since the last count, by id."""
+        nbrs = tuple(sorted(j for j, t in self.last_heard.items() if tick - t < silence_ticks))
+        lost = [j for j in self.nbrs if j not in nbrs]
+        self.nbrs = nbrs
+        return lost
+
+    def lost_within(self, lost: Iterable[int], since_tick: int, x_m: float, y_m: float, radius_m: float) -> bool:
+        """Whether a robot of ``lost`` that I still heard at or after ``since_tick`` was last heard
+        closer to (x_m, y_m) than ``radius_m``."""
+        r2 = radius_m ** 2
+        for j in lost:
+            if self.last_heard[j] < since_tick:
+                continue
+            x, y = self.last_xy[j]
+            if (x - x_m) ** 2 + (y - y_m) ** 2 < r2:
+                return True
+        return False
