@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+import msgpack
 import numpy as np
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
@@ -513,8 +514,6 @@ def test_delta_and_view_blocks_round_trip_and_reject_bad_shapes():
     assert p.delta == block and p.view == view and p.want_view == 9
     quiet = parse_payload(encode_payload(GossipPayload(1, (), None, ())))
     assert quiet.delta is None and quiet.view is None and quiet.want_view == -1
-    import msgpack
-
     for ext in ([None, None], [[1, 2, [[2, [3]]]], None, -1], [None, [1, 0, [[3, 0, 0, []], [2, 0, 0, []]]], -1],
                 [None, [1, 0, []], -1], [[1, 2, ["x"]], None, -1], [None, None, "e"], [[1, [], []], None, -1],
                 [[1, 2, [[2, [3], [1], 5, 5]]], None, -1], [[1, 2, [[2, [3, 1], []]]], None, -1],
@@ -525,3 +524,89 @@ def test_delta_and_view_blocks_round_trip_and_reject_bad_shapes():
         except GossipFormatError:
             continue
         raise AssertionError(f"accepted {ext}")
+
+
+def _reference_encode(p: GossipPayload) -> bytes:
+    """The hand-written encoder the declared schema replaced (kept as the reference of the bytes)."""
+    def cm(v):
+        return round(v / 0.01)
+
+    def coordinate(v):
+        k = round(v * 100)
+        return k if abs(k) < 10**9 and k / 100 == v else v
+
+    def epoch(e):
+        out = [e.epoch, e.snapshot_tick, e.initiator, [[k, coordinate(x), coordinate(y)] for k, x, y in e.targets]]
+        return out + [e.base, e.base_size] if e.base >= 0 else out
+
+    want = [p.want_snap, list(p.want)] if p.want else None
+    out = [p.digest, [[r.robot, r.version, list(r.nbrs), r.snap_tick, cm(r.x_m), cm(r.y_m)] for r in p.records],
+           epoch(p.epoch) if p.epoch else None, [v for b in p.beats for v in b], want]
+    if p.delta is not None or p.view is not None or p.want_view >= 0:
+        delta = None
+        if p.delta is not None:
+            delta = [p.delta.snap, p.delta.base,
+                     [[e.robot, *e.added, *(-1 - r for r in e.removed)] if e.position is None
+                      else [[e.robot, cm(e.position[0]), cm(e.position[1])], *e.added]
+                      for e in p.delta.entries]]
+        view = None
+        if p.view is not None:
+            view = [p.view.view_id, p.view.born_tick,
+                    [[r, cm(x), cm(y), list(n)] for r, (x, y), n in zip(p.view.members, p.view.positions,
+                                                                        p.view.nbrs)]]
+        out.append([delta, view, p.want_view])
+    return msgpack.packb(out, use_bin_type=True)
+
+
+def _faulty_run_blobs(seed, rounds=60):
+    """Every gossip payload a random run emits: 6-13 robots, two targets, random kills, pauses,
+    resumes, partitions, heals and new targets."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(6, 14))
+    pts = [tuple(p) for p in rng.uniform(10.0, 30.0, (n, 2))]
+    net = Net(pts, 8.0, [tuple(t) for t in rng.uniform(0.0, 40.0, (2, 2))], seed=seed, liveliness=True)
+    blobs = []
+
+    def recorded(outgoing):
+        def record(sensed):
+            blobs.append(outgoing(sensed))
+            return blobs[-1]
+        return record
+
+    for node in net.nodes.values():
+        node.outgoing = recorded(node.outgoing)
+    for _ in range(rounds):
+        u, robot = rng.random(), int(rng.integers(n))
+        if u < 0.04 and len(net.dead) < n - 2:
+            net.dead.add(robot)
+        elif u < 0.10:
+            net.paused.add(robot)
+        elif u < 0.16:
+            net.paused.discard(robot)
+        elif u < 0.19:
+            x_cut = float(rng.uniform(10.0, 30.0))
+            net.cut = lambda i, j, x=x_cut: (pts[i][0] < x) != (pts[j][0] < x)
+        elif u < 0.23:
+            net.cut = None
+        elif u < 0.25:
+            net.targets = net.targets + (target(len(net.targets), *rng.uniform(0.0, 40.0, 2)),)
+        net.round()
+    return blobs
+
+
+def test_the_declared_codec_writes_the_bytes_of_the_hand_written_one():
+    """Every payload of three faulty runs (seeds chosen so that they carry every part of the
+    layout) re-encodes to its own bytes, and those are the hand-written encoder's bytes."""
+    kinds = set()
+    for seed in (0, 5, 29):
+        for blob in set(_faulty_run_blobs(seed)):
+            p = parse_payload(blob)
+            assert encode_payload(p) == blob == _reference_encode(p)
+            kinds |= {k for k, v in {
+                "record": p.records, "epoch": p.epoch, "delta epoch": p.epoch and p.epoch.base >= 0,
+                "float target": p.epoch and any(round(x * 100) / 100 != x for _, x, _ in p.epoch.targets),
+                "beats": p.beats, "want": p.want, "delta": p.delta,
+                "full-form entry": p.delta and any(e.position for e in p.delta.entries),
+                "removed ids": p.delta and any(e.removed for e in p.delta.entries),
+                "view": p.view, "want view": p.want_view >= 0}.items() if v}
+    assert len(kinds) == 11, kinds
