@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 
 import msgpack
@@ -610,3 +611,43 @@ def test_the_declared_codec_writes_the_bytes_of_the_hand_written_one():
                 "removed ids": p.delta and any(e.removed for e in p.delta.entries),
                 "view": p.view, "want view": p.want_view >= 0}.items() if v}
     assert len(kinds) == 11, kinds
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(3, 8), radius=st.floats(6.0, 14.0), n_targets=st.integers(1, 3), seed=st.integers(0, 2**16),
+       kills=st.lists(st.tuples(st.integers(1, 20), st.integers(0, 7)), max_size=2), shuffle=st.randoms())
+def test_outputs_do_not_depend_on_the_order_of_the_inputs(n, radius, n_targets, seed, kills, shuffle):
+    """Two copies of every robot get the same tick inputs, the second in shuffled orders (this
+    tick's beacons, the backlog of last tick's, the gone robots, the targets on the Sense): their
+    beacons' gossip is the same byte for byte and so are their assignments, tick after tick."""
+    rng = np.random.default_rng(seed)
+    pts = [tuple(p) for p in rng.uniform(10.0, 30.0, (n, 2))]
+    targets = tuple(target(k, *rng.uniform(0.0, 40.0, 2)) for k in range(n_targets))
+    copies = [Net(pts, radius, [], seed=seed).nodes for _ in range(2)]
+    dead: set[int] = set()
+    previous: dict[int, object] = {}
+
+    def shuffled(items):
+        items = list(items)
+        shuffle.shuffle(items)
+        return items
+
+    for tick in range(25):
+        dead |= {robot % n for at, robot in kills if at == tick and len(dead) < n - 1}
+        live = [i for i in range(n) if i not in dead]
+        heard = {i: [j for j in live if j != i and math.dist(pts[i], pts[j]) <= radius] for i in live}
+        blobs = [{i: nodes[i].outgoing(sense(robot=i, tick=tick, xy=pts[i], targets=ts, in_range=heard[i]))
+                  for i in live} for nodes, ts in ((copies[0], targets), (copies[1], tuple(shuffled(targets))))]
+        assert blobs[0] == blobs[1], f"tick {tick}: gossip differs"
+        beacons = {i: beacon(sender=i, tick=tick, xy=pts[i], gossip=blobs[0][i]) for i in live}
+        for i in live:
+            backlog = [previous[j] for j in heard[i] if j in previous and (i + j + tick) % 3 == 0]
+            now = [beacons[j] for j in heard[i]]
+            copies[0][i].incoming(sense(robot=i, tick=tick, xy=pts[i], targets=targets), now, backlog,
+                                  frozenset(dead))
+            copies[1][i].incoming(sense(robot=i, tick=tick, xy=pts[i], targets=tuple(shuffled(targets))),
+                                  shuffled(now), shuffled(backlog), shuffled(dead))
+            a, b = copies[0][i].assignment(), copies[1][i].assignment()
+            assert (a is None) == (b is None), f"tick {tick}: robot {i} assigned in one copy only"
+            assert a is None or (a.epoch, a.group_of, a.pilot_of) == (b.epoch, b.group_of, b.pilot_of)
+        previous = beacons

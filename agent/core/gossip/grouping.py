@@ -1,8 +1,10 @@
 """``GossipGrouping``: one robot's sub-group state machine, composing the gossip package's parts.
 
 Contract. Pure (no clock, no I/O, no global randomness): the output (beacon payloads and the
-assignment) is a function of the constructor arguments and the inputs so far. Members of one
-component agree on one assignment within ``shoal check``'s bound. docs/gossip.md §1 and §9.
+assignment) is a function of the constructor arguments and the inputs so far. Every input is put
+in canonical order here (beacons by sender then tick, targets and gone robots by id), so no
+reduction behind it depends on the order a runtime delivered them in. Members of one component
+agree on one assignment within ``shoal check``'s bound. docs/gossip.md §1 and §9.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from agent.core.gossip.payload import MAX_WANT, GossipPayload, encode_payload, p
 from agent.core.gossip.schema import GossipFormatError, quantise_m
 from agent.core.gossip.views import View, ViewCache, view_id
 from agent.core.params import BrainParams
-from agent.core.robot import Assignment
+from agent.core.robot import Assignment, canonical_beacons, canonical_targets
 from wire.messages import Beacon, Sense
 from wire.physics import Physics
 
@@ -98,9 +100,10 @@ class GossipGrouping:
         received but superseded before this decision (real time): their gossip is taken, their
         hearing is not (adjacency and liveness come from ``beacons`` only). ``gone``: the robots
         whose liveliness the runtime sees lost now (all of them, not only new ones; a robot that
-        comes back leaves the set)."""
+        comes back leaves the set). Any order: each is put in canonical order first."""
         tick = sensed.tick
-        self._gone_since = {r: self._gone_since.get(r, tick) for r in gone if r != self.robot_id}
+        beacons, backlog = canonical_beacons(beacons), canonical_beacons(backlog)
+        self._gone_since = {r: self._gone_since.get(r, tick) for r in sorted(gone) if r != self.robot_id}
         my_digest = self.digest()
         best: EpochRecord | None = None
         new_snaps: set[int] = set()
@@ -156,7 +159,7 @@ class GossipGrouping:
                 if snap == self.epoch.snapshot_tick:
                     st.resend(robots)
         cause = cause or self._triggers.cause(
-            self.params.gossip, tick, sensed.x_m, sensed.y_m, sensed.targets, beacons, lost, self.epoch,
+            self.params.gossip, tick, sensed.x_m, sensed.y_m, canonical_targets(sensed.targets), beacons, lost, self.epoch,
             first_tick=self._history.first_tick, neighbours=self._neighbours, assigned=self._assigned_current(),
             census_moved=self._census_moved, base_held=self.epoch is not None and self.epoch.base in self._views,
             members=self._members, gone_since=self._gone_since, heartbeats=self._heartbeats)
