@@ -12,7 +12,7 @@ The protocol is described in docs/gossip.md. Modules, one concept each:
 """
 
 from agent.core.gossip.assignment import central_assignment
-from agent.core.gossip.census import FullCensus, MemberRecord, hop_distances, mutual_closure
+from agent.core.gossip.census import MemberRecord, mutual_closure
 from agent.core.gossip.delta_census import DeltaBlock, DeltaCensus, DeltaEntry
 from agent.core.gossip.epochs import DELTA_CAUSES, EVENT_CAUSES, EpochRecord
 from agent.core.gossip.grouping import GossipGrouping
@@ -22,7 +22,7 @@ from agent.core.gossip.views import View, view_id
 
 __all__ = [
     "DELTA_CAUSES", "EVENT_CAUSES", "POSITION_QUANTUM_M", "DeltaBlock", "DeltaCensus", "DeltaEntry", "EpochRecord",
-    "FullCensus", "GossipFormatError", "GossipGrouping", "GossipPayload", "MemberRecord", "View",
-    "central_assignment", "encode_payload", "hop_distances", "mutual_closure", "parse_payload",
+    "GossipFormatError", "GossipGrouping", "GossipPayload", "MemberRecord", "View",
+    "central_assignment", "encode_payload", "mutual_closure", "parse_payload",
     "quantise_m", "quiet_payload_bound_bytes", "view_id",
 ]

@@ -183,7 +183,11 @@ class _Field:
         self.enc, self.parse = _value(dom.axis if isinstance(dom, XY) else dom, where)
 
     def put(self, obj, out):
-        self.put_value(getattr(obj, self.name), out)
+        v, enc = getattr(obj, self.name), self.enc
+        if self.width == 1:  # the hot path: every field of every beacon
+            out.append(enc(v) if enc else v)
+        else:
+            self.put_value(v, out)
 
     def take(self, items, i, into):
         into[self.name] = self.take_value(items, i)
@@ -218,7 +222,10 @@ class _Array:
         self.absent = tuple((n, defaults[n]) for n in self.names)  # the values that leave a group out
 
     def holds_defaults(self, obj) -> bool:
-        return all(getattr(obj, n) == d for n, d in self.absent)
+        for n, d in self.absent:
+            if getattr(obj, n) != d:
+                return False
+        return True
 
     def put(self, obj, out: list) -> None:
         for s in self.fixed:
@@ -367,9 +374,12 @@ class _RecordCodec:
         self.cls, self.invariant = cls, cls.GOSSIP_INVARIANT
 
     def encode(self, obj: Any) -> list:
+        out: list = []
+        if len(self.forms) == 1:
+            self.forms[0].put(obj, out)
+            return out
         for array, left_out in zip(self.forms, self.left_out):
             if all(getattr(obj, n) == d for n, d in left_out):
-                out: list = []
                 array.put(obj, out)
                 return out
         raise ValueError(f"{self.cls.__name__}: no wire form holds {obj!r}")

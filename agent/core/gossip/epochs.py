@@ -99,10 +99,10 @@ class EpochTriggers:
 
     def cause(self, g: GossipParams, tick: int, x_m: float, y_m: float, targets: Sequence[Target],
               beacons: Sequence[Beacon], lost: Sequence[int], epoch: EpochRecord | None, *, first_tick: int,
-              neighbours: Neighbourhood,
-              assigned: bool, census_moved: int, base_held: bool, members: tuple[int, ...],
-              gone_since: Mapping[int, int], heartbeats: Heartbeats) -> str | None:
-        """The cause of an epoch I must start at ``tick``, or None. ``beacons``: this tick's, by
+              neighbours: Neighbourhood, assigned: bool, census_moved: int, base_held: bool,
+              members: tuple[int, ...], gone_since: Mapping[int, int], heartbeats: Heartbeats) -> str | None:
+        """The cause of an epoch I must start at ``tick``, or None, under the gossip parameters ``g``
+        (read at each call: they may be swapped). ``beacons``: this tick's, by
         sender; ``lost``: neighbours I stopped hearing now; ``assigned``: I hold ``epoch``'s
         assignment (of ``members``); ``census_moved``: the tick ``epoch``'s census last grew;
         ``base_held``: I hold the view ``epoch`` is based on; ``gone_since``: robots whose
@@ -117,7 +117,7 @@ class EpochTriggers:
         assigned_targets = {t[0] for t in e.targets}
         if any(t.open and t.id not in assigned_targets for t in targets):
             return "target"
-        # not heard at my epoch's snapshot: its census already goes without the lost robot
+        # (a lost robot last heard before my epoch's snapshot does not count: that census goes without it)
         if lost and neighbours.lost_within(lost, e.snapshot_tick, x_m, y_m, self.stay_radius_m):
             return "silent"
         if not assigned:

@@ -10,6 +10,7 @@ agree on one assignment within ``shoal check``'s bound. docs/gossip.md ยง1 and ย
 from __future__ import annotations
 
 from collections.abc import Collection, Sequence
+from dataclasses import dataclass, field
 
 from agent.core.gossip.assignment import central_assignment
 from agent.core.gossip.census import FullCensus, MemberRecord, hop_distances
@@ -23,8 +24,19 @@ from agent.core.gossip.schema import GossipFormatError, quantise_m
 from agent.core.gossip.views import View, ViewCache, view_id
 from agent.core.params import BrainParams
 from agent.core.robot import Assignment, canonical_beacons, canonical_targets
-from wire.messages import Beacon, Sense
+from wire.messages import Beacon, Sense, Target
 from wire.physics import Physics
+
+
+@dataclass
+class _Brought:
+    """What this tick's payloads brought that is taken once all are read."""
+
+    best_epoch: EpochRecord | None = None  # the best epoch offered that beats mine
+    new_snaps: set[int] = field(default_factory=set)  # snapshots of the census records that were news
+    blocks: list[DeltaBlock] = field(default_factory=list)
+    wants: list[tuple[int, tuple[int, ...]]] = field(default_factory=list)  # (snapshot, robots) asked for
+    views: list[View] = field(default_factory=list)  # views pushed to me
 
 
 class GossipGrouping:
@@ -105,11 +117,7 @@ class GossipGrouping:
         beacons, backlog = canonical_beacons(beacons), canonical_beacons(backlog)
         self._gone_since = {r: self._gone_since.get(r, tick) for r in sorted(gone) if r != self.robot_id}
         my_digest = self.digest()
-        best: EpochRecord | None = None
-        new_snaps: set[int] = set()
-        blocks: list[DeltaBlock] = []
-        wants: list[tuple[int, tuple[int, ...]]] = []  # (snap, robots)
-        views: list[View] = []
+        brought = _Brought()
         for b, current in [(b, False) for b in backlog] + [(b, True) for b in beacons]:
             if current:
                 self._neighbours.heard(b.sender, tick, b.x_m, b.y_m)
@@ -120,51 +128,32 @@ class GossipGrouping:
             except GossipFormatError:
                 self.rejected += 1
                 continue
-            for rec in payload.records:
-                if self._census.take(rec):
-                    self._rev += 1
-                    new_snaps.add(rec.snap_tick)
-            e = payload.epoch
-            if e is not None and (self.epoch is None or e.key() > self.epoch.key()) and (
-                    best is None or e.key() > best.key()):
-                best = e
-            if payload.want:  # a neighbour's census is stuck without these: send mine
-                self._census.resend(payload.want, payload.want_snap)
-                wants.append((payload.want_snap, payload.want))
-            if payload.delta is not None:
-                blocks.append(payload.delta)
-            if payload.view is not None:
-                views.append(payload.view)
-            if payload.want_view >= 0:
-                if payload.want_view in self._views:
-                    self._push_view = payload.want_view
-                elif (self.epoch is not None and self.epoch.base == payload.want_view
-                      and self._assigned_current()):
-                    self._push_view = self._view_id  # the census's result stands in for its base
-            self._heartbeats.hear(b.tick, payload.beats)
+            self._take_payload(payload, b.tick, brought)
             if current:
                 self._compare_digests(b.sender, my_digest, payload.digest)
         self._heartbeats.settle(tick)
         lost = self._neighbours.update(tick, self.params.gossip.silence_ticks)
         self._history.note(tick, sensed.x_m, sensed.y_m, tuple(sorted(b.sender for b in beacons)))
+        best = brought.best_epoch
         if best is not None and (self._pending is None or best.key() > self._pending[0].key()):
             self._pending = (best, tick)
-        self._take_deltas(tick, blocks, views)
+        self._take_deltas(tick, brought.blocks, brought.views)
         cause = self._take_offer(tick)
-        if self.epoch is not None and self.epoch.snapshot_tick in new_snaps:
+        if self.epoch is not None and self.epoch.snapshot_tick in brought.new_snaps:
             self._census_moved = tick
         st = self._my_delta()
         if st is not None:
-            for snap, robots in wants:  # a neighbour's delta census is stuck without these
+            for snap, robots in brought.wants:  # a neighbour's delta census is stuck without these
                 if snap == self.epoch.snapshot_tick:
                     st.resend(robots)
+        targets = canonical_targets(sensed.targets)
         cause = cause or self._triggers.cause(
-            self.params.gossip, tick, sensed.x_m, sensed.y_m, canonical_targets(sensed.targets), beacons, lost, self.epoch,
+            self.params.gossip, tick, sensed.x_m, sensed.y_m, targets, beacons, lost, self.epoch,
             first_tick=self._history.first_tick, neighbours=self._neighbours, assigned=self._assigned_current(),
             census_moved=self._census_moved, base_held=self.epoch is not None and self.epoch.base in self._views,
             members=self._members, gone_since=self._gone_since, heartbeats=self._heartbeats)
         if cause is not None:
-            self._start_epoch(tick, sensed, cause)
+            self._start_epoch(tick, targets, cause)
         self._maybe_assign(tick)
 
     def assignment(self) -> Assignment | None:
@@ -202,6 +191,31 @@ class GossipGrouping:
     def _protected_bases(self) -> set[int]:
         """The views my epoch and the one offered to me run over."""
         return {e.base for e in (self.epoch, self._offered()) if e is not None and e.base >= 0}
+
+    def _take_payload(self, payload: GossipPayload, beacon_tick: int, brought: _Brought) -> None:
+        """Take what one payload (of a beacon of ``beacon_tick``) says: census records, heartbeats
+        and requests at once; its epoch, delta block, pushed view and wants into ``brought``."""
+        for rec in payload.records:
+            if self._census.take(rec):
+                self._rev += 1
+                brought.new_snaps.add(rec.snap_tick)
+        e = payload.epoch
+        if e is not None and (self.epoch is None or e.key() > self.epoch.key()) and (
+                brought.best_epoch is None or e.key() > brought.best_epoch.key()):
+            brought.best_epoch = e
+        if payload.want:  # a neighbour's census is stuck without these: send mine
+            self._census.resend(payload.want, payload.want_snap)
+            brought.wants.append((payload.want_snap, payload.want))
+        if payload.delta is not None:
+            brought.blocks.append(payload.delta)
+        if payload.view is not None:
+            brought.views.append(payload.view)
+        if payload.want_view >= 0:
+            if payload.want_view in self._views:
+                self._push_view = payload.want_view
+            elif self.epoch is not None and self.epoch.base == payload.want_view and self._assigned_current():
+                self._push_view = self._view_id  # the census's result stands in for its base
+        self._heartbeats.hear(beacon_tick, payload.beats)
 
     def _compare_digests(self, sender: int, mine: int, theirs: int) -> None:
         """Repair only a *stuck* mismatch: the same pair of digests for some ticks (while a census
@@ -246,13 +260,13 @@ class GossipGrouping:
             return st.linked(self.robot_id, heard, base)
         return self._census.lists(self.robot_id, self._history.state_at(e.snapshot_tick)[2], e.snapshot_tick)
 
-    def _start_epoch(self, tick: int, sensed: Sense, cause: str) -> None:
+    def _start_epoch(self, tick: int, targets: Sequence[Target], cause: str) -> None:
         view = None  # the base: my grouping's view, else the one the census I am in runs over
         if self._assigned_current():
             view = self._views.get(self._view_id)
         elif self.epoch is not None and self.epoch.base >= 0:
             view = self._views.get(self.epoch.base)
-        epoch = self._triggers.new_epoch(self.params.gossip, tick, sensed.targets, cause, self.epoch, view)
+        epoch = self._triggers.new_epoch(self.params.gossip, tick, targets, cause, self.epoch, view)
         if cause == "arrival" and epoch.base >= 0:
             self._push_view = epoch.base  # the robots I heard arrive lack my view
         self.epochs_started += 1
