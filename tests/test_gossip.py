@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
+import math
 import os
 
+import msgpack
 import numpy as np
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from agent.core.epoch import epoch_counter
-from agent.core.gossip import (GossipFormatError, GossipGrouping, GossipPayload, central_assignment,
-                               encode_payload, parse_payload, quantise_m)
-from agent.core.delta_census import DeltaBlock, DeltaEntry, View
+from agent.core.gossip import (DeltaBlock, DeltaEntry, GossipFormatError, GossipGrouping, GossipPayload, View,
+                               central_assignment, encode_payload, parse_payload, quantise_m)
 from agent.core.params import BrainParams
 from conftest import beacon, sense, target
 from wire.physics import Physics
@@ -263,7 +264,7 @@ def test_backlog_beacons_give_their_gossip_but_not_their_hearing():
     old = beacon(sender=0, tick=net.tick, xy=net.points[0], gossip=blob)
     far.incoming(s, [], backlog=[old])
     assert {0, 1, 2} <= set(far.records) and far.epoch is not None and far.epoch.key() >= full.epoch.key()
-    assert 0 not in far._last_heard  # heard nobody this tick
+    assert 0 not in far._neighbours.last_heard  # heard nobody this tick
 
 
 def test_a_pilot_that_hears_a_newer_epoch_steps_down_until_it_catches_up():
@@ -386,20 +387,18 @@ def test_after_any_fault_sequence_every_component_agrees_with_the_central_som(
 def test_a_clamped_heartbeat_age_is_no_beat():
     """Ages are clamped below 0xFFFF on the wire; a clamped age must not count as a fresh beat
     (two robots passing it back and forth would otherwise keep a dead source alive)."""
-    from agent.core.gossip import GossipPayload, encode_payload
-
     node = GossipGrouping(0, BrainParams(), 3, 0.1)
     s = sense(tick=100_000, xy=(10.0, 10.0), targets=(target(0, 40.0, 40.0),), in_range=(1,))
     node.outgoing(s)
     blob = encode_payload(GossipPayload(0, (), None, ((7, 0xFFFE), (8, 5)), -1, ()))
     node.incoming(s, [beacon(sender=1, tick=s.tick, xy=(12.0, 10.0), gossip=blob)])
-    assert 7 not in node._beat and node._beat[8] == s.tick - 5
+    assert 7 not in node._heartbeats.latest and node._heartbeats.latest[8] == s.tick - 5
 
 
 def test_history_stays_bounded_when_ticks_are_skipped(monkeypatch):
-    import agent.core.gossip as gossip
+    from agent.core.gossip import history
 
-    monkeypatch.setattr(gossip, "_HISTORY_TICKS", 50)
+    monkeypatch.setattr(history, "HISTORY_TICKS", 50)
     node = GossipGrouping(0, BrainParams(), 3, 0.1)
     for tick in range(0, 2000, 3):  # a robot that misses two ticks in three (paused, lagging)
         s = sense(tick=tick, xy=(10.0, 10.0), targets=(target(0, 40.0, 40.0),))
@@ -516,8 +515,6 @@ def test_delta_and_view_blocks_round_trip_and_reject_bad_shapes():
     assert p.delta == block and p.view == view and p.want_view == 9
     quiet = parse_payload(encode_payload(GossipPayload(1, (), None, ())))
     assert quiet.delta is None and quiet.view is None and quiet.want_view == -1
-    import msgpack
-
     for ext in ([None, None], [[1, 2, [[2, [3]]]], None, -1], [None, [1, 0, [[3, 0, 0, []], [2, 0, 0, []]]], -1],
                 [None, [1, 0, []], -1], [[1, 2, ["x"]], None, -1], [None, None, "e"], [[1, [], []], None, -1],
                 [[1, 2, [[2, [3], [1], 5, 5]]], None, -1], [[1, 2, [[2, [3, 1], []]]], None, -1],
@@ -528,3 +525,129 @@ def test_delta_and_view_blocks_round_trip_and_reject_bad_shapes():
         except GossipFormatError:
             continue
         raise AssertionError(f"accepted {ext}")
+
+
+def _reference_encode(p: GossipPayload) -> bytes:
+    """The hand-written encoder the declared schema replaced (kept as the reference of the bytes)."""
+    def cm(v):
+        return round(v / 0.01)
+
+    def coordinate(v):
+        k = round(v * 100)
+        return k if abs(k) < 10**9 and k / 100 == v else v
+
+    def epoch(e):
+        out = [e.epoch, e.snapshot_tick, e.initiator, [[k, coordinate(x), coordinate(y)] for k, x, y in e.targets]]
+        return out + [e.base, e.base_size] if e.base >= 0 else out
+
+    want = [p.want_snap, list(p.want)] if p.want else None
+    out = [p.digest, [[r.robot, r.version, list(r.nbrs), r.snap_tick, cm(r.x_m), cm(r.y_m)] for r in p.records],
+           epoch(p.epoch) if p.epoch else None, [v for b in p.beats for v in b], want]
+    if p.delta is not None or p.view is not None or p.want_view >= 0:
+        delta = None
+        if p.delta is not None:
+            delta = [p.delta.snap, p.delta.base,
+                     [[e.robot, *e.added, *(-1 - r for r in e.removed)] if e.position is None
+                      else [[e.robot, cm(e.position[0]), cm(e.position[1])], *e.added]
+                      for e in p.delta.entries]]
+        view = None
+        if p.view is not None:
+            view = [p.view.view_id, p.view.born_tick,
+                    [[r, cm(x), cm(y), list(n)] for r, (x, y), n in zip(p.view.members, p.view.positions,
+                                                                        p.view.nbrs)]]
+        out.append([delta, view, p.want_view])
+    return msgpack.packb(out, use_bin_type=True)
+
+
+def _faulty_run_blobs(seed, rounds=60):
+    """Every gossip payload a random run emits: 6-13 robots, two targets, random kills, pauses,
+    resumes, partitions, heals and new targets."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(6, 14))
+    pts = [tuple(p) for p in rng.uniform(10.0, 30.0, (n, 2))]
+    net = Net(pts, 8.0, [tuple(t) for t in rng.uniform(0.0, 40.0, (2, 2))], seed=seed, liveliness=True)
+    blobs = []
+
+    def recorded(outgoing):
+        def record(sensed):
+            blobs.append(outgoing(sensed))
+            return blobs[-1]
+        return record
+
+    for node in net.nodes.values():
+        node.outgoing = recorded(node.outgoing)
+    for _ in range(rounds):
+        u, robot = rng.random(), int(rng.integers(n))
+        if u < 0.04 and len(net.dead) < n - 2:
+            net.dead.add(robot)
+        elif u < 0.10:
+            net.paused.add(robot)
+        elif u < 0.16:
+            net.paused.discard(robot)
+        elif u < 0.19:
+            x_cut = float(rng.uniform(10.0, 30.0))
+            net.cut = lambda i, j, x=x_cut: (pts[i][0] < x) != (pts[j][0] < x)
+        elif u < 0.23:
+            net.cut = None
+        elif u < 0.25:
+            net.targets = net.targets + (target(len(net.targets), *rng.uniform(0.0, 40.0, 2)),)
+        net.round()
+    return blobs
+
+
+def test_the_declared_codec_writes_the_bytes_of_the_hand_written_one():
+    """Every payload of three faulty runs (seeds chosen so that they carry every part of the
+    layout) re-encodes to its own bytes, and those are the hand-written encoder's bytes."""
+    kinds = set()
+    for seed in (0, 5, 29):
+        for blob in set(_faulty_run_blobs(seed)):
+            p = parse_payload(blob)
+            assert encode_payload(p) == blob == _reference_encode(p)
+            kinds |= {k for k, v in {
+                "record": p.records, "epoch": p.epoch, "delta epoch": p.epoch and p.epoch.base >= 0,
+                "float target": p.epoch and any(round(x * 100) / 100 != x for _, x, _ in p.epoch.targets),
+                "beats": p.beats, "want": p.want, "delta": p.delta,
+                "full-form entry": p.delta and any(e.position for e in p.delta.entries),
+                "removed ids": p.delta and any(e.removed for e in p.delta.entries),
+                "view": p.view, "want view": p.want_view >= 0}.items() if v}
+    assert len(kinds) == 11, kinds
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(3, 8), radius=st.floats(6.0, 14.0), n_targets=st.integers(1, 3), seed=st.integers(0, 2**16),
+       kills=st.lists(st.tuples(st.integers(1, 20), st.integers(0, 7)), max_size=2), shuffle=st.randoms())
+def test_outputs_do_not_depend_on_the_order_of_the_inputs(n, radius, n_targets, seed, kills, shuffle):
+    """Two copies of every robot get the same tick inputs, the second in shuffled orders (this
+    tick's beacons, the backlog of last tick's, the gone robots, the targets on the Sense): their
+    beacons' gossip is the same byte for byte and so are their assignments, tick after tick."""
+    rng = np.random.default_rng(seed)
+    pts = [tuple(p) for p in rng.uniform(10.0, 30.0, (n, 2))]
+    targets = tuple(target(k, *rng.uniform(0.0, 40.0, 2)) for k in range(n_targets))
+    copies = [Net(pts, radius, [], seed=seed).nodes for _ in range(2)]
+    dead: set[int] = set()
+    previous: dict[int, object] = {}
+
+    def shuffled(items):
+        items = list(items)
+        shuffle.shuffle(items)
+        return items
+
+    for tick in range(25):
+        dead |= {robot % n for at, robot in kills if at == tick and len(dead) < n - 1}
+        live = [i for i in range(n) if i not in dead]
+        heard = {i: [j for j in live if j != i and math.dist(pts[i], pts[j]) <= radius] for i in live}
+        blobs = [{i: nodes[i].outgoing(sense(robot=i, tick=tick, xy=pts[i], targets=ts, in_range=heard[i]))
+                  for i in live} for nodes, ts in ((copies[0], targets), (copies[1], tuple(shuffled(targets))))]
+        assert blobs[0] == blobs[1], f"tick {tick}: gossip differs"
+        beacons = {i: beacon(sender=i, tick=tick, xy=pts[i], gossip=blobs[0][i]) for i in live}
+        for i in live:
+            backlog = [previous[j] for j in heard[i] if j in previous and (i + j + tick) % 3 == 0]
+            now = [beacons[j] for j in heard[i]]
+            copies[0][i].incoming(sense(robot=i, tick=tick, xy=pts[i], targets=targets), now, backlog,
+                                  frozenset(dead))
+            copies[1][i].incoming(sense(robot=i, tick=tick, xy=pts[i], targets=tuple(shuffled(targets))),
+                                  shuffled(now), shuffled(backlog), shuffled(dead))
+            a, b = copies[0][i].assignment(), copies[1][i].assignment()
+            assert (a is None) == (b is None), f"tick {tick}: robot {i} assigned in one copy only"
+            assert a is None or (a.epoch, a.group_of, a.pilot_of) == (b.epoch, b.group_of, b.pilot_of)
+        previous = beacons
