@@ -154,7 +154,10 @@ class RobotNode:
             if b.tick < t:
                 self.counts["rx_pose_late"] += 1
                 return
-            self._early.setdefault(b.tick, {}).setdefault(b.sender, b)
+            slot = self._early.setdefault(b.tick, {})
+            old = slot.get(b.sender)  # two different beacons of one tick: keep one by value, not arrival
+            if old is None or (old != b and dataclasses.astuple(b) < dataclasses.astuple(old)):
+                slot[b.sender] = b
             return
         old = self._latest.get(b.sender)
         superseded: Optional[Beacon] = b

@@ -19,6 +19,7 @@ pure function of the constructor arguments and the inputs so far.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Collection, Optional, Protocol, Sequence
 
@@ -54,8 +55,14 @@ def sighting_of(b: Beacon) -> Optional[PilotSighting]:
 
 def canonical_beacons(beacons: Sequence[Beacon]) -> tuple[Beacon, ...]:
     """``beacons`` sorted by (sender, tick), one per (sender, tick): the order every reduction
-    over neighbours runs in."""
-    unique = {(b.sender, b.tick): b for b in beacons}
+    over neighbours runs in. Of two different beacons for one (sender, tick) (only a forger
+    sends those) the one with the smaller field tuple is kept, whatever order they came in."""
+    unique: dict[tuple[int, int], Beacon] = {}
+    for b in beacons:
+        k = (b.sender, b.tick)
+        old = unique.get(k)
+        if old is None or (old != b and dataclasses.astuple(b) < dataclasses.astuple(old)):
+            unique[k] = b
     return tuple(unique[k] for k in sorted(unique))
 
 
