@@ -76,6 +76,7 @@ class RobotNode:
         self.stopped = False
         self.tick = -1
         self.gone: frozenset[int] = frozenset()  # robots whose liveliness token vanished
+        self.simworld_alive = False  # simworld's liveliness token is up
         self._senses: dict[int, Sense] = {}  # accepted, not yet acted on: tick -> Sense
         self._sense: Optional[Sense] = None  # the tick in progress (between begin and decide)
         self._want: frozenset[int] = frozenset()
@@ -112,10 +113,13 @@ class RobotNode:
             self._senses.setdefault(msg.tick, msg)
 
     def on_liveliness(self, key: str, alive: bool) -> None:
+        if key == self.keys.alive_simworld():
+            self.simworld_alive = alive
+            return
         try:
             rid = self.keys.robot_of(key)
         except ValueError:
-            return  # simworld's token, or garbage
+            return  # garbage
         # replace, never mutate: a driver may read the set from another thread
         self.gone = (self.gone - {rid}) if alive else (self.gone | {rid})
 

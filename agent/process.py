@@ -6,10 +6,18 @@ make-before-break), its liveliness token, and moves payloads between inboxes and
 never blocks and keeps no tick logic: the in-process runner calls it tick by tick on the
 in-memory bus, and ``run`` below loops it on zenoh, waiting where a process must:
 
-1. wait for a ``Sense`` (``start_timeout_s`` for the first, then 30 s);
+1. wait for a ``Sense`` (``start_timeout_s`` for the first, then 30 s of a present world);
 2. ``begin_tick``: publish my beacon, move my cell subscriptions;
 3. wait, bounded by ``beacon_wait_s``, until the node is ``ready()`` (lockstep), taking beacons;
 4. ``decide``: publish ``Cmd(t)``.
+
+Nothing lost in lockstep: zenoh keeps nothing for a peer that is away, so while the world is
+absent (my router link is down, or simworld's liveliness token is gone: a restart) the waits of
+steps 1 and 3 do not run out, and what I sent last (my beacon while I wait for beacons, my
+beacon and command while I wait for the next ``Sense``) is sent again every ``RESEND_S``, byte for byte:
+receivers keep one beacon per (sender, tick) and one command per tick, so duplicates change
+nothing. Liveliness news is taken through ``wire.liveliness.StableLiveliness``, so a router
+outage does not look like every robot dying.
 
 A robot is started with its ``RobotConfig`` (``agent.config``) as JSON on standard input (or a
 file), the router endpoint and the run id: it reads no world or scenario file.
@@ -29,10 +37,13 @@ from agent.node import Outgoing, RobotNode
 from wire.bus import Bus, Inbox, SubscriptionSet
 from wire.keys import Keys
 from wire.lifecycle import sigterm_as_keyboard_interrupt, watch_parent
+from wire.liveliness import StableLiveliness
 
 log = logging.getLogger("shoal.agent")
 
 POLL_S = 0.05  # longest sleep between checks for control messages while waiting
+RESEND_S = 0.5  # a wait this long sends my last beacon or command again (idempotent)
+OUTAGE_CAP_S = 120.0  # a world absent this long is gone for good: stop waiting for it
 
 
 class RobotDriver:
@@ -44,9 +55,12 @@ class RobotDriver:
         keys = node.keys
         self.sense_inbox, self.pose_inbox, self.ctl_inbox = Inbox(), Inbox(), Inbox()
         self.pose_subs = SubscriptionSet(bus, self.pose_inbox, remote_only=True)
+        self.liveliness = StableLiveliness(bus.connected)
+        self.stamp_time = False  # processes stamp beacons with CLOCK_MONOTONIC (latency); in-process: 0
+        self._last: dict[str, tuple[str, bytes]] = {}  # "beacon" / "cmd" -> what I published last
         self._subs = [bus.subscribe(keys.sense(node.robot_id), self.sense_inbox),
                       bus.subscribe(keys.ctl(), self.ctl_inbox),
-                      bus.watch_liveliness(keys.alive_all(), node.on_liveliness, history=False)]
+                      bus.watch_liveliness(keys.alive_all(), self.liveliness.on_change, history=False)]
         # hear the start neighbourhood before announcing myself: simworld starts tick 0 only once
         # every robot's token is up, and the bus has these subscriptions by then
         self.pose_subs.update(node.pose_exprs)
@@ -68,7 +82,16 @@ class RobotDriver:
         for key, payload in out:
             self.bus.publish(key, payload)
 
+    def take_liveliness(self) -> None:
+        for key, alive in self.liveliness.take():
+            self.node.on_liveliness(key, alive)
+
+    def world_present(self) -> bool:
+        """My router link is steady and simworld's token is up: the world is there to wait for."""
+        return self.liveliness.steady() and self.node.simworld_alive
+
     def take_control_and_senses(self) -> None:
+        self.take_liveliness()
         for key, payload in self.ctl_inbox.drain():
             self.node.on_control(key, payload)
         for key, payload in self.sense_inbox.drain():
@@ -80,16 +103,22 @@ class RobotDriver:
         for key, payload in items:
             self.node.on_beacon(key, payload, now_ns)
 
-    stamp_time = False  # processes stamp beacons with CLOCK_MONOTONIC (latency); in-process: 0
-
     def begin(self, sense) -> None:
         """Start the node's tick on ``sense``: publish the beacon, follow the node's cells."""
         out = self.node.begin_tick(sense, time.monotonic_ns() if self.stamp_time else 0)
         self.pose_subs.update(self.node.pose_exprs)
         self.publish(out)
+        self._last["beacon"] = out[0]
 
     def finish(self, timed_out: bool = False) -> None:
-        self.publish(self.node.decide(timed_out))
+        out = self.node.decide(timed_out)
+        self.publish(out)
+        self._last["cmd"] = out[0]
+
+    def resend(self, what: str) -> None:
+        """Send my last beacon or command again, byte for byte."""
+        if what in self._last:
+            self.publish([self._last[what]])
 
     def close(self) -> None:
         for s in self._subs:
@@ -115,7 +144,9 @@ class RobotDriver:
             self.publish([self.node.report()])
 
     def _wait_sense(self, timeout_s: float):
-        deadline = time.monotonic() + timeout_s
+        start = time.monotonic()
+        deadline = start + timeout_s
+        next_resend = start + RESEND_S
         while True:
             self.take_control_and_senses()
             if self.node.stopped:
@@ -123,7 +154,14 @@ class RobotDriver:
             sense = self.node.next_sense()
             if sense is not None:
                 return sense
-            remaining = deadline - time.monotonic()
+            now = time.monotonic()
+            if now >= next_resend:  # my beacon or command may have gone into a gap
+                self.resend("beacon")  # a neighbour may still wait for it
+                self.resend("cmd")
+                next_resend = now + RESEND_S
+            if not self.world_present() and now - start < OUTAGE_CAP_S:
+                deadline = max(deadline, now + timeout_s)  # an absent world is waited for
+            remaining = deadline - now
             if remaining <= 0:
                 return None
             item = self.sense_inbox.get(timeout_s=min(POLL_S, remaining))
@@ -131,14 +169,23 @@ class RobotDriver:
                 self.node.on_sense(*item)
 
     def _wait_ready(self, beacon_wait_s: float) -> None:
-        deadline = time.monotonic() + beacon_wait_s
+        start = time.monotonic()
+        deadline = start + beacon_wait_s
+        next_resend = start + RESEND_S
         item = None
         while True:
             self.take_beacons(item)
+            self.take_liveliness()
             if self.node.ready():
                 self.finish()
                 return
-            remaining = deadline - time.monotonic()
+            now = time.monotonic()
+            if now >= next_resend:  # my beacon may have gone into a gap
+                self.resend("beacon")
+                next_resend = now + RESEND_S
+            if not self.world_present() and now - start < OUTAGE_CAP_S:
+                deadline = max(deadline, now + beacon_wait_s)
+            remaining = deadline - now
             if remaining <= 0:
                 self.finish(timed_out=True)
                 return

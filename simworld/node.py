@@ -81,7 +81,9 @@ class SimworldNode:
         if msg.kind == "stop":
             self.stop_requested = True
         elif msg.kind == "partition":
-            self.session.set_partition(msg.args.get("rule") or None)
+            rule = msg.args.get("rule") or None
+            self.session.set_partition(rule)
+            self.session.note("partition", rule=rule)  # a resumed simworld replays it from the log
         elif msg.kind == "fault":
             self._note_fault(dict(msg.args))
 
@@ -130,6 +132,11 @@ class SimworldNode:
         self.apply_liveliness()
         live = set(self.session.world.live_ids)
         return (self._sensed & live) <= self._got.keys()
+
+    def missing(self) -> list[int]:
+        """Live robots sensed this tick whose command is not in yet, by id."""
+        live = set(self.session.world.live_ids)
+        return sorted((self._sensed & live) - self._got.keys())
 
     def advance(self) -> Outgoing:
         """Lockstep: integrate tick t with the commands that came; the missing ones are late."""

@@ -12,6 +12,13 @@ in-process runner calls it tick by tick, and ``run`` below loops it on zenoh:
   once: process boot and the first field warm-up are not mission time), then ticks run at a
   fixed wall rate (``dt_s``) on each robot's latest command.
 
+Nothing lost in lockstep: while the router link is down (and for the grace after it is back,
+``wire.liveliness``) the tick deadline does not run and liveliness losses are not taken as
+deaths; every ``RESEND_S`` of waiting, the ``Sense`` of the robots whose command is missing is
+sent again (a robot keeps one ``Sense`` per tick). The outage is noted in the tick log
+(``router_lost``, ``router_back``). A restarted simworld (``--resume``) rebuilds its world from
+its own tick log and goes on from the last tick it logged completely (``simworld.recovery``).
+
 simworld never relays one robot's pose to another.
 """
 
@@ -21,18 +28,21 @@ import argparse
 import json
 import logging
 import sys
-import threading
 import time
 from pathlib import Path
 from simworld.node import Outgoing, SimworldNode
+from simworld.recovery import resume_session
 from simworld.scenario import load_scenario
 from simworld.session import WorldSession
 from wire.bus import Bus, Inbox
 from wire.keys import Keys
 from wire.lifecycle import sigterm_as_keyboard_interrupt, watch_parent
+from wire.liveliness import StableLiveliness
 from wire.ticklog import TickLogWriter, encode_record
 
 log = logging.getLogger("shoal.simworld")
+
+RESEND_S = 0.5  # a lockstep wait this long sends the missing robots their Sense again
 
 
 class SimworldDriver:
@@ -43,22 +53,27 @@ class SimworldDriver:
         self.node, self.bus = node, bus
         keys = node.keys
         self.cmd_inbox, self.ctl_inbox = Inbox(), Inbox()
-        self._lock = threading.Lock()
-        self._liveliness: list[tuple[str, bool]] = []
+        self.liveliness = StableLiveliness(bus.connected)
+        self._outages_noted = 0
+        self._lost = False  # a router outage noted, its end not yet
+        self._senses: dict[str, bytes] = {}  # this tick's Sense payloads by key, for resending
         self._subs = [bus.subscribe(keys.cmd_all(), self.cmd_inbox),
                       bus.subscribe(keys.ctl(), self.ctl_inbox),
-                      bus.watch_liveliness(keys.alive_all(), self._on_alive, history=True)]
+                      bus.watch_liveliness(keys.alive_all(), self.liveliness.on_change, history=True)]
         self.token = bus.declare_token(keys.alive_simworld())
 
-    def _on_alive(self, key: str, alive: bool) -> None:  # bus thread: keep it trivial
-        with self._lock:
-            self._liveliness.append((key, alive))
-
     def take_inputs(self) -> None:
-        """Hand queued liveliness, control and command payloads to the node."""
-        with self._lock:
-            events, self._liveliness = self._liveliness, []
-        for key, alive in events:
+        """Hand liveliness news (only while the link is steady), control and command payloads
+        to the node; note router outages in the tick log."""
+        self.liveliness.steady()  # counts outages
+        if self.liveliness.outages > self._outages_noted:
+            self._outages_noted = self.liveliness.outages
+            self.node.session.note("router_lost")
+            self._lost = True
+        if self._lost and self.bus.connected():
+            self._lost = False
+            self.node.session.note("router_back")
+        for key, alive in self.liveliness.take():
             self.node.on_liveliness(key, alive)
         for key, payload in self.ctl_inbox.drain():
             self.node.on_control(key, payload)
@@ -94,7 +109,9 @@ class SimworldDriver:
             if node.stop_requested:
                 return node.close("interrupted")
             tick = node.tick
-            self.publish(node.begin_tick())
+            senses = node.begin_tick()
+            self._senses = dict(senses)
+            self.publish(senses)
             if node.clock == "lockstep" or tick == 0:
                 self._wait_ready(time.monotonic() + deadline_s)
                 self.publish(node.advance())
@@ -110,10 +127,20 @@ class SimworldDriver:
         return node.close()
 
     def _wait_ready(self, deadline: float) -> None:
+        budget = deadline - time.monotonic()
+        next_resend = time.monotonic() + RESEND_S
         while True:
             self.take_inputs()
-            if self.node.ready() or time.monotonic() >= deadline:
+            now = time.monotonic()
+            if not self.liveliness.steady():
+                deadline = max(deadline, now + budget)  # the deadline runs only while the link is up
+            if self.node.ready() or now >= deadline:
                 return
+            if now >= next_resend:
+                keys = self.node.keys
+                self.publish([(keys.sense(r), self._senses[keys.sense(r)]) for r in self.node.missing()
+                              if keys.sense(r) in self._senses])
+                next_resend = now + RESEND_S
             item = self.cmd_inbox.get(timeout_s=min(0.02, max(deadline - time.monotonic(), 0)))
             if item is not None:
                 self.node.on_cmd(*item)
@@ -132,6 +159,8 @@ def main(argv=None) -> int:
     p.add_argument("--deadline-s", type=float, default=3.0,
                    help="lockstep: wait at most this for commands (longer than a robot's beacon wait)")
     p.add_argument("--start-timeout-s", type=float, default=120.0)
+    p.add_argument("--resume", action="store_true",
+                   help="a restart: rebuild the world from RUN_DIR/ticks.log and go on from its last tick")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="simworld %(levelname)s %(message)s")
     sigterm_as_keyboard_interrupt()
@@ -143,9 +172,15 @@ def main(argv=None) -> int:
     bus = open_client_or_exit(args, "simworld", lease_ms=3000)
     keys = Keys(args.run_id)
     t0 = time.monotonic()  # CLOCK_MONOTONIC is system-wide: comparable across processes
-    writer = TickLogWriter(args.run_dir / "ticks.log")
-    session = WorldSession(scenario, writer.write, {**header, "clock": args.clock},
-                           wall_clock=lambda: time.monotonic() - t0)
+    def wall_clock() -> float:
+        return time.monotonic() - t0
+
+    if args.resume:
+        session = resume_session(scenario, args.run_dir / "ticks.log", lambda rec: writer.write(rec), wall_clock)
+        writer = TickLogWriter(args.run_dir / "ticks.log")
+    else:
+        writer = TickLogWriter(args.run_dir / "ticks.log")
+        session = WorldSession(scenario, writer.write, {**header, "clock": args.clock}, wall_clock=wall_clock)
     log_key = keys.log()
     writer.on_frame = lambda body: bus.publish(log_key, body)  # the live stream, header aside
     node = SimworldNode(session, keys, args.clock, wall_clock=session.wall_clock, t0_monotonic=t0)

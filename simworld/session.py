@@ -20,7 +20,7 @@ from simworld.scenario import Scenario
 from simworld.world import Event, World
 from wire.messages import Cmd, Sense
 from wire.physics import Physics
-from wire.ticklog import CmdRecord, TrajectoryHash
+from wire.ticklog import CmdRecord, TickRecord, TrajectoryHash
 
 RecordSink = Callable[[dict], Any]  # takes one tick-log record (``wire.ticklog``)
 
@@ -28,11 +28,12 @@ RecordSink = Callable[[dict], Any]  # takes one tick-log record (``wire.ticklog`
 
 class WorldSession:
     def __init__(self, scenario: Scenario, sink: RecordSink, header: Mapping[str, Any],
-                 physics: Optional[Physics] = None, wall_clock=None):
+                 physics: Optional[Physics] = None, wall_clock=None, write_header: bool = True):
         """``header``: extra header fields (method, runtime, clock, the brain parameters the
         robots run with, ...). ``wall_clock``: optional callable returning wall seconds since
         the run began; when given (the simworld process), every tick record and runtime event
-        carries ``wall_s``."""
+        carries ``wall_s``. ``write_header=False``: the log has its header already (a resumed run,
+        ``simworld.recovery``)."""
         self.wall_clock = wall_clock
         self.scenario = scenario
         self.world = World(scenario, physics)
@@ -50,7 +51,8 @@ class WorldSession:
             "targets": [[t.target_id, t.x_m, t.y_m, t.phase, t.delay_s] for t in scenario.targets],
             "obstacles": obstacles, "max_time_s": scenario.max_time_s,
             "physics": self.world.physics.as_dict(), **header}
-        self.sink(self.header)
+        if write_header:
+            self.sink(self.header)
 
     @property
     def tick(self) -> int:
@@ -84,6 +86,29 @@ class WorldSession:
         else:
             axis, threshold = rule.split("<")
             self.world.set_hearing(half_plane_partition(axis, float(threshold)))
+
+    def replay(self, rec: TickRecord) -> None:
+        """Redo a logged tick without logging it: the runtime events it records (deaths,
+        revivals, partitions) first, then eqs. 1-2 with its commands. The world, the trajectory
+        hash and the pending events end exactly as when the tick was first run."""
+        w = self.world
+        if rec.tick != w.tick:
+            raise ValueError(f"tick log has tick {rec.tick} where tick {w.tick} was due")
+        for ev in rec.events:
+            kind = ev.get("kind")
+            if kind == "death":
+                w.kill(int(ev["robot"]))
+            elif kind == "revive":
+                w.revive(int(ev["robot"]))
+            elif kind == "partition":
+                self.set_partition(ev.get("rule"))
+        self.trajectory.add_tick(w.tick, w.poses())
+        events = w.step({c.robot: (c.heading_rad, c.speed_mps) for c in sorted(rec.cmds)})
+        self._pending = [{"kind": e.kind, "t": e.tick, "s": e.time_s, **e.data} for e in events]
+        if w.all_foraged:
+            self.end_reason = "foraged"
+        elif w.tick >= self.scenario.max_ticks:
+            self.end_reason = "max_time"
 
     def advance(self, commands: Mapping[int, Cmd], late: Sequence[int] = ()) -> list[Event]:
         """Log tick t and apply the commands (robot -> its ``Cmd`` for tick t); returns the

@@ -241,6 +241,10 @@ class Bus(abc.ABC):
     def close(self) -> None:
         """Undeclare everything and leave. Idempotent; never hangs."""
 
+    def connected(self) -> bool:
+        """Is the link to the network up now (a zenoh client: to its router)? Cheap to call."""
+        return True
+
     # -- conveniences on top of the port ---------------------------------------------
     def publish_msg(self, key: str, msg: Any) -> None:
         from .codec import encode

@@ -63,6 +63,22 @@ class TickLogWriter:
         self.close()
 
 
+def truncate_partial_frame(path: Path) -> int:
+    """Cut a final frame that a crash left incomplete, so appending goes on at a frame boundary;
+    returns the bytes removed."""
+    data = Path(path).read_bytes()
+    pos = 0
+    while pos + 4 <= len(data):
+        (n,) = _LEN.unpack_from(data, pos)
+        if pos + 4 + n > len(data):
+            break
+        pos += 4 + n
+    if pos < len(data):
+        with open(path, "r+b") as f:
+            f.truncate(pos)
+    return len(data) - pos
+
+
 def read_ticklog(path: Path) -> Iterator[dict[str, Any]]:
     """Every complete record in order; a truncated final frame is ignored."""
     data = Path(path).read_bytes()

@@ -241,6 +241,14 @@ class ZenohBus(Bus):
         self.closed = False
         _OPEN.add(self)
 
+    def connected(self) -> bool:
+        if self.closed:
+            return False
+        try:
+            return bool(self._session.info.routers_zid())
+        except zenoh.ZError:
+            return False
+
     # -- helpers -------------------------------------------------------------------------
     def _check_open(self) -> None:
         if self.closed:

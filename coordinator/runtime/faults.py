@@ -6,6 +6,8 @@ Spec grammar (repeatable flag)::
     pause:r3@5+3         SIGSTOP robot 3 for 3 s, then SIGCONT
     garbage:all@0+60     a separate process publishes malformed/hostile payloads on every key for 60 s
     kill:pilot@4         the pilot of group 0 at that time (pilot:all = every pilot)
+    kill:router@10+2     SIGKILL the zenoh router, restart it on its endpoint 2 wall seconds later
+    kill:simworld@10+2   SIGKILL simworld, restart it 2 wall seconds later from its tick log
     pause:pilot@4+3
     partition:x<35@3+6   robots on either side of x = 35 cannot hear each other for 6 s (also y<...)
 
@@ -23,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Optional, Protocol
 
 
+PROCESS_TARGETS = ("router", "simworld")  # infrastructure a kill crashes and restarts (processes only)
 _SPEC = re.compile(r"^(kill|pause|garbage|partition):([^@]+)@([0-9.]+)(?:\+([0-9.]+))?$")
 
 
@@ -39,6 +42,9 @@ class Fault:
     robots: list[int] = field(default_factory=list)  # resolved when applied
     started: bool = False
     ended: bool = False
+    wall_start: float = 0.0  # CLOCK_MONOTONIC when a router/simworld crash began
+    crash_tick: int = -1  # the run's tick when it crashed
+    noted: bool = False  # its notes went out (after the restart)
 
     @property
     def spec(self) -> str:
@@ -55,6 +61,11 @@ def parse_fault(spec: str) -> Fault:
     duration = float(dur) if dur is not None else None
     if kind in ("pause", "garbage", "partition") and duration is None:
         raise FaultSpecError(f"--fault {spec!r}: {kind} needs a duration: {kind}:{target}@{at:g}+D")
+    if kind == "kill" and target in PROCESS_TARGETS:
+        if duration is None:
+            raise FaultSpecError(f"--fault {spec!r}: a {target} crash needs the outage in wall seconds: "
+                                 f"kill:{target}@{at:g}+D (it is restarted after D)")
+        return Fault(kind, target, at, duration)
     if kind == "kill" and duration is not None:
         raise FaultSpecError(f"--fault {spec!r}: a kill has no duration: kill:{target}@{at:g} "
                              f"(pause:{target}@{at:g}+{duration:g} stops and resumes)")
@@ -82,7 +93,7 @@ def pilots_claimed(claims, which: str) -> list[int]:
 
 def resolve_targets(fault: "Fault", claims) -> list[int]:
     """The robots a kill/pause fault hits now."""
-    if fault.target.startswith("r"):
+    if re.fullmatch(r"r\d+", fault.target):
         return [int(fault.target[1:])]
     return pilots_claimed(claims, fault.target)
 
@@ -98,10 +109,18 @@ class FaultPlan:
         if robot_ids is not None:
             ids = sorted(robot_ids)
             for f in plan.faults:
-                if f.target.startswith("r") and int(f.target[1:]) not in ids:
+                if re.fullmatch(r"r\d+", f.target) and int(f.target[1:]) not in ids:
                     raise FaultSpecError(f"--fault {f.spec!r}: robot {f.target[1:]} does not exist "
                                          f"(the scenario has robots {ids[0]}..{ids[-1]})")
         return plan
+
+    def check_runtime(self, runtime: str) -> None:
+        """Fail at start where a runtime cannot apply a fault: in one process there is no router
+        or simworld process to crash."""
+        for f in self.faults:
+            if runtime == "inproc" and f.kind == "kill" and f.target in PROCESS_TARGETS:
+                raise FaultSpecError(f"--fault {f.spec!r}: the in-process runtime has no {f.target} process "
+                                     "to crash (use --runtime processes)")
 
 
 class Actuator(Protocol):
@@ -117,6 +136,12 @@ class Actuator(Protocol):
     def resume(self, robot: int) -> None: ...
 
     def start_garbage(self, duration_s: float) -> None: ...
+
+    def crash(self, process: str) -> None:
+        """SIGKILL ``router`` or ``simworld``."""
+
+    def restart(self, process: str) -> None:
+        """Start it again (simworld resumes from its tick log)."""
 
 
 ControlSender = Callable[..., None]  # control(kind, tick, **args): a Control message to the run
@@ -138,6 +163,9 @@ class FaultInjector:
     def poll(self, time_s: float, tick: int, claims: "ClaimTracker") -> None:
         now = time_s + 1e-9
         for f in self.plan.faults:
+            if f.kind == "kill" and f.target in PROCESS_TARGETS:
+                self._outage(f, now, tick)
+                continue
             if not f.started and now >= f.at_s:
                 f.started = True
                 if f.kind in ("kill", "pause"):
@@ -159,6 +187,28 @@ class FaultInjector:
                 elif f.kind == "partition":
                     self.control("partition", tick, rule="")
                 self._note(f, "end")
+
+    def _outage(self, f: Fault, now_s: float, tick: int) -> None:
+        """A router or simworld crash: mission time stands still while it is down, so its
+        duration is wall time. Both notes go out once the run ticks again after the restart
+        (before that nobody may be there to log them)."""
+        if not f.started and now_s >= f.at_s:
+            f.started = True
+            f.wall_start = time.monotonic()
+            f.crash_tick = tick
+            self.actuator.crash(f.target)
+        elif f.started and not f.ended and time.monotonic() - f.wall_start >= (f.duration_s or 0.0):
+            f.ended = True
+            self.actuator.restart(f.target)
+        elif f.ended and not f.noted and tick > f.crash_tick:
+            f.noted = True
+            self._note(f, "start")
+            self._note(f, "end")
+
+    def outage_running(self) -> bool:
+        """A crashed router or simworld has not been restarted yet."""
+        return any(f.kind == "kill" and f.target in PROCESS_TARGETS and f.started and not f.ended
+                   for f in self.plan.faults)
 
     def _note(self, f: Fault, phase: str) -> None:
         extra = {"injected_monotonic": time.monotonic()} if self.stamp_wall else {}

@@ -45,7 +45,7 @@ class Router:
 
     def __init__(self, log_path: Path, endpoint: str, config: Optional[Path] = None):
         self.endpoint = endpoint
-        self._log = open(log_path, "wb")
+        self._log = open(log_path, "ab")  # a restarted router appends
         extra = ["--config", str(config)] if config is not None else []
         self.proc = subprocess.Popen([sys.executable, "-m", "wire.router", "--listen", self.endpoint, *extra],
                                      stdout=subprocess.PIPE, stderr=self._log, start_new_session=True,
@@ -99,6 +99,7 @@ class Swarm:
         self.trust = create_trust(run_dir, Keys(run_id), range(len(scenario.robots)), security, free_port(),
                                   fault_injector)
         self.router = Router(logs / "router.log", self.trust.endpoint, self.trust.router_config)
+        self._simworld_argv: list[str] = []
         self.endpoint = self.router.endpoint
         self.run_id = run_id
         # live viewers (``shoal view --live``) find the run here before simworld starts, and the
@@ -110,8 +111,10 @@ class Swarm:
         env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
         header = header_fields(scenario, method, "processes", clock)
         header["security"] = security
-        self.simworld = self._spawn([sys.executable, "-m", "simworld", "--run-dir", str(run_dir), "--clock", clock,
-                                     *self.common_args(SIMWORLD)], logs / "simworld.log", env, stdin_json=header)
+        self._simworld_argv = [sys.executable, "-m", "simworld", "--run-dir", str(run_dir), "--clock", clock,
+                               *self.common_args(SIMWORLD)]
+        self._header = header
+        self.simworld = self._spawn(self._simworld_argv, logs / "simworld.log", env, stdin_json=header)
         self.robots: dict[int, subprocess.Popen] = {}
         # a robot reads no file of the run: its RobotConfig comes on its standard input
         for rid, config in robot_configs(scenario, method, clock).items():
@@ -119,6 +122,19 @@ class Swarm:
                                             *self.common_args(robot_identity(rid))],
                                            logs / f"robot-{rid}.log", env, stdin_json=config.as_dict())
         self.extra: list[subprocess.Popen] = []
+        self.write_pids()
+
+    def restart_router(self) -> None:
+        """A new router on the same endpoint and config (clients reconnect on their own)."""
+        self.router.stop()
+        self.router = Router(self.run_dir / "logs" / "router.log", self.endpoint, self.trust.router_config)
+        self.write_pids()
+
+    def restart_simworld(self) -> None:
+        """simworld again, resuming from its tick log."""
+        env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
+        self.simworld = self._spawn([*self._simworld_argv, "--resume"], self.run_dir / "logs" / "simworld.log",
+                                    env, stdin_json=self._header)
         self.write_pids()
 
     def common_args(self, identity: str) -> list[str]:
@@ -136,7 +152,7 @@ class Swarm:
 
     def _spawn(self, argv, log_path: Path, env, stdin_json=None) -> subprocess.Popen:
         """Start a child in its own session; ``stdin_json`` is written to its standard input."""
-        f = open(log_path, "wb")
+        f = open(log_path, "ab")  # a restarted child appends to its log
         self._files.append(f)
         p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL if stdin_json is None else subprocess.PIPE,
@@ -183,6 +199,17 @@ class SignalActuator:
 
     def resume(self, robot: int) -> None:
         os.kill(self.swarm.robots[robot].pid, signal.SIGCONT)
+
+    def crash(self, process: str) -> None:
+        proc = self.swarm.router.proc if process == "router" else self.swarm.simworld
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+
+    def restart(self, process: str) -> None:
+        if process == "router":
+            self.swarm.restart_router()
+        else:
+            self.swarm.restart_simworld()
 
     def start_garbage(self, duration_s: float) -> None:
         s = self.swarm
@@ -243,7 +270,7 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
         last_progress = 0.0
         while True:
             drain()
-            if swarm.simworld.poll() is not None:
+            if swarm.simworld.poll() is not None and not injector.outage_running():
                 ended = "simworld_exit"
                 break
             if last_tick is not None:

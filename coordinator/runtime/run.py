@@ -76,6 +76,7 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
     network to secure. ``view_port``: serve a live view of a processes run on that port (0: any
     free one) while it runs (``coordinator.view``)."""
     plan = FaultPlan.parse(faults or [], robot_ids=range(len(scenario.robots)))
+    plan.check_runtime(runtime)
     run_dir = make_run_dir(out, scenario)
     (run_dir / "scenario.toml").write_text(scenario.to_toml())
     progress = None if quiet else print_progress
