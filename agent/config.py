@@ -1,8 +1,9 @@
 """What a robot is told before its first tick: its ``RobotConfig``.
 
 A robot knows no world file. The coordinator builds one ``RobotConfig`` per robot from the
-scenario and hands it over (today on the robot process's standard input as JSON; a zenoh
-queryable later, for robots on other hosts). Everything in it is plain data, so
+scenario and serves it on a zenoh queryable (``Keys.config(robot)``, msgpack), so a robot
+process needs nothing but its router's endpoint, the run id, its id and its credentials (or
+reads it as JSON from standard input or a file, for a robot started by hand). Everything in it is plain data, so
 ``as_dict``/``from_dict`` round-trip it through JSON or msgpack exactly.
 
 - ``start_xy_m``: where the robot stands at tick 0, so it can subscribe to the pose cells around
@@ -14,6 +15,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Any, Mapping
+
+import msgpack
 
 from agent.core.params import BrainParams
 from wire.physics import Physics
@@ -45,6 +48,18 @@ class RobotConfig:
             raise ConfigError(f"clock: expected one of {', '.join(CLOCKS)}, got {self.clock!r}")
         if not self.dt_s > 0:
             raise ConfigError(f"dt_s: expected a number > 0, got {self.dt_s!r}")
+
+    def to_bytes(self) -> bytes:
+        """The config as msgpack (what the coordinator's queryable answers)."""
+        return msgpack.packb(self.as_dict(), use_bin_type=True)
+
+    @classmethod
+    def from_bytes(cls, payload: bytes) -> "RobotConfig":
+        try:
+            data = msgpack.unpackb(payload, raw=False, use_list=True)
+        except Exception as exc:
+            raise ConfigError(f"not msgpack: {type(exc).__name__}: {exc}") from None
+        return cls.from_dict(data)
 
     def as_dict(self) -> dict[str, Any]:
         return {"robot_id": self.robot_id, "method": self.method, "clock": self.clock,

@@ -32,7 +32,7 @@ import sys
 import time
 from pathlib import Path
 
-from agent.config import RobotConfig
+from agent.config import ConfigError, RobotConfig
 from agent.node import Outgoing, RobotNode
 from wire.bus import Bus, Inbox, SubscriptionSet
 from wire.keys import Keys
@@ -198,11 +198,29 @@ def read_config(source: str) -> RobotConfig:
     return RobotConfig.from_dict(json.loads(text))
 
 
+def fetch_config(bus: Bus, keys: Keys, robot_id: int, timeout_s: float = 60.0) -> RobotConfig:
+    """My ``RobotConfig`` from the coordinator's queryable (``Keys.config``), asked again until it
+    answers or ``timeout_s`` passes (the coordinator may still be starting)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        replies = bus.query(keys.config(robot_id), timeout_s=1.0)
+        if replies:
+            config = RobotConfig.from_bytes(replies[0][1])
+            if config.robot_id != robot_id:
+                raise ConfigError(f"the run served robot {config.robot_id}'s config on robot {robot_id}'s key")
+            return config
+        if time.monotonic() >= deadline:
+            raise ConfigError(f"no config for robot {robot_id} on {keys.config(robot_id)} within {timeout_s:.0f} s")
+        time.sleep(0.2)
+
+
 def main(argv=None) -> int:
     from wire.zenoh_bus import add_client_arguments
 
     p = argparse.ArgumentParser(prog="python -m agent", description="one Shoal robot process")
-    p.add_argument("--config", default="-", help="the RobotConfig as JSON: '-' (stdin, default) or a file")
+    p.add_argument("--config", default="query",
+                   help="where my RobotConfig comes from: 'query' (the run serves it over zenoh, default), "
+                        "'-' (JSON on stdin) or a JSON file")
     p.add_argument("--robot", type=int, required=True,
                    help="my robot id: must be the config's (and names the process in ps)")
     p.add_argument("--run-id", required=True)
@@ -211,16 +229,22 @@ def main(argv=None) -> int:
     # garbage:all at 280 KB/robot/tick made 0.5 s run out on 2 cores
     p.add_argument("--beacon-wait-s", type=float, default=2.0)
     args = p.parse_args(argv)
-    config = read_config(args.config)
-    if config.robot_id != args.robot:
-        p.error(f"--robot {args.robot} but the config is robot {config.robot_id}'s")
-    logging.basicConfig(level=logging.WARNING, format=f"r{config.robot_id} %(levelname)s %(message)s")
+    logging.basicConfig(level=logging.WARNING, format=f"r{args.robot} %(levelname)s %(message)s")
     sigterm_as_keyboard_interrupt()
     watch_parent()
     from wire.zenoh_bus import open_client_or_exit
 
-    bus = open_client_or_exit(args, f"r{config.robot_id}")
-    driver = RobotDriver(RobotNode(config, Keys(args.run_id)), bus)
+    keys = Keys(args.run_id)
+    bus = open_client_or_exit(args, f"r{args.robot}")
+    try:
+        config = fetch_config(bus, keys, args.robot) if args.config == "query" else read_config(args.config)
+        if config.robot_id != args.robot:
+            raise ConfigError(f"--robot {args.robot} but the config is robot {config.robot_id}'s")
+    except (ConfigError, OSError, ValueError) as exc:
+        print(f"r{args.robot}: error: config: {exc}", file=sys.stderr, flush=True)
+        bus.close()
+        return 2
+    driver = RobotDriver(RobotNode(config, keys), bus)
     driver.stamp_time = True
     try:
         reason = driver.run(args.beacon_wait_s)

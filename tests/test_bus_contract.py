@@ -509,3 +509,19 @@ def test_memory_delayed_delivery_to_undeclared_subscription_is_dropped():
     s.undeclare()
     net.flush()
     assert c.payloads() == []
+
+
+def test_a_queryable_answers_and_undeclares(harness):
+    a, b = harness.endpoint("a"), harness.endpoint("b")
+    asked: list = []
+
+    def answer(key: str, payload: bytes):
+        asked.append((key, payload))
+        return b"config-of-" + key.rsplit("/", 1)[1].encode() if key.endswith("/3") else None
+
+    q = a.declare_queryable(f"{K.root}/config/*", answer)
+    assert wait_for(lambda: b.query(f"{K.root}/config/3", b"who", timeout_s=0.5) == [(f"{K.root}/config/3", b"config-of-3")])
+    assert (f"{K.root}/config/3", b"who") in asked
+    assert b.query(f"{K.root}/config/4", timeout_s=0.3) == []  # the handler chose not to answer
+    q.undeclare()
+    assert wait_for(lambda: b.query(f"{K.root}/config/3", timeout_s=0.3) == [])

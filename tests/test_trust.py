@@ -101,6 +101,9 @@ class Attacker:
                      self.bus.subscribe(self.keys.pose_cells(), self.seen, remote_only=True)]  # r5's right: how it learns the tick
         self.stop = threading.Event()
         self.forged = 0
+        # configs are served per robot: r5's credentials get r5's, never r3's
+        self.config_own = self.bus.query(self.keys.config(5), timeout_s=2.0)
+        self.config_other = self.bus.query(self.keys.config(3), timeout_s=1.0)
         self.thread = threading.Thread(target=self._loop, daemon=True)
 
     def _latest(self, beacons: dict) -> int:
@@ -164,6 +167,7 @@ def test_a_compromised_robot_cannot_steer_the_swarm(tmp_path, clean_hash):
     finally:
         attacker.close()
     assert attacker.forged > 100
+    assert len(attacker.config_own) == 1 and attacker.config_other == []
     # r5 may read pose cells, its own sense and control: never others' commands, sense or reports
     channels = {attacker.keys.channel_of(key) for key in attacker.read}
     assert channels <= {"pose", "sense", "ctl"}, channels

@@ -78,6 +78,14 @@ def run_acl(keys: Keys, names: Iterable[str], subject_field: str = "usernames") 
     for name in names:
         puts, tokens, subs = _rights(keys, name)
         mine = []
+        if name == COORDINATOR:  # it serves every robot's config (agent.config) on a queryable
+            rules.append({"id": "serve-configs", "permission": "allow", "flows": ["ingress", "egress"],
+                          "messages": ["declare_queryable", "query", "reply"], "key_exprs": [keys.config_all()]})
+            mine.append("serve-configs")
+        elif name.startswith("r") and name[1:].isdigit():  # a robot asks for its own config only
+            rules.append({"id": f"{name}-config", "permission": "allow", "flows": ["ingress", "egress"],
+                          "messages": ["query", "reply"], "key_exprs": [keys.config(int(name[1:]))]})
+            mine.append(f"{name}-config")
         for kind, messages, flows, exprs in (("put", ["put", "delete"], ["ingress"], puts),
                                               ("token", ["liveliness_token"], ["ingress"], tokens),
                                               ("sub", ["declare_subscriber"], ["ingress"], subs),

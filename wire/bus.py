@@ -186,6 +186,7 @@ class Inbox:
 Target = Union[Inbox, Callable[[str, bytes], None]]
 #: liveliness callback: on_change(key, alive) run on a bus thread; keep it cheap
 LivelinessCallback = Callable[[str, bool], None]
+QueryHandler = Callable[[str, bytes], "bytes | None"]  # (key, query payload) -> reply payload
 
 
 class BusError(RuntimeError):
@@ -244,6 +245,17 @@ class Bus(abc.ABC):
     def connected(self) -> bool:
         """Is the link to the network up now (a zenoh client: to its router)? Cheap to call."""
         return True
+
+    @abc.abstractmethod
+    def declare_queryable(self, key_expr: str, handler: QueryHandler) -> Subscription:
+        """Answer queries on keys matching ``key_expr``: ``handler(key, payload)`` returns the
+        reply's payload (sent on ``key``) or None for no reply. It runs on a bus thread: keep it
+        quick, never block; an exception in it is logged, never delivered."""
+
+    @abc.abstractmethod
+    def query(self, key: str, payload: bytes = b"", timeout_s: float = 1.0) -> list[tuple[str, bytes]]:
+        """Ask every queryable matching ``key``; returns the replies (key, payload) that came
+        within ``timeout_s`` (none when nobody answers)."""
 
     # -- conveniences on top of the port ---------------------------------------------
     def publish_msg(self, key: str, msg: Any) -> None:

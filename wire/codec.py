@@ -29,6 +29,7 @@ Rejection reasons, in the order they are checked:
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import threading
@@ -316,6 +317,39 @@ def decode(
     """
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise WireError("malformed", f"payload is {type(payload).__name__}, not bytes")
+    c, msg, late_error = _content(bytes(payload))  # cached: one parse per distinct payload
+    if expect is not None and not (c.cls in expect if isinstance(expect, tuple) else c.cls is expect):
+        raise WireError("unexpected_kind", f"got {c.cls.__name__}")
+    key_fields = None
+    if key is not None:
+        try:
+            key_fields = _keys.parse_key(key)
+        except _keys.MalformedKey as e:
+            raise WireError("bad_key", str(e)) from None
+        if c.channel is not None and key_fields[0] != c.channel:
+            raise WireError("wrong_channel", f"{c.cls.__name__} on a {key_fields[0]!r} key")
+    if late_error is not None:
+        raise WireError(late_error.reason, late_error.detail)
+    if key_fields is not None and c.key_id_index is not None:
+        rid = key_fields[-1]
+        value = getattr(msg, c.names[c.key_id_index])
+        if value != rid:
+            raise WireError("spoofed_sender", f"{c.cls.__name__}.{c.names[c.key_id_index]}={value} on key of robot {rid}")
+    if tick_window is not None:
+        t = getattr(msg, c.names[c.tick_index])
+        if t < tick_window[0]:
+            raise WireError("stale_tick", f"tick {t} < {tick_window[0]}")
+        if t > tick_window[1]:
+            raise WireError("future_tick", f"tick {t} > {tick_window[1]}")
+    return msg
+
+
+@functools.lru_cache(maxsize=4096)
+def _content(payload: bytes) -> tuple[Any, Any, WireError | None]:
+    """What a payload says, whatever key it came on: (compiled type, message or None, the field
+    error to raise after the key checks or None). Errors that come before the key checks in
+    ``REASONS`` order (size, msgpack, tag, version) are raised here. Messages are frozen, so one
+    parse serves every receiver of the same payload (in one process: every robot in range)."""
     if len(payload) > _m.MAX_PAYLOAD_BYTES:
         raise WireError("too_large", f"{len(payload)} bytes > {_m.MAX_PAYLOAD_BYTES}")
     try:
@@ -327,31 +361,15 @@ def decode(
     if type(obj) is not tuple or len(obj) < 2 or type(obj[0]) is not int or type(obj[1]) is not int:
         raise WireError("malformed", "not an array [tag, version, ...]")
     c = _compiled(obj[0], obj[1])
-    if expect is not None and not (c.cls in expect if isinstance(expect, tuple) else c.cls is expect):
-        raise WireError("unexpected_kind", f"got {c.cls.__name__}")
-    key_fields = None
-    if key is not None:
-        try:
-            key_fields = _keys.parse_key(key)
-        except _keys.MalformedKey as e:
-            raise WireError("bad_key", str(e)) from None
-        if c.channel is not None and key_fields[0] != c.channel:
-            raise WireError("wrong_channel", f"{c.cls.__name__} on a {key_fields[0]!r} key")
     n = len(obj) - 2
     if n != c.n:
-        raise WireError("missing_field" if n < c.n else "extra_field", f"{c.cls.__name__}: {n} fields, want {c.n}")
-    values = [check(v, False) for check, v in zip(c.checks, obj[2:])]
-    if key_fields is not None and c.key_id_index is not None:
-        rid = key_fields[-1]
-        if values[c.key_id_index] != rid:
-            raise WireError("spoofed_sender", f"{c.cls.__name__}.{c.names[c.key_id_index]}={values[c.key_id_index]} on key of robot {rid}")
-    if tick_window is not None:
-        t = values[c.tick_index]
-        if t < tick_window[0]:
-            raise WireError("stale_tick", f"tick {t} < {tick_window[0]}")
-        if t > tick_window[1]:
-            raise WireError("future_tick", f"tick {t} > {tick_window[1]}")
-    return c.cls(*values)
+        return c, None, WireError("missing_field" if n < c.n else "extra_field",
+                                  f"{c.cls.__name__}: {n} fields, want {c.n}")
+    try:
+        values = [check(v, False) for check, v in zip(c.checks, obj[2:])]
+    except WireError as e:
+        return c, None, e
+    return c, c.cls(*values), None
 
 
 # ---------------------------------------------------------------------------------------

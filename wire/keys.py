@@ -75,7 +75,8 @@ _UINT_RE = re.compile(r"(0|[1-9][0-9]*)\Z")
 _INT_RE = re.compile(r"(0|-?[1-9][0-9]*)\Z")
 
 #: channel names (the chunk after ``shoal/v1/<run>/``)
-POSE, SENSE, CMD, ALIVE, CTL, REPORT, TICK, LOG = "pose", "sense", "cmd", "alive", "ctl", "report", "tick", "log"
+POSE, SENSE, CMD, ALIVE, CTL, REPORT, TICK, LOG, CONFIG = (
+    "pose", "sense", "cmd", "alive", "ctl", "report", "tick", "log", "config")
 SIMWORLD = "simworld"
 
 
@@ -138,6 +139,13 @@ class Keys:
 
     def tick(self) -> str:
         return f"{self.root}/{TICK}"
+
+    def config(self, robot_id: int) -> str:
+        """A robot's ``RobotConfig``, served by the coordinator on a queryable (``agent.config``)."""
+        return f"{self.root}/{CONFIG}/{_check_robot(robot_id)}"
+
+    def config_all(self) -> str:
+        return f"{self.root}/{CONFIG}/*"
 
     def log(self) -> str:
         """The tick-log stream: simworld publishes every tick-log record (the msgpack body of a
@@ -233,7 +241,7 @@ def _parse_key(key: str, run_id: str | None) -> tuple:
 
     if ch == POSE and len(rest) == 3:
         return (POSE, cell(rest[0]), cell(rest[1]), robot(rest[2]))
-    if ch in (SENSE, CMD, REPORT) and len(rest) == 1:
+    if ch in (SENSE, CMD, REPORT, CONFIG) and len(rest) == 1:
         return (ch, robot(rest[0]))
     if ch == ALIVE and len(rest) == 1:
         return (ALIVE, SIMWORLD) if rest[0] == SIMWORLD else (ALIVE, robot(rest[0]))

@@ -33,6 +33,7 @@ from .bus import (
     BusClosed,
     Inbox,
     LivelinessCallback,
+    QueryHandler,
     Subscription,
     Target,
     Token,
@@ -100,6 +101,17 @@ def _deliver(target: Target, key: str, payload: Any) -> None:
         log.exception("subscriber callback failed on %s", key)
 
 
+@dataclass(eq=False)
+class _Queryable(Subscription):
+    bus: "MemoryBus"
+    key_expr: str
+    handler: QueryHandler
+    active: bool = True
+
+    def undeclare(self) -> None:
+        self.bus.net._undeclare_queryable(self)
+
+
 class MemoryNetwork:
     """The shared medium of many :class:`MemoryBus` endpoints; deterministic given ``seed``."""
 
@@ -113,6 +125,7 @@ class MemoryNetwork:
         self._routes: dict[str, list[_Sub]] = {}  # key -> matching subscriptions, in declaration order
         self._tokens: list[_Token] = []
         self._watchers: list[_Watcher] = []
+        self._queryables: list[_Queryable] = []
         self._drops: list[Rule] = []
         self._delays: list[Rule] = []
         self._partitions: list[Rule] = []
@@ -293,6 +306,37 @@ class MemoryNetwork:
         self._refresh_liveliness()
         return w
 
+    def _declare_queryable(self, bus: "MemoryBus", key_expr: str, handler: QueryHandler) -> _Queryable:
+        check_key_expr(key_expr)
+        with self._lock:
+            bus._check_open()
+            q = _Queryable(bus, key_expr, handler)
+            self._queryables.append(q)
+            return q
+
+    def _undeclare_queryable(self, q: _Queryable) -> None:
+        with self._lock:
+            if q.active:
+                q.active = False
+                self._queryables.remove(q)
+
+    def _query(self, asker: "MemoryBus", key: str, payload: bytes) -> list[tuple[str, bytes]]:
+        """Every matching queryable answers at once, in declaration order (partitions cut them)."""
+        check_key(key)
+        with self._lock:
+            targets = [q for q in self._queryables if key_matches(q.key_expr, key)
+                       and not self._blocked(q.bus.name, asker.name) and not self._blocked(asker.name, q.bus.name)]
+        out = []
+        for q in targets:
+            try:
+                reply = q.handler(key, payload)
+            except Exception:
+                log.exception("queryable handler failed on %s", key)
+                continue
+            if reply is not None:
+                out.append((key, bytes(reply)))
+        return out
+
     def _undeclare_watcher(self, w: _Watcher) -> None:
         with self._lock:
             if w.active:
@@ -328,6 +372,9 @@ class MemoryNetwork:
             for w in [w for w in self._watchers if w.bus is bus]:
                 w.active = False
                 self._watchers.remove(w)
+            for q in [q for q in self._queryables if q.bus is bus]:
+                q.active = False
+                self._queryables.remove(q)
             for t in [t for t in self._tokens if t.bus is bus]:
                 t.active = False
                 self._tokens.remove(t)
@@ -363,6 +410,13 @@ class MemoryBus(Bus):
 
     def watch_liveliness(self, key_expr: str, on_change: LivelinessCallback, *, history: bool = True) -> Subscription:
         return self.net._watch(self, key_expr, on_change, history)
+
+    def declare_queryable(self, key_expr: str, handler: QueryHandler) -> Subscription:
+        return self.net._declare_queryable(self, key_expr, handler)
+
+    def query(self, key: str, payload: bytes = b"", timeout_s: float = 1.0) -> list[tuple[str, bytes]]:
+        self._check_open()
+        return self.net._query(self, key, payload)
 
     def close(self) -> None:
         if self.closed:

@@ -57,6 +57,7 @@ from .bus import (
     BusError,
     Inbox,
     LivelinessCallback,
+    QueryHandler,
     Subscription,
     Target,
     Token,
@@ -313,6 +314,37 @@ class ZenohBus(Bus):
             sub = _ZSub(self, key_expr, h)
             self._decls.add(sub)
         return sub
+
+    def declare_queryable(self, key_expr: str, handler: QueryHandler) -> Subscription:
+        check_key_expr(key_expr)
+
+        def on_query(q: Any) -> None:  # zenoh's thread (indirect): the handler is the caller's
+            try:
+                payload = q.payload.to_bytes() if q.payload is not None else b""
+                reply = handler(str(q.key_expr), payload)
+                if reply is not None:
+                    q.reply(q.key_expr, reply)
+            except Exception:
+                log.exception("queryable handler failed on %s", q.key_expr)
+
+        with self._lock:
+            self._check_open()
+            try:
+                h = self._session.declare_queryable(key_expr, on_query)
+            except zenoh.ZError as e:
+                raise BadKeyExpr(f"queryable {key_expr!r}: {e}") from None
+            decl = _ZSub(self, key_expr, h)
+            self._decls.add(decl)
+        return decl
+
+    def query(self, key: str, payload: bytes = b"", timeout_s: float = 1.0) -> list[tuple[str, bytes]]:
+        check_key(key)
+        self._check_open()
+        try:
+            replies = self._session.get(key, payload=payload, timeout=timeout_s)
+            return [(str(r.ok.key_expr), r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+        except zenoh.ZError as e:
+            raise BusError(f"query {key!r}: {e}") from None
 
     def declare_token(self, key: str) -> Token:
         check_key(key)

@@ -116,11 +116,11 @@ class Swarm:
         self._header = header
         self.simworld = self._spawn(self._simworld_argv, logs / "simworld.log", env, stdin_json=header)
         self.robots: dict[int, subprocess.Popen] = {}
-        # a robot reads no file of the run: its RobotConfig comes on its standard input
-        for rid, config in robot_configs(scenario, method, clock).items():
+        # a robot reads no file of the run: it asks the coordinator's queryable for its RobotConfig
+        self.configs = robot_configs(scenario, method, clock)
+        for rid in self.configs:
             self.robots[rid] = self._spawn([sys.executable, "-m", "agent", "--robot", str(rid),
-                                            *self.common_args(robot_identity(rid))],
-                                           logs / f"robot-{rid}.log", env, stdin_json=config.as_dict())
+                                            *self.common_args(robot_identity(rid))], logs / f"robot-{rid}.log", env)
         self.extra: list[subprocess.Popen] = []
         self.write_pids()
 
@@ -237,8 +237,10 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
     if on_start is not None:
         on_start({"router": swarm.endpoint, "run_id": run_id, "security": security})
     ticks, cmds, reports = Inbox(), Inbox(), Inbox()
+    served = {keys.config(rid): config.to_bytes() for rid, config in swarm.configs.items()}
     subs = [bus.subscribe(keys.tick(), ticks), bus.subscribe(keys.cmd_all(), cmds),
-            bus.subscribe(keys.report_all(), reports)]
+            bus.subscribe(keys.report_all(), reports),
+            bus.declare_queryable(keys.config_all(), lambda key, _payload: served.get(key))]
     guard = RejectCounter("coordinator")
     claims = ClaimTracker()
     latest_reports: dict[int, dict] = {}
