@@ -39,7 +39,7 @@ def cmd_scenarios(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from coordinator.check import check_run
+    from coordinator.check.invariants import check_run
 
     violations = check_run(Path(args.run_dir))
     for v in violations:
@@ -56,7 +56,7 @@ def cmd_router(args) -> int:
 
 
 def cmd_plot_field(args) -> int:
-    from coordinator.field_plot import plot_run_field
+    from coordinator.report.field_plot import plot_run_field
 
     out = plot_run_field(Path(args.run), args.robot, args.tick, args.out)
     print(out)
@@ -87,30 +87,30 @@ def cmd_export(args) -> int:
 def cmd_bench(args) -> int:
     out = Path(args.out) if args.out else None
     if args.bench == "brain":
-        from coordinator.bench_brain import run_brain_bench
+        from coordinator.bench.brain import run_brain_bench
 
         result = run_brain_bench(out or Path("runs/bench-brain"))
     elif args.bench == "compare":
-        from coordinator.bench_compare import run_compare
+        from coordinator.bench.compare import run_compare
 
         result = run_compare(out or Path("runs/bench-compare"), cases=args.cases, seed=args.seed,
                              robots=args.robots, targets=args.targets)
     elif args.bench == "params":
-        from coordinator.bench_params import run_params_bench
+        from coordinator.bench.params import run_params_bench
 
         result = run_params_bench(out or Path("runs/bench-params"))
     elif args.bench == "scale":
-        from coordinator.bench_scale import run_scale
+        from coordinator.bench.scale.bench import run_scale
 
         result = run_scale(out or Path("runs/bench-scale"), [int(n) for n in args.robots_list.split(",")],
                            clock=args.clock, seconds=args.seconds,
                            profile=args.profile if args.profile is not None else args.clock == "lockstep")
     elif args.bench == "gossip":
-        from coordinator.bench_gossip import run_gossip_bench
+        from coordinator.bench.gossip import run_gossip_bench
 
         result = run_gossip_bench(out or Path("runs/bench-gossip"), cases=args.cases, seed=args.seed)
     elif args.bench == "reelect":
-        from coordinator.bench_reelect import run_reelect
+        from coordinator.bench.reelect import run_reelect
 
         result = run_reelect(out or Path("runs/bench-reelect"), trials=args.trials, runtime=args.runtime)
     else:  # pragma: no cover - argparse restricts choices

@@ -2,7 +2,7 @@
 
 import json
 
-from coordinator.bench_brain import run_brain_bench
+from coordinator.bench.brain import run_brain_bench
 
 
 def test_brain_bench_writes_both_patch_sizes(tmp_path):

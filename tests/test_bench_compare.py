@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from coordinator import bounds
-from coordinator.bench_compare import case_scenario, make_cases, run_compare
-from coordinator.metrics import load_run
+from coordinator.bench import bounds
+from coordinator.bench.compare import case_scenario, make_cases, run_compare
+from coordinator.report.metrics import load_run
 
 RUN_KEYS = {"all_foraged", "mission_time_s", "mean_travel_m", "mean_arrival_time_s", "obstacle_collisions",
             "robot_collisions"}

@@ -1,4 +1,4 @@
-"""Lower bounds of the comparison bench (coordinator/bounds.py, algorithms.md §4.3)."""
+"""Lower bounds of the comparison bench (coordinator/bench/bounds.py, algorithms.md §4.3)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from coordinator.bounds import (bottleneck_time_s, coverage_min_sum_travel_m, grid_distances, obstacle_grid,
+from coordinator.bench.bounds import (bottleneck_time_s, coverage_min_sum_travel_m, grid_distances, obstacle_grid,
                                 random_case, robot_target_distances)
 
 

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from coordinator.check import agreement_bound_ticks, check_run
+from coordinator.check.invariants import agreement_bound_ticks, check_run
 from coordinator.cli import main
-from coordinator.field_plot import plot_run_field, plot_run_fields, run_fields
-from coordinator.metrics import compute_metrics, load_run
+from coordinator.report.field_plot import plot_run_field, plot_run_fields, run_fields
+from coordinator.report.metrics import compute_metrics, load_run
 from wire.ticklog import TickLogWriter, read_ticklog
 
 METRIC_KEYS = {"scenario", "seed", "method", "runtime", "robots", "all_foraged", "mission_time_s",
@@ -312,7 +312,7 @@ def test_bench_params_shows_the_papers_trail_and_saturation(tmp_path, capsys):
 def test_a_split_soon_after_a_grouping_gets_the_protocol_waits():
     """A robot waits up to 2·hops after an assignment for a new source's first beat: a split
     within that long of the previous grouping may be noticed 2·D(previous) later."""
-    from coordinator.check import _Episode, _protocol_waits
+    from coordinator.check.invariants import _Episode, _protocol_waits
 
     before = {frozenset(range(10)): _Episode(t0=0, diameter=9)}  # a chain: bound 29, + 18 of grace
     alive = frozenset(range(10))

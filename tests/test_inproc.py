@@ -9,8 +9,8 @@ import json
 import pytest
 
 from wire.physics import Physics
-from coordinator.check import check_run
-from coordinator.metrics import load_run
+from coordinator.check.invariants import check_run
+from coordinator.report.metrics import load_run
 from coordinator.runtime.run import run_scenario
 from simworld.scenario import load_scenario, load_scenario_text
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from coordinator.check import check_run
+from coordinator.check.invariants import check_run
 from coordinator.runtime.faults import FaultPlan, FaultSpecError
 from coordinator.runtime.run import run_scenario
 from simworld.recovery import RecoveryError, resume_session

@@ -14,7 +14,7 @@ from typing import Optional
 
 from agent.core.epoch import format_epoch
 from coordinator.runtime.faults import FaultPlan
-from coordinator.metrics import compute_metrics, load_run
+from coordinator.report.metrics import compute_metrics, load_run
 from simworld.scenario import Scenario
 
 
@@ -44,8 +44,8 @@ def print_progress(status: dict) -> None:
 
 def finish_run(run_dir: Path, extra_metrics: Optional[dict] = None, quiet: bool = False) -> dict:
     """Metrics and figures from the tick log; writes metrics.json and trajectories.png."""
-    from coordinator.figures import plot_trajectories
-    from coordinator.fault_metrics import fault_outcomes
+    from coordinator.report.figures import plot_trajectories
+    from coordinator.report.fault_metrics import fault_outcomes
 
     header, ticks, end = load_run(run_dir)
     metrics = compute_metrics(header, ticks, end)

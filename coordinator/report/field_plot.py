@@ -3,7 +3,7 @@
 Reconstructed from the tick log only (never from live state):
 
 - the robot's pose at tick T and the poses at T of the robots it heard (the communication graph of
-  ``coordinator.check.comm_timeline``: comm radius, partitions, paused/killed robots excluded);
+  ``coordinator.check.invariants.comm_timeline``: comm radius, partitions, paused/killed robots excluded);
 - its role from its ``cmds`` row at T (epoch, group, is_pilot, pilot_id); the group's target
   position from the header (group id = target id); ``holding`` if that target was captured before T;
   for a forager the pilot's pose at T (else the pilot's last logged pose before T);
@@ -12,7 +12,7 @@ Reconstructed from the tick log only (never from live state):
   sensing), folded in as the robot does (``agent.core.patch.ObstacleMemory.update``).
 
 A fresh ``ShoalBrain`` gets one ``Observation`` (its first tick runs ``warmup_substeps`` sub-steps
-per field), and every field of ``brain.fields()`` is drawn by ``coordinator.figures.plot_field``:
+per field), and every field of ``brain.fields()`` is drawn by ``coordinator.report.figures.plot_field``:
 attraction and repulsion for a forager, target for a pilot. A robot whose group's target is
 already foraged holds still and advances no field; we draw the landscape its sources give (the one
 it would follow if it moved) and say so in the title.
@@ -31,9 +31,9 @@ from agent.core.epoch import format_epoch
 from agent.core.percept import NeighbourPose, Observation, Role
 from coordinator.runtime.configs import params_from_header
 from wire.messages import Target
-from coordinator.check import comm_timeline
-from coordinator.figures import obstacle_mask_from_header, plot_field
-from coordinator.metrics import load_run
+from coordinator.check.invariants import comm_timeline
+from coordinator.report.figures import obstacle_mask_from_header, plot_field
+from coordinator.report.metrics import load_run
 
 __all__ = ["plot_run_field", "plot_run_fields"]
 

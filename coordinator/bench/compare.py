@@ -1,6 +1,6 @@
 """``shoal bench compare``: the paper's Table 1 (Li & Yang 2024 §4.4) on seeded random cases.
 
-Each case k (0-based) is drawn by ``coordinator.bounds.random_case`` from
+Each case k (0-based) is drawn by ``coordinator.bench.bounds.random_case`` from
 ``np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0xC0, k)))`` — so case k does not depend on
 how many cases are asked for — in a 70 x 70 m world with ``robots`` robots, ``targets`` targets and one or two
 30 x 2 bar obstacles (collision-free starts, every target reachable). It becomes the scenario
@@ -8,7 +8,7 @@ how many cases are asked for — in a 70 x 70 m world with ``robots`` robots, ``
 parameters) and is run in-process with method "shoal" and method "fira" into
 ``<out>/runs/case<kk>-<method>`` (run directories kept: ``trajectories.png``, ``metrics.json``, ...).
 
-Lower bounds per case (``coordinator.bounds``, algorithms.md §4.3), on obstacle-aware octile grid distances minus
+Lower bounds per case (``coordinator.bench.bounds``, algorithms.md §4.3), on obstacle-aware octile grid distances minus
 d_f: mean travel of the coverage-constrained min-sum assignment, and mission time of the bottleneck
 assignment divided by V_max. (Octile grid distance exceeds the straight line by up to 8.2 % in open space, so
 these bound grid-constrained travel; a robot moving in the continuum could in principle beat them.)
@@ -35,7 +35,7 @@ from typing import Optional
 
 import numpy as np
 
-from coordinator import bounds
+from coordinator.bench import bounds
 from simworld.scenario import Scenario, load_scenario_text
 
 __all__ = ["run_compare", "make_cases", "case_scenario", "case_bounds", "PAPER"]
@@ -163,7 +163,7 @@ def render_md(result: dict) -> str:
         f"{_fmt(fi['mean_arrival_time_s'], ' s')}, ratio {_fmt(ratios['shoal_fira']['arrival_time'], '', 2)}.",
         "",
         "Lower bounds: coverage-constrained min-sum assignment (mean travel) and bottleneck assignment / V_max "
-        "(mission time), on obstacle-aware octile grid distances minus d_f (coordinator/bounds.py).",
+        "(mission time), on obstacle-aware octile grid distances minus d_f (coordinator/bench/bounds.py).",
         "",
         "Paper, Table 1, for reference:",
         "",

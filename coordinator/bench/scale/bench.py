@@ -6,7 +6,7 @@ least ~25 m from every robot, so nobody forages within the run and everyone keep
 ``max_time_s = seconds``), run through ``run_scenario(runtime="processes")`` while this module
 watches from the side:
 
-- ``coordinator.proc_stats.ChildSampler`` samples ``/proc`` of the router, simworld and every
+- ``coordinator.bench.scale.proc_stats.ChildSampler`` samples ``/proc`` of the router, simworld and every
   robot process every 0.05-0.25 s (CPU = utime+stime, % of one core; peak RSS = VmHWM; the
   main thread's run-queue wait from ``schedstat``);
 - a passive zenoh observer on the run's router (its own client session, found from the
@@ -61,7 +61,7 @@ from pathlib import Path
 from typing import Optional
 
 from agent.core.gossip import quiet_payload_bound_bytes
-from coordinator import proc_stats
+from coordinator.bench.scale import proc_stats
 from simworld.scenario import Scenario, load_scenario_text
 from wire.bus import Inbox
 
@@ -441,7 +441,7 @@ def _report_window(obs: RunObserver, warm_tick: int) -> Optional[dict]:
 
 def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Optional[Path] = None,
             seed: int = 11) -> tuple[dict, Optional[Profiler]]:
-    from coordinator.metrics import load_run
+    from coordinator.report.metrics import load_run
     from coordinator.runtime.run import run_scenario
 
     scenario = scale_scenario(n, seconds, seed)

@@ -2,7 +2,7 @@
 
 ``trials`` runs of ``paper-4.2`` with ``--fault kill:pilot@4`` (SIGKILL of group 0's pilot at
 t = 4 s in the processes runtime), seed ``1 + i`` for trial ``i``. Per trial, from
-``metrics.json`` ``faults`` (``coordinator.fault_metrics``):
+``metrics.json`` ``faults`` (``coordinator.report.fault_metrics``):
 
 - ``recovered_after_s``: simulated seconds from the fault until every surviving member of the
   dead pilot's group reports a pilot that is not the dead robot, in a newer epoch (they
@@ -10,7 +10,7 @@ t = 4 s in the processes runtime), seed ``1 + i`` for trial ``i``. Per trial, fr
   moment the coordinator sent SIGKILL (processes runtime only);
 - ``detected_after_s`` / ``dropped_after_s`` (simworld dropped the dead robot), with wall twins;
 - ``all_foraged``, ``mission_time_s``, ``end_reason``;
-- ``violations``: ``coordinator.check.check_run`` of the run dir (None if that module cannot be
+- ``violations``: ``coordinator.check.invariants.check_run`` of the run dir (None if that module cannot be
   imported), ``violation_count``.
 
 Percentiles are nearest-rank over the trials whose pilot was hit and that recovered (with 20
@@ -46,7 +46,7 @@ def nearest_rank(values: list[float], q: float) -> Optional[float]:
 
 def _check(run_dir: Path) -> Optional[list[str]]:
     try:
-        from coordinator.check import check_run
+        from coordinator.check.invariants import check_run
     except Exception:  # written in parallel by a colleague: not importable yet
         return None
     try:
