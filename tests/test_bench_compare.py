@@ -10,7 +10,7 @@ import pytest
 
 from coordinator.bench import bounds
 from coordinator.bench.compare import case_scenario, make_cases, run_compare
-from coordinator.report.metrics import load_run
+from wire.ticklog import load_run
 
 RUN_KEYS = {"all_foraged", "mission_time_s", "mean_travel_m", "mean_arrival_time_s", "obstacle_collisions",
             "robot_collisions"}

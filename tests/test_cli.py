@@ -14,8 +14,8 @@ import pytest
 from coordinator.check.invariants import agreement_bound_ticks, check_run
 from coordinator.cli import main
 from coordinator.report.field_plot import plot_run_field, plot_run_fields, run_fields
-from coordinator.report.metrics import compute_metrics, load_run
-from wire.ticklog import TickLogWriter, read_ticklog
+from coordinator.report.metrics import compute_metrics
+from wire.ticklog import TickLogWriter, load_run, read_ticklog
 
 METRIC_KEYS = {"scenario", "seed", "method", "runtime", "robots", "all_foraged", "mission_time_s",
                "mean_travel_m", "mean_arrival_time_s", "captures", "obstacle_collisions", "robot_collisions",

@@ -10,7 +10,7 @@ import pytest
 
 from wire.physics import Physics
 from coordinator.check.invariants import check_run
-from coordinator.report.metrics import load_run
+from wire.ticklog import load_run
 from coordinator.runtime.run import run_scenario
 from simworld.scenario import load_scenario, load_scenario_text
 

@@ -108,7 +108,7 @@ def test_lockstep_processes_reproduce_inproc_trajectories(name, tmp_path):
 def test_realtime_clock_starts_after_every_robot_decided_and_groups_form(tmp_path):
     """Real time: tick 0 waits for every robot's first decision (boot is not mission time), then
     ticks run on the wall clock; the robots still agree on one grouping and every invariant holds."""
-    from coordinator.report.metrics import load_run
+    from wire.ticklog import load_run
 
     scenario = load_scenario_text(RANDOM_A.replace("max_time_s = 40", "max_time_s = 4"), "rand-a-rt")
     out = tmp_path / "rt"

@@ -24,7 +24,7 @@ import hashlib
 import struct
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, NamedTuple
+from typing import Any, Iterator, NamedTuple, Optional
 
 import msgpack
 
@@ -89,6 +89,22 @@ def read_ticklog(path: Path) -> Iterator[dict[str, Any]]:
             return
         yield msgpack.unpackb(data[pos + 4 : pos + 4 + n], raw=False, strict_map_key=False)
         pos += 4 + n
+
+
+def load_run(run_dir: Path) -> tuple[dict[str, Any], list[dict[str, Any]], Optional[dict[str, Any]]]:
+    """The ``ticks.log`` of a run directory as (header, tick records in order, end record or None
+    when the writer died before it); ValueError if the log has no header."""
+    header, ticks, end = None, [], None
+    for rec in read_ticklog(Path(run_dir) / "ticks.log"):
+        if rec["k"] == "header":
+            header = rec
+        elif rec["k"] == "tick":
+            ticks.append(rec)
+        elif rec["k"] == "end":
+            end = rec
+    if header is None:
+        raise ValueError(f"{run_dir}: tick log has no header")
+    return header, ticks, end
 
 
 class PoseRecord(NamedTuple):

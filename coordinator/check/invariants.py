@@ -72,7 +72,7 @@ from scipy.sparse.csgraph import connected_components, shortest_path
 from scipy.spatial import cKDTree
 
 from agent.core.epoch import format_epoch
-from coordinator.report.metrics import load_run
+from wire.ticklog import load_run
 
 __all__ = ["check_run", "check_log", "agreement_bound_ticks", "comm_timeline", "TickGraph",
            "partition_rule"]

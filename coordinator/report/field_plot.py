@@ -29,11 +29,11 @@ import numpy as np
 from agent.core.brain import ShoalBrain
 from agent.core.epoch import format_epoch
 from agent.core.percept import NeighbourPose, Observation, Role
-from coordinator.runtime.configs import params_from_header
-from wire.messages import Target
 from coordinator.check.invariants import comm_timeline
 from coordinator.report.figures import obstacle_mask_from_header, plot_field
-from coordinator.report.metrics import load_run
+from coordinator.runtime.configs import params_from_header
+from wire.messages import Target
+from wire.ticklog import load_run
 
 __all__ = ["plot_run_field", "plot_run_fields"]
 

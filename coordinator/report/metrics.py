@@ -17,26 +17,11 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
-from pathlib import Path
 from typing import Any, Optional
 
 from scipy.spatial import cKDTree
 
-from wire.ticklog import TrajectoryHash, read_ticklog
-
-
-def load_run(run_dir: Path) -> tuple[dict, list[dict], Optional[dict]]:
-    header, ticks, end = None, [], None
-    for rec in read_ticklog(Path(run_dir) / "ticks.log"):
-        if rec["k"] == "header":
-            header = rec
-        elif rec["k"] == "tick":
-            ticks.append(rec)
-        elif rec["k"] == "end":
-            end = rec
-    if header is None:
-        raise ValueError(f"{run_dir}: tick log has no header")
-    return header, ticks, end
+from wire.ticklog import TrajectoryHash
 
 
 def compute_metrics(header: dict, ticks: list[dict], end: Optional[dict]) -> dict[str, Any]:
@@ -127,6 +112,3 @@ def compute_metrics(header: dict, ticks: list[dict], end: Optional[dict]) -> dic
         "trajectory_sha256": traj.hexdigest(),
     }
 
-
-def metrics_of_run(run_dir: Path) -> dict[str, Any]:
-    return compute_metrics(*load_run(run_dir))

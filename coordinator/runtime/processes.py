@@ -309,14 +309,14 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
 
 
 def _end_reason(run_dir: Path) -> Optional[str]:
-    from coordinator.report.metrics import load_run
+    from wire.ticklog import load_run
 
     _h, _t, end = load_run(run_dir)
     return end["reason"] if end else None
 
 
 def message_metrics(run_dir: Path, reports: dict[int, dict]) -> dict:
-    from coordinator.report.metrics import load_run
+    from wire.ticklog import load_run
 
     _h, _t, end = load_run(run_dir)
     end = end or {}

@@ -14,8 +14,9 @@ from typing import Optional
 
 from agent.core.epoch import format_epoch
 from coordinator.runtime.faults import FaultPlan
-from coordinator.report.metrics import compute_metrics, load_run
+from coordinator.report.metrics import compute_metrics
 from simworld.scenario import Scenario
+from wire.ticklog import load_run
 
 
 def make_run_dir(out: Optional[Path], scenario: Scenario, base: Path = Path("runs")) -> Path:

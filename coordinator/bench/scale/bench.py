@@ -441,7 +441,7 @@ def _report_window(obs: RunObserver, warm_tick: int) -> Optional[dict]:
 
 def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Optional[Path] = None,
             seed: int = 11) -> tuple[dict, Optional[Profiler]]:
-    from coordinator.report.metrics import load_run
+    from wire.ticklog import load_run
     from coordinator.runtime.run import run_scenario
 
     scenario = scale_scenario(n, seconds, seed)
