@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from typing import Any, Callable, Mapping, Optional, Sequence
 
+from simworld.radio import parse_partition
 from simworld.scenario import Scenario
 from simworld.world import Event, World
 from wire.messages import Cmd, Sense
@@ -78,14 +79,9 @@ class WorldSession:
             self.note("revive", robot=robot_id, why=why)
 
     def set_partition(self, rule: Optional[str]) -> None:
-        """``"x<35"`` / ``"y<20"``: robots on either side cannot hear each other; None heals."""
-        from simworld.world import half_plane_partition
-
-        if rule is None:
-            self.world.set_hearing(None)
-        else:
-            axis, threshold = rule.split("<")
-            self.world.set_hearing(half_plane_partition(axis, float(threshold)))
+        """``"x<35"`` / ``"y<20"`` (``simworld.radio.parse_partition``): robots on either side
+        cannot hear each other; None heals."""
+        self.world.set_partition(None if rule is None else parse_partition(rule))
 
     def replay(self, rec: TickRecord) -> None:
         """Redo a logged tick without logging it: the runtime events it records (deaths,

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Mapping, Optional
+from typing import Mapping, Optional
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from simworld import radio
 from simworld.scenario import Scenario
 from wire.messages import Sense, Target
 from wire.physics import Physics
@@ -54,9 +55,6 @@ class Event:
     data: dict = field(default_factory=dict)
 
 
-Hearing = Callable[[int, int, "World"], bool]  # (sender, receiver, world) -> can receiver hear sender
-
-
 class World:
     """Ground truth of one run. ``tick`` counts applied steps; ``time_s = tick * dt_s``."""
 
@@ -76,7 +74,7 @@ class World:
         self.robot_collisions = 0
         self.min_separation_m = math.inf
         self._touching: set[tuple[int, int]] = set()
-        self.hearing_filter: Optional[Hearing] = None  # partitions: extra "can hear" predicate
+        self.partition: Optional[radio.Partition] = None  # on top of the range (``set_partition``)
         self._nbr_tick: Optional[int] = None
         self._nbr_cache: dict[int, list[int]] = {}
         self._reveal_targets()
@@ -118,27 +116,18 @@ class World:
                      in_range=tuple(self.in_range(robot_id)), alive=True)
 
     def in_range(self, robot_id: int) -> list[int]:
-        """Live robots whose beacons ``robot_id`` hears: within the communication radius and not
-        cut off by a partition rule (ground truth's range model)."""
+        """Live robots whose beacons ``robot_id`` hears (``simworld.radio``: within the
+        communication radius, inclusive, and not cut off by the partition)."""
         return self.neighbour_table().get(robot_id, [])
 
     def neighbour_table(self) -> dict[int, list[int]]:
-        """{robot: sorted ids it hears} for every live robot, computed once per tick."""
+        """{robot: sorted ids it hears} for every live robot (``simworld.radio``), computed once
+        per tick."""
         if self._nbr_tick == self.tick:
             return self._nbr_cache
         ids = self.live_ids
-        table: dict[int, list[int]] = {i: [] for i in ids}
-        if len(ids) > 1:
-            pts = np.array([[self.robots[i].x_m, self.robots[i].y_m] for i in ids])
-            tree = cKDTree(pts)
-            for a, b in sorted(tree.query_pairs(self.physics.comm_radius_m)):
-                ia, ib = ids[a], ids[b]
-                if self.hearing_filter is None or self.hearing_filter(ia, ib, self):
-                    table[ia].append(ib)
-                if self.hearing_filter is None or self.hearing_filter(ib, ia, self):
-                    table[ib].append(ia)
-        for v in table.values():
-            v.sort()
+        xy_m = np.array([[self.robots[i].x_m, self.robots[i].y_m] for i in ids]).reshape(-1, 2)
+        table = radio.neighbour_table(ids, xy_m, self.physics.comm_radius_m, self.partition)
         self._nbr_tick, self._nbr_cache = self.tick, table
         return table
 
@@ -182,9 +171,9 @@ class World:
             r.alive = False
             self._nbr_tick = None
 
-    def set_hearing(self, can_hear: Optional[Hearing]) -> None:
-        """Install (or, with None, remove) a partition rule on top of the range model."""
-        self.hearing_filter = can_hear
+    def set_partition(self, partition: Optional[radio.Partition]) -> None:
+        """Install (or, with None, heal) a partition on top of the range."""
+        self.partition = partition
         self._nbr_tick = None
 
     def revive(self, robot_id: int) -> None:
@@ -251,13 +240,3 @@ class World:
         """(id, x, y, heading) of every live robot, sorted by id."""
         return [(i, self.robots[i].x_m, self.robots[i].y_m, self.robots[i].heading_rad) for i in self.live_ids]
 
-
-def half_plane_partition(axis: str, threshold_m: float) -> Hearing:
-    """A partition rule: robots on different sides of ``axis < threshold_m`` cannot hear each other."""
-    idx = 0 if axis == "x" else 1
-
-    def can_hear(sender: int, receiver: int, world: World) -> bool:
-        a, b = world.robots[sender], world.robots[receiver]
-        return ((a.x_m, a.y_m)[idx] < threshold_m) == ((b.x_m, b.y_m)[idx] < threshold_m)
-
-    return can_hear

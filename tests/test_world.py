@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from wire.physics import Physics
+from simworld.radio import parse_partition
 from simworld.scenario import ObstacleSpec, load_scenario_text
-from simworld.world import World, half_plane_partition
+from simworld.world import World
 
 V_MAX = Physics().V_max_mps
 D_F = Physics().capture_radius_m
@@ -211,15 +212,12 @@ def test_in_range_respects_the_comm_radius():
 def test_in_range_respects_a_half_plane_partition():
     w = World(scenario([(1.0, 1.0), (4.0, 1.0), (6.0, 1.0), (8.0, 3.0)]))
     assert w.in_range(0) == [1, 2, 3]
-    w.hearing_filter = half_plane_partition("x", 5.0)
-    w._nbr_tick = None
+    w.set_partition(parse_partition("x<5"))
     assert w.in_range(0) == [1] and w.in_range(1) == [0]
     assert w.in_range(2) == [3] and w.in_range(3) == [2]
     w.step({1: (0.0, 1.4)})  # 4.14: still left
     assert w.in_range(1) == [0]
-    w.hearing_filter = half_plane_partition("y", 2.0)
-    w._nbr_tick = None
+    w.set_partition(parse_partition("y<2"))
     assert w.in_range(3) == [] and w.in_range(0) == [1, 2]
-    w.hearing_filter = None
-    w._nbr_tick = None
+    w.set_partition(None)
     assert w.in_range(3) == [0, 1, 2]

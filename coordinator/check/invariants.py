@@ -13,15 +13,9 @@ is_pilot, pilot_id, followed_epoch] and ``poses`` = [rid, x, y, heading] (``wire
     ``followed_epoch`` (the epoch of the pilot sighting it obeyed) is >= 0 it is >= the epoch the
     robot reports at that tick (epoch ids compare as integers, as ``agent.core.robot`` does).
 
-(c) **Agreement within a bound.** The communication graph of tick t is rebuilt from the logged
-    poses exactly as simworld's range model does (``World.neighbour_table``): two participating
-    robots are linked when they are within ``physics.comm_radius_m`` (inclusive) and no
-    active partition rule separates them. A partition is active from the tick whose events hold its
-    ``fault`` (fault_kind "partition", target ``x<35`` or ``y<35``) up to, excluding, the tick whose
-    events hold its ``fault_end``; as in ``World`` the latest started rule applies and any end
-    clears it. Participants are the robots with a pose at t, minus robots hit by a ``kill`` fault
-    (from its tick on: a killed process may linger in the world until simworld drops it) and
-    robots hit by a ``pause`` fault (from its tick up to, excluding, its ``fault_end``).
+(c) **Agreement within a bound.** The communication graph of tick t is rebuilt from the tick log
+    with simworld's own radio model (``coordinator.check.comm_graph``: the logged poses, the comm
+    radius, the partitions in force; killed and paused robots take no part).
 
     A component's *clock* ``t0`` is the tick since which it has had exactly its current member
     set, or the latest tick at which a target appeared (a new target starts an epoch everywhere),
@@ -62,20 +56,16 @@ the edge of everyone's range, and the census timeout that recovers from it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Optional
-
-import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components, shortest_path
-from scipy.spatial import cKDTree
+from typing import Optional
 
 from agent.core.epoch import format_epoch
+from coordinator.check.comm_graph import comm_timeline
+from coordinator.runtime.configs import params_from_header
 from wire.ticklog import load_run
 
-__all__ = ["check_run", "check_log", "agreement_bound_ticks", "comm_timeline", "TickGraph",
-           "partition_rule"]
+__all__ = ["check_run", "check_log", "agreement_bound_ticks"]
 
 
 def agreement_bound_ticks(diameter: int, silence_ticks: int, beat_silence_ticks: int) -> int:
@@ -154,105 +144,7 @@ def check_fencing(ticks: list[dict]) -> list[str]:
 
 
 # ---------------------------------------------------------------------------------------------
-# (c) the communication graph, tick by tick
-
-
-def partition_rule(target: str) -> tuple[int, float]:
-    """``"x<35"`` -> (axis index 0, 35.0): robots on either side of the line cannot hear each other."""
-    axis, thr = target.split("<", 1)
-    if axis not in ("x", "y"):
-        raise ValueError(f"partition target {target!r}: expected x<N or y<N")
-    return (0 if axis == "x" else 1), float(thr)
-
-
-@dataclass
-class TickGraph:
-    """The communication graph of one tick: ``ids`` participants (sorted), ``pairs`` int (k, 2)
-    indices into ``ids`` of the linked pairs (each once), ``excluded`` robots with a pose but hit
-    by a kill/pause, ``partition`` the spec of the active partition (None: none)."""
-
-    tick: int
-    ids: list[int]
-    pairs: np.ndarray
-    excluded: set[int] = field(default_factory=set)
-    partition: Optional[str] = None
-
-    @property
-    def nbrs(self) -> dict[int, set[int]]:
-        """{participant: the participants it hears} (symmetric)."""
-        out: dict[int, set[int]] = {r: set() for r in self.ids}
-        for a, b in self.pairs.tolist():
-            out[self.ids[a]].add(self.ids[b])
-            out[self.ids[b]].add(self.ids[a])
-        return out
-
-    def components(self) -> list[tuple[frozenset[int], int]]:
-        """(members, hop diameter) of every connected component, sorted by lowest member."""
-        n = len(self.ids)
-        if n == 0:
-            return []
-        a, b = self.pairs[:, 0], self.pairs[:, 1]
-        adj = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)).tocsr()
-        ncomp, labels = connected_components(adj, directed=False)
-        size = np.bincount(labels, minlength=ncomp)
-        edges = np.bincount(labels[a], minlength=ncomp) if len(a) else np.zeros(ncomp, np.int64)
-        diameter = np.where(size == 1, 0, 1)
-        loose = (size > 1) & (edges < size * (size - 1) // 2)  # not a clique: BFS
-        if loose.any():
-            dist = shortest_path(adj, directed=False, unweighted=True)
-            for c in np.flatnonzero(loose):
-                idx = np.flatnonzero(labels == c)
-                diameter[c] = int(dist[np.ix_(idx, idx)].max())
-        ids = np.asarray(self.ids)
-        out = [(frozenset(ids[labels == c].tolist()), int(diameter[c])) for c in range(ncomp)]
-        out.sort(key=lambda cd: min(cd[0]))
-        return out
-
-
-def comm_timeline(header: dict, ticks: list[dict]) -> Iterator[tuple[dict, TickGraph]]:
-    """(tick record, its communication graph) for every tick record, replaying the faults."""
-    radius = float(_param(header, "physics", "comm_radius_m"))
-    partition: Optional[tuple[str, int, float]] = None  # (spec, axis, threshold)
-    paused: dict[str, set[int]] = {}  # pause spec -> robots
-    killed: set[int] = set()
-    for rec in ticks:
-        for ev in rec["ev"]:
-            kind = ev.get("kind")
-            fk = ev.get("fault_kind")
-            if kind == "fault":
-                if fk == "partition":
-                    axis, thr = partition_rule(ev["target"])
-                    partition = (ev.get("spec", ev["target"]), axis, thr)
-                elif fk == "kill":
-                    killed |= set(ev.get("robots", []))
-                elif fk == "pause":
-                    paused[ev.get("spec", "pause")] = set(ev.get("robots", []))
-            elif kind == "fault_end":
-                if fk == "partition":
-                    partition = None
-                elif fk == "pause":
-                    paused.pop(ev.get("spec", "pause"), None)
-        out = killed.union(*paused.values())
-        pts = {p[0]: (float(p[1]), float(p[2])) for p in rec["poses"]}
-        ids = sorted(r for r in pts if r not in out)
-        pairs = np.zeros((0, 2), np.int64)
-        if len(ids) > 1:
-            xy = np.array([pts[r] for r in ids])
-            pairs = cKDTree(xy).query_pairs(radius, output_type="ndarray").astype(np.int64).reshape(-1, 2)
-            if partition is not None and len(pairs):
-                side = xy[:, partition[1]] < partition[2]
-                pairs = pairs[side[pairs[:, 0]] == side[pairs[:, 1]]]
-        yield rec, TickGraph(rec["t"], ids, pairs, out & set(pts),
-                             partition[0] if partition is not None else None)
-
-
-def _param(header: dict, group: str, name: str):
-    """A parameter of the run from its header (group "physics" or a brain group), else today's
-    default."""
-    from coordinator.runtime.configs import params_from_header
-
-    physics, brain = params_from_header(header)
-    return getattr(physics, name) if group == "physics" else getattr(getattr(brain, group), name)
+# (c) agreement
 
 
 def target_appear_ticks(header: dict, ticks: list[dict]) -> set[int]:
@@ -272,10 +164,6 @@ def target_appear_ticks(header: dict, ticks: list[dict]) -> set[int]:
         if t is not None:
             out.add(t)
     return out
-
-
-# ---------------------------------------------------------------------------------------------
-# (c) agreement
 
 
 @dataclass
@@ -310,8 +198,8 @@ def _protocol_waits(t: int, members: frozenset, before: dict, silence: int, beat
 
 
 def check_agreement(header: dict, ticks: list[dict]) -> list[str]:
-    silence = int(_param(header, "gossip", "silence_ticks"))
-    beat_silence = int(_param(header, "gossip", "beat_silence_ticks"))
+    gossip = params_from_header(header)[1].gossip
+    silence, beat_silence = int(gossip.silence_ticks), int(gossip.beat_silence_ticks)
     appear = target_appear_ticks(header, ticks)
     episodes: dict[frozenset[int], _Episode] = {}
     closed: list[tuple[frozenset[int], _Episode]] = []

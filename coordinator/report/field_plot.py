@@ -3,7 +3,7 @@
 Reconstructed from the tick log only (never from live state):
 
 - the robot's pose at tick T and the poses at T of the robots it heard (the communication graph of
-  ``coordinator.check.invariants.comm_timeline``: comm radius, partitions, paused/killed robots excluded);
+  ``coordinator.check.comm_graph.comm_timeline``: simworld's radio model, paused/killed robots excluded);
 - its role from its ``cmds`` row at T (epoch, group, is_pilot, pilot_id); the group's target
   position from the header (group id = target id); ``holding`` if that target was captured before T;
   for a forager the pilot's pose at T (else the pilot's last logged pose before T);
@@ -29,7 +29,7 @@ import numpy as np
 from agent.core.brain import ShoalBrain
 from agent.core.epoch import format_epoch
 from agent.core.percept import NeighbourPose, Observation, Role
-from coordinator.check.invariants import comm_timeline
+from coordinator.check.comm_graph import comm_timeline
 from coordinator.report.figures import obstacle_mask_from_header, plot_field
 from coordinator.runtime.configs import params_from_header
 from wire.messages import Target

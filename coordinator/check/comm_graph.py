@@ -1,0 +1,112 @@
+"""The communication graph of a logged run, tick by tick, rebuilt from its tick log only.
+
+``comm_timeline(header, ticks)`` replays the faults of the log's events and links the robots of
+each tick with simworld's own radio model (``simworld.radio``: ``physics.comm_radius_m`` from the
+header, inclusive, cut by the active partition), so the graph is the one simworld's ``in_range``
+gave the robots:
+
+- a partition is active from the tick whose events hold its ``fault`` (fault_kind "partition",
+  target ``x<35`` or ``y<35``) up to, excluding, the tick whose events hold its ``fault_end``; as
+  in simworld the latest started rule applies and any end clears it;
+- participants are the robots with a pose at the tick, minus robots hit by a ``kill`` fault (from
+  its tick on: a killed process may linger in the world until simworld drops it) and robots hit
+  by a ``pause`` fault (from its tick up to, excluding, its ``fault_end``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterator, Optional
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, shortest_path
+
+from coordinator.runtime.configs import params_from_header
+from simworld import radio
+
+__all__ = ["TickGraph", "comm_timeline"]
+
+
+@dataclass
+class TickGraph:
+    """The communication graph of one tick: ``ids`` participants (sorted), ``pairs`` int (k, 2)
+    indices into ``ids`` of the linked pairs (each once), ``excluded`` robots with a pose but hit
+    by a kill/pause, ``partition`` the spec of the active partition (None: none)."""
+
+    tick: int
+    ids: list[int]
+    pairs: np.ndarray
+    excluded: set[int] = field(default_factory=set)
+    partition: Optional[str] = None
+
+    @property
+    def nbrs(self) -> dict[int, list[int]]:
+        """{participant: the sorted participants it hears} (symmetric)."""
+        return radio.table_of(self.ids, self.pairs)
+
+    def components(self) -> list[tuple[frozenset[int], int]]:
+        """(members, hop diameter) of every connected component, sorted by lowest member."""
+        n = len(self.ids)
+        if n == 0:
+            return []
+        a, b = self.pairs[:, 0], self.pairs[:, 1]
+        adj = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)).tocsr()
+        ncomp, labels = connected_components(adj, directed=False)
+        size = np.bincount(labels, minlength=ncomp)
+        edges = np.bincount(labels[a], minlength=ncomp) if len(a) else np.zeros(ncomp, np.int64)
+        diameter = np.where(size == 1, 0, 1)
+        loose = (size > 1) & (edges < size * (size - 1) // 2)  # not a clique: BFS
+        if loose.any():
+            dist = shortest_path(adj, directed=False, unweighted=True)
+            for c in np.flatnonzero(loose):
+                idx = np.flatnonzero(labels == c)
+                diameter[c] = int(dist[np.ix_(idx, idx)].max())
+        ids = np.asarray(self.ids)
+        out = [(frozenset(ids[labels == c].tolist()), int(diameter[c])) for c in range(ncomp)]
+        out.sort(key=lambda cd: min(cd[0]))
+        return out
+
+
+class _FaultState:
+    """The faults in force at a tick, from the ``fault`` / ``fault_end`` events seen so far."""
+
+    def __init__(self) -> None:
+        self.partition: Optional[tuple[str, radio.Partition]] = None  # (fault spec, rule)
+        self.paused: dict[str, set[int]] = {}  # pause spec -> robots
+        self.killed: set[int] = set()
+
+    def apply(self, ev: dict) -> None:
+        kind, fk = ev.get("kind"), ev.get("fault_kind")
+        if kind == "fault":
+            if fk == "partition":
+                self.partition = (ev.get("spec", ev["target"]), radio.parse_partition(ev["target"]))
+            elif fk == "kill":
+                self.killed |= set(ev.get("robots", []))
+            elif fk == "pause":
+                self.paused[ev.get("spec", "pause")] = set(ev.get("robots", []))
+        elif kind == "fault_end":
+            if fk == "partition":
+                self.partition = None
+            elif fk == "pause":
+                self.paused.pop(ev.get("spec", "pause"), None)
+
+    @property
+    def out(self) -> set[int]:
+        """Robots that take no part: killed, or paused now."""
+        return self.killed.union(*self.paused.values())
+
+
+def comm_timeline(header: dict, ticks: list[dict]) -> Iterator[tuple[dict, TickGraph]]:
+    """(tick record, its communication graph) for every tick record, replaying the faults."""
+    radius_m = params_from_header(header)[0].comm_radius_m
+    faults = _FaultState()
+    for rec in ticks:
+        for ev in rec["ev"]:
+            faults.apply(ev)
+        out = faults.out
+        pts = {p[0]: (float(p[1]), float(p[2])) for p in rec["poses"]}
+        ids = sorted(r for r in pts if r not in out)
+        xy_m = np.array([pts[r] for r in ids]).reshape(-1, 2)
+        spec, rule = faults.partition if faults.partition is not None else (None, None)
+        yield rec, TickGraph(rec["t"], ids, radio.linked_pairs(xy_m, radius_m, rule), out & set(pts), spec)
