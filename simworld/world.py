@@ -20,6 +20,21 @@ from wire.messages import Sense, Target
 from wire.physics import Physics
 
 
+def sensed_cells(obstacles: np.ndarray, x_m: float, y_m: float, radius_m: float) -> np.ndarray:
+    """The cells of the obstacle grid ``obstacles`` (W, H) within ``radius_m`` of (x_m, y_m)
+    (inclusive, cell centres), as int64 (k, 2) rows (x, y) in the grid's row order."""
+    W, H = obstacles.shape
+    cx, cy = int(round(x_m)), int(round(y_m))
+    k = int(math.ceil(radius_m))
+    x0, x1 = max(cx - k, 0), min(cx + k, W - 1)
+    y0, y1 = max(cy - k, 0), min(cy + k, H - 1)
+    xs, ys = np.nonzero(obstacles[x0 : x1 + 1, y0 : y1 + 1])
+    xs = xs + x0
+    ys = ys + y0
+    near = (xs - x_m) ** 2 + (ys - y_m) ** 2 <= radius_m * radius_m
+    return np.stack([xs[near], ys[near]], axis=1).astype(np.int64) if near.any() else np.zeros((0, 2), np.int64)
+
+
 @dataclass
 class RobotState:
     robot_id: int
@@ -99,16 +114,7 @@ class World:
         sensing radius (flat x, y pairs in row order of the grid), the visible targets (by id)
         and the live robots whose beacons it hears (sorted ids)."""
         r = self.robots[robot_id]
-        radius = self.physics.sensing_radius_m
-        cx, cy = int(round(r.x_m)), int(round(r.y_m))
-        k = int(math.ceil(radius))
-        x0, x1 = max(cx - k, 0), min(cx + k, self.width - 1)
-        y0, y1 = max(cy - k, 0), min(cy + k, self.height - 1)
-        xs, ys = np.nonzero(self.obstacles[x0 : x1 + 1, y0 : y1 + 1])
-        xs = xs + x0
-        ys = ys + y0
-        near = (xs - r.x_m) ** 2 + (ys - r.y_m) ** 2 <= radius * radius
-        cells = np.stack([xs[near], ys[near]], axis=1).reshape(-1).tolist() if near.any() else []
+        cells = sensed_cells(self.obstacles, r.x_m, r.y_m, self.physics.sensing_radius_m).reshape(-1).tolist()
         targets = tuple(Target(id=t.target_id, x_m=t.x_m, y_m=t.y_m, open=t.open)
                         for t in sorted(self.targets, key=lambda t: t.target_id) if t.appear_s is not None)
         return Sense(robot=robot_id, tick=self.tick, time_s=self.time_s, x_m=r.x_m, y_m=r.y_m,

@@ -16,7 +16,7 @@ gave the robots:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Iterator, Optional
+from typing import Iterable, Iterator, Optional
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -24,6 +24,7 @@ from scipy.sparse.csgraph import connected_components, shortest_path
 
 from coordinator.runtime.configs import params_from_header
 from simworld import radio
+from wire.ticklog import TickRecord
 
 __all__ = ["TickGraph", "comm_timeline"]
 
@@ -97,16 +98,16 @@ class _FaultState:
         return self.killed.union(*self.paused.values())
 
 
-def comm_timeline(header: dict, ticks: list[dict]) -> Iterator[tuple[dict, TickGraph]]:
+def comm_timeline(header: dict, ticks: Iterable[TickRecord]) -> Iterator[tuple[TickRecord, TickGraph]]:
     """(tick record, its communication graph) for every tick record, replaying the faults."""
     radius_m = params_from_header(header)[0].comm_radius_m
     faults = _FaultState()
     for rec in ticks:
-        for ev in rec["ev"]:
+        for ev in rec.events:
             faults.apply(ev)
         out = faults.out
-        pts = {p[0]: (float(p[1]), float(p[2])) for p in rec["poses"]}
+        pts = {p.robot: (float(p.x_m), float(p.y_m)) for p in rec.poses}
         ids = sorted(r for r in pts if r not in out)
         xy_m = np.array([pts[r] for r in ids]).reshape(-1, 2)
         spec, rule = faults.partition if faults.partition is not None else (None, None)
-        yield rec, TickGraph(rec["t"], ids, radio.linked_pairs(xy_m, radius_m, rule), out & set(pts), spec)
+        yield rec, TickGraph(rec.tick, ids, radio.linked_pairs(xy_m, radius_m, rule), out & set(pts), spec)

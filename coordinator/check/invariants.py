@@ -1,8 +1,8 @@
 """Invariants of a run, checked from its tick log only (``shoal check RUN_DIR``).
 
 ``check_run(run_dir)`` returns human-readable violations (empty: every invariant holds); each names
-the tick and the robots. Tick-log rows used: ``cmds`` = [rid, heading, speed, epoch, group,
-is_pilot, pilot_id, followed_epoch] and ``poses`` = [rid, x, y, heading] (``wire.ticklog``).
+the tick and the robots. It reads the tick records as ``wire.ticklog.TickRecord`` (poses and
+commands with their beliefs: epoch, group, is_pilot, pilot_id, followed_epoch).
 
 (a) **One pilot per group and epoch.** Over the whole run, at most one robot claims ``is_pilot``
     for a given (epoch, group); a claim that persists across ticks is one pilot. The SOM of an epoch
@@ -58,12 +58,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
 
 from agent.core.epoch import format_epoch
 from coordinator.check.comm_graph import comm_timeline
 from coordinator.runtime.configs import params_from_header
-from wire.ticklog import load_run
+from wire.ticklog import TickRecord, load_run
 
 __all__ = ["check_run", "check_log", "agreement_bound_ticks"]
 
@@ -81,7 +81,9 @@ def check_run(run_dir: Path) -> list[str]:
 
 
 def check_log(header: dict, ticks: list[dict]) -> list[str]:
-    return check_one_pilot(ticks) + check_fencing(ticks) + check_agreement(header, ticks)
+    """Every invariant violation of the tick records ``ticks`` (as logged) under ``header``."""
+    recs = [TickRecord.of(rec) for rec in ticks]
+    return check_one_pilot(recs) + check_fencing(recs) + check_agreement(header, recs)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -103,22 +105,21 @@ def _robots(ids) -> str:
 # (a) one pilot per (epoch, group)
 
 
-def check_one_pilot(ticks: list[dict]) -> list[str]:
+def check_one_pilot(ticks: Sequence[TickRecord]) -> list[str]:
     first_claim: dict[tuple[int, int], dict[int, int]] = {}  # (epoch, group) -> {robot: first tick}
     out = []
     for rec in ticks:
-        for c in rec["cmds"]:
-            rid, epoch, group, is_pilot = c[0], c[3], c[4], c[5]
-            if not is_pilot or epoch < 0:
+        for c in rec.cmds:
+            if not c.is_pilot or c.epoch < 0:
                 continue
-            claims = first_claim.setdefault((epoch, group), {})
-            if rid in claims:
+            claims = first_claim.setdefault((c.epoch, c.group), {})
+            if c.robot in claims:
                 continue
             if claims:
                 earlier = ", ".join(f"r{r} since tick {t}" for r, t in sorted(claims.items()))
-                out.append(f"[one pilot] tick {rec['t']}: r{rid} claims pilot of group {group} in epoch "
-                           f"{_ep(epoch)}, already claimed by {earlier}")
-            claims[rid] = rec["t"]
+                out.append(f"[one pilot] tick {rec.tick}: r{c.robot} claims pilot of group {c.group} in epoch "
+                           f"{_ep(c.epoch)}, already claimed by {earlier}")
+            claims[c.robot] = rec.tick
     return out
 
 
@@ -126,14 +127,13 @@ def check_one_pilot(ticks: list[dict]) -> list[str]:
 # (b) epoch fencing
 
 
-def check_fencing(ticks: list[dict]) -> list[str]:
+def check_fencing(ticks: Sequence[TickRecord]) -> list[str]:
     runs: dict[tuple[int, int, int], list[int]] = {}  # (robot, epoch, followed) -> [first, last, count]
     for rec in ticks:
-        for c in rec["cmds"]:
-            rid, epoch, followed = c[0], c[3], c[7]
-            if followed >= 0 and followed < epoch:
-                r = runs.setdefault((rid, epoch, followed), [rec["t"], rec["t"], 0])
-                r[1] = rec["t"]
+        for c in rec.cmds:
+            if 0 <= c.followed_epoch < c.epoch:
+                r = runs.setdefault((c.robot, c.epoch, c.followed_epoch), [rec.tick, rec.tick, 0])
+                r[1] = rec.tick
                 r[2] += 1
     out = []
     for (rid, epoch, followed), (first, last, n) in sorted(runs.items(), key=lambda kv: (kv[1][0], kv[0])):
@@ -147,20 +147,20 @@ def check_fencing(ticks: list[dict]) -> list[str]:
 # (c) agreement
 
 
-def target_appear_ticks(header: dict, ticks: list[dict]) -> set[int]:
+def target_appear_ticks(header: dict, ticks: Sequence[TickRecord]) -> set[int]:
     """Ticks at which a target became visible to the robots (as ``World._reveal_targets``)."""
-    phase_start: dict[int, tuple[int, float]] = {0: (ticks[0]["t"], ticks[0]["s"])} if ticks else {}
+    phase_start: dict[int, tuple[int, float]] = {0: (ticks[0].tick, ticks[0].time_s)} if ticks else {}
     for rec in ticks:
-        for ev in rec["ev"]:
+        for ev in rec.events:
             if ev.get("kind") == "phase":
-                phase_start.setdefault(int(ev["phase"]), (rec["t"], rec["s"]))
+                phase_start.setdefault(int(ev["phase"]), (rec.tick, rec.time_s))
     out = set()
     for _tid, _x, _y, phase, delay_s in header["targets"]:
         if phase not in phase_start:
             continue
         t_start, s_start = phase_start[phase]
         due = s_start + float(delay_s) - 1e-9
-        t = next((r["t"] for r in ticks if r["t"] >= t_start and r["s"] >= due), None)
+        t = next((r.tick for r in ticks if r.tick >= t_start and r.time_s >= due), None)
         if t is not None:
             out.add(t)
     return out
@@ -197,67 +197,96 @@ def _protocol_waits(t: int, members: frozenset, before: dict, silence: int, beat
     return grace
 
 
-def check_agreement(header: dict, ticks: list[dict]) -> list[str]:
+def check_agreement(header: dict, ticks: Sequence[TickRecord]) -> list[str]:
+    """(c) of the module doc: the violations of agreement, in order of their first tick."""
     gossip = params_from_header(header)[1].gossip
-    silence, beat_silence = int(gossip.silence_ticks), int(gossip.beat_silence_ticks)
+    wait = _Waits(int(gossip.silence_ticks), int(gossip.beat_silence_ticks))
     appear = target_appear_ticks(header, ticks)
     episodes: dict[frozenset[int], _Episode] = {}
     closed: list[tuple[frozenset[int], _Episode]] = []
     shared: dict[tuple[int, frozenset, frozenset], list[int]] = {}  # (epoch, compA, compB) -> [first, last, n]
     for rec, graph in comm_timeline(header, ticks):
-        t = rec["t"]
-        cmds = {c[0]: c for c in rec["cmds"]}
-        current: dict[frozenset[int], _Episode] = {}
-        components = list(graph.components())
-        participants = frozenset().union(*(m for m, _ in components))
-        for members, diameter in components:
-            ep = episodes.get(members)
-            if ep is None or t in appear:
-                if ep is not None:
-                    closed.append((members, ep))
-                ep = _Episode(t, diameter)
-                if t not in appear:
-                    ep.grace = _protocol_waits(t, members, episodes, silence, beat_silence, participants)
-            ep.diameter = max(ep.diameter, diameter)
-            current[members] = ep
-        for members, ep in episodes.items():
-            if members not in current:
-                closed.append((members, ep))
-        episodes = current
-        if not cmds:
-            continue
-        ripe: dict[int, list[frozenset[int]]] = {}  # epoch -> ripe components reporting it
-        for members, ep in episodes.items():
-            bound = agreement_bound_ticks(ep.diameter, silence, beat_silence) + ep.grace
-            if t - ep.t0 < bound:
-                continue
-            by_epoch: dict[int, list[int]] = {}
-            for r in members:
-                if r in cmds:
-                    by_epoch.setdefault(cmds[r][3], []).append(r)
-            for e in by_epoch:
-                ripe.setdefault(e, []).append(members)
-            if len(by_epoch) > 1:
-                if ep.bad_first is None:
-                    ep.bad_first = t
-                    parts = "; ".join(f"epoch {_ep(e)} by {_robots(rs)}" for e, rs in sorted(by_epoch.items()))
-                    ep.detail = (f"component {{{_robots(members)}}} (stable since tick {ep.t0}, "
-                                 f"hop diameter {ep.diameter}, bound {bound} ticks) reports {len(by_epoch)} "
-                                 f"epochs: {parts}")
-                ep.bad_last = t
-                ep.bad_ticks += 1
-        for e, comps in ripe.items():
-            if e < 0 or len(comps) < 2:
-                continue
-            comps = sorted(comps, key=min)
-            for i in range(len(comps)):
-                for j in range(i + 1, len(comps)):
-                    s = shared.setdefault((e, comps[i], comps[j]), [t, t, 0])
-                    s[1] = t
-                    s[2] += 1
+        episodes = _next_episodes(rec.tick, graph.components(), episodes, rec.tick in appear, wait, closed)
+        if rec.cmds:
+            ripe = _judge_components(rec.tick, episodes, {c.robot: c.epoch for c in rec.cmds}, wait)
+            _note_shared_epochs(rec.tick, ripe, shared)
     closed += list(episodes.items())
+    return _agreement_report(closed, shared)
+
+
+@dataclass(frozen=True)
+class _Waits:
+    silence: int  # gossip.silence_ticks
+    beat_silence: int  # gossip.beat_silence_ticks
+
+    def bound(self, ep: _Episode) -> int:
+        return agreement_bound_ticks(ep.diameter, self.silence, self.beat_silence) + ep.grace
+
+
+def _next_episodes(t: int, components: list[tuple[frozenset[int], int]], episodes: dict, target_appeared: bool,
+                   wait: _Waits, closed: list) -> dict[frozenset[int], _Episode]:
+    """The episodes of tick ``t``'s components: a component with the members of an episode of
+    the previous tick continues it (unless a target appeared: its clock restarts); the episodes
+    that end go to ``closed``."""
+    current: dict[frozenset[int], _Episode] = {}
+    participants = frozenset().union(*(m for m, _ in components))
+    for members, diameter in components:
+        ep = episodes.get(members)
+        if ep is None or target_appeared:
+            if ep is not None:
+                closed.append((members, ep))
+            ep = _Episode(t, diameter)
+            if not target_appeared:
+                ep.grace = _protocol_waits(t, members, episodes, wait.silence, wait.beat_silence, participants)
+        ep.diameter = max(ep.diameter, diameter)
+        current[members] = ep
+    closed += [(members, ep) for members, ep in episodes.items() if members not in current]
+    return current
+
+
+def _judge_components(t: int, episodes: dict[frozenset[int], _Episode], epoch_of: dict[int, int],
+                      wait: _Waits) -> dict[int, list[frozenset[int]]]:
+    """Marks every ripe component (its bound has run out) whose members report more than one
+    epoch at ``t``; returns {epoch: the ripe components reporting it}."""
+    ripe: dict[int, list[frozenset[int]]] = {}
+    for members, ep in episodes.items():
+        bound = wait.bound(ep)
+        if t - ep.t0 < bound:
+            continue
+        by_epoch: dict[int, list[int]] = {}
+        for r in members:
+            if r in epoch_of:
+                by_epoch.setdefault(epoch_of[r], []).append(r)
+        for e in by_epoch:
+            ripe.setdefault(e, []).append(members)
+        if len(by_epoch) > 1:
+            if ep.bad_first is None:
+                ep.bad_first = t
+                parts = "; ".join(f"epoch {_ep(e)} by {_robots(rs)}" for e, rs in sorted(by_epoch.items()))
+                ep.detail = (f"component {{{_robots(members)}}} (stable since tick {ep.t0}, "
+                             f"hop diameter {ep.diameter}, bound {bound} ticks) reports {len(by_epoch)} "
+                             f"epochs: {parts}")
+            ep.bad_last = t
+            ep.bad_ticks += 1
+    return ripe
+
+
+def _note_shared_epochs(t: int, ripe: dict[int, list[frozenset[int]]], shared: dict) -> None:
+    """Counts every pair of ripe, disconnected components that report the same epoch at ``t``."""
+    for e, comps in ripe.items():
+        if e < 0 or len(comps) < 2:
+            continue
+        comps = sorted(comps, key=min)
+        for i in range(len(comps)):
+            for j in range(i + 1, len(comps)):
+                s = shared.setdefault((e, comps[i], comps[j]), [t, t, 0])
+                s[1] = t
+                s[2] += 1
+
+
+def _agreement_report(closed: list[tuple[frozenset[int], _Episode]], shared: dict) -> list[str]:
     out: list[tuple[int, str]] = []
-    for members, ep in closed:
+    for _members, ep in closed:
         if ep.bad_first is None:
             continue
         span = (f"tick {ep.bad_first}" if ep.bad_ticks == 1

@@ -20,88 +20,94 @@ In the processes runtime the log also carries wall-clock stamps, and each time a
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, Sequence
 
 from agent.core.epoch import epoch_counter
+from wire.ticklog import TickRecord
 
 
 def fault_outcomes(header: dict, ticks: list[dict]) -> list[dict]:
-    faults = []
-    for i, rec in enumerate(ticks):
-        for ev in rec["ev"]:
-            if ev["kind"] == "fault":
-                faults.append({**ev, "_index": i})
-    out = []
-    for f in faults:
-        at = f["at_s"]
-        hit = set(f.get("robots", []))
-        dur = f.get("duration_s")
-        row = {"kind": f["fault_kind"], "target": f["target"], "at_s": at, "duration_s": dur,
-               "robots": sorted(hit), "detected_after_s": None, "recovered_after_s": None}
-        before = [r for r in ticks if r["s"] < at - 1e-9]  # hit robots are gone from the fault tick
-        after = [r for r in ticks if r["s"] > at + 1e-9]
-        base_epoch = max((c[3] for r in before[-1:] for c in r["cmds"]), default=-1)
-        group_members: set[int] = set()
-        hit_pilot = False
-        if before:
-            last = before[-1]
-            for c in last["cmds"]:
-                if c[0] in hit and c[5]:
-                    hit_pilot = True
-                    group_members |= {d[0] for d in last["cmds"] if d[4] == c[4] and d[0] not in hit}
-        if f["fault_kind"] == "garbage":
-            out.append(row)
+    """One row per ``fault`` event of the tick records ``ticks`` (module doc), in log order."""
+    recs = [TickRecord.of(rec) for rec in ticks]
+    faults = [(i, ev) for i, rec in enumerate(recs) for ev in rec.events if ev["kind"] == "fault"]
+    return [_outcome(recs, i, f) for i, f in faults]
+
+
+def _outcome(recs: Sequence[TickRecord], index: int, f: dict) -> dict:
+    """What the fault ``f``, logged with ``recs[index]``, did."""
+    at = f["at_s"]
+    hit = set(f.get("robots", []))
+    row = {"kind": f["fault_kind"], "target": f["target"], "at_s": at, "duration_s": f.get("duration_s"),
+           "robots": sorted(hit), "detected_after_s": None, "recovered_after_s": None}
+    if f["fault_kind"] == "garbage":
+        return row
+    before = [r for r in recs if r.time_s < at - 1e-9]  # hit robots are gone from the fault tick
+    after = [r for r in recs if r.time_s > at + 1e-9]
+    base_epoch = max((c.epoch for r in before[-1:] for c in r.cmds), default=-1)
+    group_members: set[int] = set()
+    hit_pilot = False
+    if before:
+        last = before[-1]
+        for c in last.cmds:
+            if c.robot in hit and c.is_pilot:
+                hit_pilot = True
+                group_members |= {d.robot for d in last.cmds if d.group == c.group and d.robot not in hit}
+    wall0 = f.get("wall_s")
+
+    def wall_after(rec_or_event) -> Optional[float]:
+        w = rec_or_event.wall_s if isinstance(rec_or_event, TickRecord) else rec_or_event.get("wall_s")
+        return None if w is None or wall0 is None else round(w - wall0, 3)
+
+    for r in after:
+        deaths = _deaths_of(r, hit)
+        if deaths or any(epoch_counter(c.epoch) > epoch_counter(base_epoch) for c in r.cmds):
+            row["detected_after_s"] = round(r.time_s - at, 3)
+            row["detected_after_wall_s"] = wall_after(deaths[0] if deaths else r)
+            break
+    for r in recs[max(index - 1, 0):]:  # the drop may be logged next to the fault itself
+        deaths = _deaths_of(r, hit)
+        if deaths:
+            row["dropped_after_s"] = round(deaths[0]["s"] - at, 3)
+            row["dropped_after_wall_s"] = wall_after(deaths[0])
+            break
+    end_s = at + (f.get("duration_s") or 0.0) if f["fault_kind"] == "partition" else at
+    for r in after:
+        if r.time_s < end_s - 1e-9 or not r.cmds:
             continue
-        wall0 = f.get("wall_s")
+        if _recovered(recs, r, f["fault_kind"], hit, hit_pilot, group_members, base_epoch, end_s):
+            row["recovered_after_s"] = round(r.time_s - at, 3)
+            row["recovered_after_wall_s"] = wall_after(r)
+            if f["fault_kind"] == "partition":
+                row["one_grouping_after_heal_s"] = round(r.time_s - end_s, 3)
+            break
+    row["pilot_hit"] = hit_pilot
+    return row
 
-        def wall_after(rec_or_event):
-            w = rec_or_event.get("wall_s")
-            return None if w is None or wall0 is None else round(w - wall0, 3)
 
-        for r in after:
-            deaths = [e for e in r["ev"] if e["kind"] == "death" and e.get("robot") in hit]
-            newer = any(epoch_counter(c[3]) > epoch_counter(base_epoch) for c in r["cmds"])
-            if deaths or newer:
-                row["detected_after_s"] = round(r["s"] - at, 3)
-                row["detected_after_wall_s"] = wall_after(deaths[0] if deaths else r)
-                break
-        for r in ticks[max(f["_index"] - 1, 0):]:  # the drop may be logged next to the fault itself
-            deaths = [e for e in r["ev"] if e["kind"] == "death" and e.get("robot") in hit]
-            if deaths:
-                row["dropped_after_s"] = round(deaths[0]["s"] - at, 3)
-                row["dropped_after_wall_s"] = wall_after(deaths[0])
-                break
-        end_s = at + (dur or 0.0) if f["fault_kind"] == "partition" else at
-        for r in after:
-            if r["s"] < end_s - 1e-9 or not r["cmds"]:
-                continue
-            cmds = {c[0]: c for c in r["cmds"]}
-            if hit_pilot and f["fault_kind"] in ("kill", "pause"):
-                members = [m for m in group_members if m in cmds]
-                ok = members and all(cmds[m][6] >= 0 and cmds[m][6] not in hit
-                                     and epoch_counter(cmds[m][3]) > epoch_counter(base_epoch)
+def _deaths_of(rec: TickRecord, hit: set[int]) -> list[dict]:
+    return [e for e in rec.events if e["kind"] == "death" and e.get("robot") in hit]
+
+
+def _recovered(recs: Sequence[TickRecord], r: TickRecord, kind: str, hit: set[int], hit_pilot: bool,
+               group_members: set[int], base_epoch: int, end_s: float) -> bool:
+    """Whether tick ``r`` shows the recovery of the module doc."""
+    cmds = {c.robot: c for c in r.cmds}
+
+    def newer(epoch: int) -> bool:
+        return epoch_counter(epoch) > epoch_counter(base_epoch)
+
+    if hit_pilot and kind in ("kill", "pause"):
+        members = [m for m in group_members if m in cmds]
+        return bool(members) and all(cmds[m].pilot_id >= 0 and cmds[m].pilot_id not in hit and newer(cmds[m].epoch)
                                      for m in members)
-            else:
-                live = {p[0] for p in r["poses"]} - (hit if f["fault_kind"] == "kill" else set())
-                epochs = {cmds[m][3] for m in live if m in cmds}
-                ok = (len(epochs) == 1 and epoch_counter(next(iter(epochs))) > epoch_counter(base_epoch)
-                      and live <= set(cmds))
-                if ok and f["fault_kind"] == "partition":
-                    started = _epoch_start(ticks, next(iter(epochs)))
-                    ok = started is not None and started >= end_s - 1e-9
-            if ok:
-                row["recovered_after_s"] = round(r["s"] - at, 3)
-                row["recovered_after_wall_s"] = wall_after(r)
-                if f["fault_kind"] == "partition":
-                    row["one_grouping_after_heal_s"] = round(r["s"] - end_s, 3)
-                break
-        row["pilot_hit"] = hit_pilot
-        out.append(row)
-    return out
+    live = {p.robot for p in r.poses} - (hit if kind == "kill" else set())
+    epochs = {cmds[m].epoch for m in live if m in cmds}
+    ok = len(epochs) == 1 and newer(next(iter(epochs))) and live <= set(cmds)
+    if ok and kind == "partition":
+        started = _epoch_start(recs, next(iter(epochs)))
+        ok = started is not None and started >= end_s - 1e-9
+    return ok
 
 
-def _epoch_start(ticks: list[dict], epoch: int) -> Optional[float]:
-    for r in ticks:
-        if any(c[3] == epoch for c in r["cmds"]):
-            return r["s"]
-    return None
+def _epoch_start(recs: Sequence[TickRecord], epoch: int) -> Optional[float]:
+    return next((r.time_s for r in recs if any(c.epoch == epoch for c in r.cmds)), None)

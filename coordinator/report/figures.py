@@ -16,6 +16,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from wire.ticklog import TickRecord  # noqa: E402
+
 
 def obstacle_mask_from_header(header: dict, phase_at_most: int) -> np.ndarray:
     from simworld.scenario import ObstacleSpec
@@ -31,7 +33,7 @@ def obstacle_mask_from_header(header: dict, phase_at_most: int) -> np.ndarray:
 
 def plot_trajectories(header: dict, ticks: list[dict], out_path: Path, title: Optional[str] = None) -> Path:
     w, h = header["world"]
-    phases = max([t[3] for t in header["targets"]] + [o[0] for o in header["obstacles"]] + [0])
+    phases = max([phase for _tid, _x, _y, phase, _d in header["targets"]] + [o[0] for o in header["obstacles"]] + [0])
     fig, ax = plt.subplots(figsize=(6.4, 6.4), dpi=110)
     for phase in range(phases + 1):
         mask = obstacle_mask_from_header(header, phase) & ~(obstacle_mask_from_header(header, phase - 1)
@@ -39,20 +41,18 @@ def plot_trajectories(header: dict, ticks: list[dict], out_path: Path, title: Op
         xs, ys = np.nonzero(mask)
         ax.scatter(xs, ys, marker="s", s=18, c="black" if phase == 0 else "dimgray",
                    label="obstacle" if phase == 0 else f"obstacle (phase {phase})")
+    recs = [TickRecord.of(rec) for rec in ticks]
     paths: dict[int, list[tuple[float, float]]] = {}
-    for rec in ticks:
-        for rid, x, y, _h in rec["poses"]:
-            paths.setdefault(rid, []).append((x, y))
+    for rec in recs:
+        for p in rec.poses:
+            paths.setdefault(p.robot, []).append((p.x_m, p.y_m))
     for rid, pts in paths.items():
         arr = np.array(pts)
         ax.plot(arr[:, 0], arr[:, 1], "-", color="tab:blue", lw=1.0, alpha=0.85)
         ax.plot(arr[0, 0], arr[0, 1], "o", mfc="none", mec="gray", ms=5)
-    last_cmds = {}
-    for rec in ticks:
-        for c in rec["cmds"]:
-            last_cmds[c[0]] = c
+    pilot_at_end = {c.robot: bool(c.is_pilot) for rec in recs for c in rec.cmds}  # its last command's
     for rid, pts in paths.items():
-        is_pilot = bool(last_cmds.get(rid, [0] * 8)[5])
+        is_pilot = pilot_at_end.get(rid, False)
         ax.plot(pts[-1][0], pts[-1][1], "o", color="gold" if is_pilot else "red", mec="k", ms=7, zorder=5)
     for tid, x, y, phase, _d in header["targets"]:
         ax.plot(x, y, "*", color="green", ms=16, mec="k", zorder=6)
