@@ -320,7 +320,7 @@ def test_malformed_payload_is_counted_and_dropped_by_the_codec_guard(harness):
     robot.publish(K.cmd(3), b"\xc1garbage")
     robot.publish(K.cmd(3), encode(m.Cmd(4, 12, 0.25, 1.0, 2, 1, False, 5, 2)))  # spoofing robot 4
     robot.publish(K.cmd(3), encode(m.Cmd(3, 2, 0.25, 1.0, 2, 1, False, 5, 2)))  # stale
-    robot.publish_msg(K.cmd(3), good)
+    robot.publish(K.cmd(3), encode(good))
     assert wait_for(lambda: len(c.poll()) == 4)
     guard = RejectCounter("simworld")
     out = guard.decode_all(c.poll(), expect=m.Cmd, tick_window=(12, 13))

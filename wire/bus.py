@@ -245,12 +245,6 @@ class Bus(abc.ABC):
         """Is the link to the network up now (a zenoh client: to its router)? Cheap to call."""
         return True
 
-    # -- conveniences on top of the port ---------------------------------------------
-    def publish_msg(self, key: str, msg: Any) -> None:
-        from .codec import encode
-
-        self.publish(key, encode(msg))
-
     def __enter__(self) -> "Bus":
         return self
 

@@ -258,7 +258,6 @@ class _Compiled:
 
 
 _COMPILED: dict[tuple[int, int], _Compiled] = {}
-_TAGS: set[int] = set()
 
 
 def _compiled(tag: int, version: int) -> _Compiled:

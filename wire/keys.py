@@ -53,11 +53,9 @@ only ~0.03 R of margin budget. Monte Carlo (50 robots uniform on 200 m x 200 m, 
 1.31-1.42; R/5, m=0.05 R: 1.35-1.44; R/8, m=0.1 R: 1.35-1.49 (``tests/test_keys.py`` checks
 R/5 with m = 0.05 R).
 
-Margin budget: with the paper's V_max = 1.4 m/s and a 1 s tick a neighbour moves 1.4 m per
-tick, i.e. 0.14 R at R = 10 m, too much for a plain disc margin. Rather than inflating the
-disc, cover the swept disc of the robot's own motion over the tick,
-``cells_covering_path(x0, y0, x1, y1, R)`` (area pi R^2 + 2 R d instead of pi (R+d)^2):
-at R/5 and d = 0.14 R, Monte Carlo gives 1.37-1.44 with ~107 subscriptions per robot.
+Margin budget: a robot subscribes to the disc of R + 4 V_max dt (``agent.node``: both robots
+may move V_max dt per tick, with two ticks of slack), 0.56 m at the paper's V_max = 1.4 m/s and
+dt = 0.1 s: 0.056 R at R = 10 m, 0.022 R at the scale bench's R = 25 m.
 """
 
 from __future__ import annotations
@@ -332,67 +330,3 @@ class CellGrid:
                 if dy * dy <= rem:
                     out.append((i, j))
         return out
-
-    def cells_covering_path(self, x0_m: float, y0_m: float, x1_m: float, y1_m: float,
-                            radius_m: float) -> list[tuple[int, int]]:
-        """Every cell within ``radius_m`` of the segment (x0, y0)-(x1, y1): the swept disc.
-
-        Sorted by (cx, cy); equal to ``cells_covering`` when the two points coincide.
-        """
-        for v in (x0_m, y0_m, x1_m, y1_m, radius_m):
-            if not math.isfinite(v):
-                raise ValueError("need finite coordinates and radius")
-        if radius_m < 0:
-            raise ValueError(f"radius must be >= 0, got {radius_m!r}")
-        c = self.cell_size_m
-        r = radius_m * (1 + 1e-12) + 1e-9 * c
-        dx, dy = x1_m - x0_m, y1_m - y0_m
-        seg2 = dx * dx + dy * dy
-        if seg2 == 0.0:
-            return self.cells_covering(x0_m, y0_m, radius_m)
-        cx0 = math.floor((min(x0_m, x1_m) - r) / c)
-        cx1 = math.floor((max(x0_m, x1_m) + r) / c)
-        cy0 = math.floor((min(y0_m, y1_m) - r) / c)
-        cy1 = math.floor((max(y0_m, y1_m) + r) / c)
-        out = []
-        for i in range(cx0, cx1 + 1):
-            for j in range(cy0, cy1 + 1):
-                if _rect_segment_dist2(i * c, j * c, (i + 1) * c, (j + 1) * c, x0_m, y0_m, x1_m, y1_m) <= r * r:
-                    out.append((i, j))
-        return out
-
-
-def _point_rect_dist2(px: float, py: float, x0: float, y0: float, x1: float, y1: float) -> float:
-    dx = x0 - px if px < x0 else (px - x1 if px > x1 else 0.0)
-    dy = y0 - py if py < y0 else (py - y1 if py > y1 else 0.0)
-    return dx * dx + dy * dy
-
-
-def _point_segment_dist2(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
-    dx, dy = bx - ax, by - ay
-    t = ((px - ax) * dx + (py - ay) * dy) / (dx * dx + dy * dy)
-    t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
-    qx, qy = ax + t * dx - px, ay + t * dy - py
-    return qx * qx + qy * qy
-
-
-def _segments_cross(ax, ay, bx, by, cx, cy, dx, dy) -> bool:
-    def orient(px, py, qx, qy, rx, ry):
-        return (qx - px) * (ry - py) - (qy - py) * (rx - px)
-
-    d1, d2 = orient(cx, cy, dx, dy, ax, ay), orient(cx, cy, dx, dy, bx, by)
-    d3, d4 = orient(ax, ay, bx, by, cx, cy), orient(ax, ay, bx, by, dx, dy)
-    return (d1 * d2 < 0) and (d3 * d4 < 0)
-
-
-def _rect_segment_dist2(x0, y0, x1, y1, ax, ay, bx, by) -> float:
-    """Squared distance between the rectangle [x0,x1]x[y0,y1] and the segment a-b."""
-    if x0 <= ax <= x1 and y0 <= ay <= y1:
-        return 0.0
-    edges = ((x0, y0, x1, y0), (x1, y0, x1, y1), (x1, y1, x0, y1), (x0, y1, x0, y0))
-    if any(_segments_cross(ax, ay, bx, by, *e) for e in edges):
-        return 0.0
-    d = min(_point_rect_dist2(ax, ay, x0, y0, x1, y1), _point_rect_dist2(bx, by, x0, y0, x1, y1))
-    for px, py in ((x0, y0), (x1, y0), (x1, y1), (x0, y1)):
-        d = min(d, _point_segment_dist2(px, py, ax, ay, bx, by))
-    return d

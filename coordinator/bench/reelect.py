@@ -10,8 +10,8 @@ t = 4 s in the processes runtime), seed ``1 + i`` for trial ``i``. Per trial, fr
   moment the coordinator sent SIGKILL (processes runtime only);
 - ``detected_after_s`` / ``dropped_after_s`` (simworld dropped the dead robot), with wall twins;
 - ``all_foraged``, ``mission_time_s``, ``end_reason``;
-- ``violations``: ``coordinator.check.invariants.check_run`` of the run dir (None if that module cannot be
-  imported), ``violation_count``.
+- ``violations``: ``coordinator.check.invariants.check_run`` of the run dir (the first 20),
+  ``violation_count``.
 
 Percentiles are nearest-rank over the trials whose pilot was hit and that recovered (with 20
 trials p99 is the maximum); a hit trial that never recovered counts as infinitely slow for the
@@ -30,6 +30,8 @@ import time
 from pathlib import Path
 from typing import Optional
 
+from coordinator.check.invariants import check_run
+
 SCENARIO = "paper-4.2"
 FAULT = "kill:pilot@4"
 TARGET_S = 1.0
@@ -44,11 +46,7 @@ def nearest_rank(values: list[float], q: float) -> Optional[float]:
     return xs[min(k, len(xs) - 1)]
 
 
-def _check(run_dir: Path) -> Optional[list[str]]:
-    try:
-        from coordinator.check.invariants import check_run
-    except Exception:  # written in parallel by a colleague: not importable yet
-        return None
+def _check(run_dir: Path) -> list[str]:
     try:
         return [str(v) for v in check_run(run_dir)]
     except Exception as exc:  # a crash of the checker is worth seeing, not fatal to the bench
@@ -95,8 +93,8 @@ def run_trial(i: int, out_dir: Path, runtime: str, clock: str = "lockstep",
         "epochs": len(metrics.get("groups", [])),
     })
     violations = _check(run_dir)
-    row["violations"] = None if violations is None else violations[:20]
-    row["violation_count"] = None if violations is None else len(violations)
+    row["violations"] = violations[:20]
+    row["violation_count"] = len(violations)
     return row
 
 
@@ -159,9 +157,8 @@ def run_reelect(out_dir: Path, trials: int = 20, runtime: str = "processes", clo
         "recovered_after_s": sim, "recovered_after_wall_s": wall,
         "detected_after_s": _stats(hit, "detected_after_s"), "dropped_after_wall_s": _stats(hit, "dropped_after_wall_s"),
         "all_foraged": sum(1 for r in rows if r.get("all_foraged")),
-        "violations_total": sum(viol) if viol else (0 if viol == [] and rows else None),
+        "violations_total": sum(viol) if rows else None,
         "runs_with_violations": sum(1 for v in viol if v),
-        "check_available": bool(viol) or any(r.get("violations") is not None for r in rows),
     }
     ok_sim = not not_recovered and sim["p99"] is not None and sim["p99"] <= TARGET_S
     ok_wall = not not_recovered and wall["p99"] is not None and wall["p99"] <= TARGET_S
@@ -174,8 +171,8 @@ def run_reelect(out_dir: Path, trials: int = 20, runtime: str = "processes", clo
     print(f"  simulated: p50 {fmt(sim['p50'])} s  p99 {fmt(sim['p99'])} s  (min {fmt(sim['min'])}, max {fmt(sim['max'])})")
     print(f"  wall:      p50 {fmt(wall['p50'])} s  p99 {fmt(wall['p99'])} s  (min {fmt(wall['min'])}, max {fmt(wall['max'])})")
     print(f"  not recovered: {not_recovered or 'none'}; all foraged {summary['all_foraged']}/{trials}; "
-          f"shoal check: {summary['runs_with_violations']} of {trials} runs with violations ({summary['violations_total']} in all)"
-          + ("" if summary["check_available"] else " (coordinator.check not importable)"))
+          f"shoal check: {summary['runs_with_violations']} of {trials} runs with violations "
+          f"({summary['violations_total']} in all)")
     print(f"  target within {TARGET_S:g} s: simulated {'MET' if ok_sim else 'NOT MET'}, wall "
           f"{'-' if not wall['n'] else ('MET' if ok_wall else 'NOT MET')}")
     result = {"scenario": SCENARIO, "fault": FAULT, "runtime": runtime, "clock": clock,
