@@ -1,4 +1,4 @@
-"""``shoal bench compare`` (coordinator/bench_compare.py) on two seeded cases."""
+"""``shoal bench compare`` (coordinator/bench/compare.py) on two seeded cases."""
 
 from __future__ import annotations
 
@@ -54,10 +54,11 @@ def test_outputs(compared):
     assert set(data["mean"]["bound"]) == {"mean_travel_m", "mission_time_s"}
     assert "max_time_s" in data["mission_time_note"]
     sf, sb = data["ratios"]["shoal_fira"], data["ratios"]["shoal_bound"]
-    assert sf["travel"] == pytest.approx(data["mean"]["shoal"]["mean_travel_m"] / data["mean"]["fira"]["mean_travel_m"])
-    assert sf["time"] == pytest.approx(data["mean"]["shoal"]["mission_time_s"] / data["mean"]["fira"]["mission_time_s"])
-    assert sb["travel"] == pytest.approx(data["mean"]["shoal"]["mean_travel_m"] / data["mean"]["bound"]["mean_travel_m"])
-    assert sb["time"] == pytest.approx(data["mean"]["shoal"]["mission_time_s"] / data["mean"]["bound"]["mission_time_s"])
+    mean = data["mean"]
+    assert sf["travel"] == pytest.approx(mean["shoal"]["mean_travel_m"] / mean["fira"]["mean_travel_m"])
+    assert sf["time"] == pytest.approx(mean["shoal"]["mission_time_s"] / mean["fira"]["mission_time_s"])
+    assert sb["travel"] == pytest.approx(mean["shoal"]["mean_travel_m"] / mean["bound"]["mean_travel_m"])
+    assert sb["time"] == pytest.approx(mean["shoal"]["mission_time_s"] / mean["bound"]["mission_time_s"])
     assert data["shoal_success"] == sum(r["shoal"]["all_foraged"] and r["shoal"]["obstacle_collisions"] == 0
                                         and r["shoal"]["robot_collisions"] == 0 for r in data["cases"])
     assert isinstance(data["command"], str)

@@ -8,7 +8,11 @@ import pytest
 
 from agent.core.gossip import quiet_payload_bound_bytes
 from coordinator.bench.reelect import nearest_rank, run_reelect
-from coordinator.bench.scale.bench import format_table, run_scale, scale_scenario, summarise_stacks, tick_timeline
+from coordinator.bench.scale.bench import run_scale
+from coordinator.bench.scale.profile_text import summarise_stacks
+from coordinator.bench.scale.scenario import scale_scenario
+from coordinator.bench.scale.table import format_table
+from coordinator.bench.scale.timeline import tick_timeline
 
 ROW_KEYS = {"robots", "ticks", "ticks_per_s", "late_tick_fraction", "robot_cpu_pct_mean", "robot_cpu_pct_max",
             "robot_rss_mb", "router_cpu_pct", "simworld_cpu_pct", "msgs_out_per_robot_tick",

@@ -4,13 +4,13 @@ Scenario: 70x70 world, a 20-cell wall in the robot's memory (sensed every tick),
 pilot 12 m away, three other neighbours; the forager moves by its own commands (so the patch
 shifts). The first tick (warm-up: ``warmup_substeps`` sub-steps per field) is excluded from the
 statistics. Sizes: the default 41x41 patch (patch_radius_cells=20) and a patch covering the whole
-70x70 world's size (patch_radius_cells=35, a 71x71 window: as many cells as the world). Wall-clock timing lives here only.
+70x70 world's size (patch_radius_cells=35, a 71x71 window: as many cells as the world). Wall-clock
+timing lives here only.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import pathlib
 import time
@@ -20,6 +20,7 @@ import numpy as np
 from agent.core.brain import ShoalBrain
 from agent.core.params import BrainParams
 from agent.core.percept import NeighbourPose, Observation, Role
+from coordinator.bench.harness import BenchOutput
 from wire.physics import Physics
 
 __all__ = ["run_brain_bench"]
@@ -55,8 +56,7 @@ def _bench_one(params: BrainParams, ticks: int) -> list[float]:
 def run_brain_bench(out_dir: pathlib.Path, ticks: int = 300) -> dict:
     """Time ``ticks`` forager steps per patch size; print median/p99 (ms) and write
     ``out_dir/brain.json`` = {"rows": [{"patch", "median_ms", "p99_ms", "ticks"}, ...]}."""
-    out_dir = pathlib.Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out = BenchOutput(out_dir)
     base = BrainParams()
     rows = []
     for label, r in (("41x41", 20), ("71x71 (whole 70x70 world)", 35)):
@@ -68,5 +68,5 @@ def run_brain_bench(out_dir: pathlib.Path, ticks: int = 300) -> dict:
         print(f"brain step {label:>12}: median {row['median_ms']:.3f} ms  p99 {row['p99_ms']:.3f} ms"
               f"  ({row['ticks']} ticks)")
     result = {"rows": rows}
-    (out_dir / "brain.json").write_text(json.dumps(result, indent=2))
+    out.write_json("brain.json", result)
     return result

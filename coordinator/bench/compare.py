@@ -23,19 +23,17 @@ gives both means over the method's foraged cases only.
 
 from __future__ import annotations
 
-import json
 import math
-import multiprocessing
-import os
 import shlex
 import sys
-from concurrent.futures import ProcessPoolExecutor
+from contextlib import closing
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
 from coordinator.bench import bounds
+from coordinator.bench.harness import BenchOutput, case_rng, pool_size, progress, pyplot, run_cases
 from simworld.scenario import Scenario, load_scenario_text
 
 __all__ = ["run_compare", "make_cases", "case_scenario", "case_bounds", "PAPER"]
@@ -50,16 +48,14 @@ PAPER = {"fira": {"mean_travel_m": 58.7, "mission_time_s": 41.3},
 RUN_KEYS = ("all_foraged", "mission_time_s", "mean_travel_m", "mean_arrival_time_s", "obstacle_collisions",
             "robot_collisions")
 MISSION_TIME_NOTE = ("mean mission_time_s (and mean_arrival_time_s) counts a case the method did not forage as the "
-                     f"case's max_time_s ({MAX_TIME_S:g} s); mean_travel_m counts such a case's travel until the run ended; "
+                     f"case's max_time_s ({MAX_TIME_S:g} s); mean_travel_m counts such a case's travel until the run "
+                     "ended; "
                      "mean_over_foraged averages over the method's foraged cases only")
 
 
-def case_rng(seed: int, k: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(0xC0, int(k))))
-
-
 def make_cases(cases: int, seed: int, robots: int = 9, targets: int = 2) -> list[dict]:
-    return [bounds.random_case(case_rng(seed, k), WORLD, robots=robots, targets=targets, bars=(1, 2))
+    """Cases 0..cases-1 (module doc): case k is drawn from the stream (seed, 0xC0, k)."""
+    return [bounds.random_case(case_rng(seed, 0xC0, k), WORLD, robots=robots, targets=targets, bars=(1, 2))
             for k in range(cases)]
 
 
@@ -140,8 +136,10 @@ def render_md(result: dict) -> str:
         f"| FIRA | {_fmt(fi['mean_travel_m'], ' m')} | {_fmt(fi['mission_time_s'], ' s')} |",
         f"| Proposed (shoal) | {_fmt(sh['mean_travel_m'], ' m')} | {_fmt(sh['mission_time_s'], ' s')} |",
         f"| Lower bound | {_fmt(bd['mean_travel_m'], ' m')} | {_fmt(bd['mission_time_s'], ' s')} |",
-        f"| shoal / FIRA | {_fmt(ratios['shoal_fira']['travel'], '', 2)} | {_fmt(ratios['shoal_fira']['time'], '', 2)} |",
-        f"| shoal / bound | {_fmt(ratios['shoal_bound']['travel'], '', 2)} | {_fmt(ratios['shoal_bound']['time'], '', 2)} |",
+        f"| shoal / FIRA | {_fmt(ratios['shoal_fira']['travel'], '', 2)} "
+        f"| {_fmt(ratios['shoal_fira']['time'], '', 2)} |",
+        f"| shoal / bound | {_fmt(ratios['shoal_bound']['travel'], '', 2)} "
+        f"| {_fmt(ratios['shoal_bound']['time'], '', 2)} |",
         "",
         f"Completion: FIRA foraged {fi['foraged_cases']}/{n} cases, shoal {sh['foraged_cases']}/{n} "
         f"(shoal fully foraged with zero obstacle and robot collisions: {result['shoal_success']}/{n}).",
@@ -175,13 +173,15 @@ def render_md(result: dict) -> str:
         "",
         "## Per case",
         "",
-        "| case | shoal travel | shoal time | FIRA travel | FIRA time | bound travel | bound time | shoal collisions (obst/robot) |",
+        "| case | shoal travel | shoal time | FIRA travel | FIRA time | bound travel | bound time "
+        "| shoal collisions (obst/robot) |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in result["cases"]:
         s, f, b = r["shoal"], r["fira"], r["bound"]
         lines.append(
-            f"| {r['case']} | {s['mean_travel_m']:.1f} | {_fmt(s['mission_time_s'], '', 1) if s['all_foraged'] else 'not foraged'} "
+            f"| {r['case']} | {s['mean_travel_m']:.1f} "
+            f"| {_fmt(s['mission_time_s'], '', 1) if s['all_foraged'] else 'not foraged'} "
             f"| {f['mean_travel_m']:.1f} | {_fmt(f['mission_time_s'], '', 1) if f['all_foraged'] else 'not foraged'} "
             f"| {b['mean_travel_m']:.1f} | {b['mission_time_s']:.1f} "
             f"| {s['obstacle_collisions']}/{s['robot_collisions']} |")
@@ -190,18 +190,15 @@ def render_md(result: dict) -> str:
 
 
 def plot_compare(result: dict, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     rows = result["cases"]
     ks = np.arange(len(rows))
     fig, axes = plt.subplots(2, 1, figsize=(max(6.4, 0.45 * len(rows) + 2), 6.4), dpi=110, sharex=True)
     colours = {"shoal": "tab:blue", "fira": "tab:orange", "bound": "tab:gray"}
     labels = {"shoal": "shoal (proposed)", "fira": "FIRA", "bound": "lower bound"}
     w = 0.27
-    for ax, key, unit in ((axes[0], "mean_travel_m", "mean travel (m)"), (axes[1], "mission_time_s", "mission time (s)")):
+    for ax, key, unit in ((axes[0], "mean_travel_m", "mean travel (m)"),
+                          (axes[1], "mission_time_s", "mission time (s)")):
         for j, who in enumerate(("fira", "shoal", "bound")):
             vals, hatch = [], []
             for r in rows:
@@ -251,42 +248,51 @@ def run_compare(out_dir: Path, cases: int = 20, seed: int = 1, robots: int = 9, 
     """Run the comparison; writes compare.json, compare.md and compare.png in ``out_dir`` and returns the
     compare.json content. ``jobs`` worker processes run the (case, method) runs (default: the CPU count,
     at most 8); results do not depend on it."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out = BenchOutput(out_dir)
     argv = list(sys.argv)
-    command = " ".join(shlex.quote(a) for a in argv)
     case_list = make_cases(cases, seed, robots, targets)
     scenarios = [case_scenario(c, k, seed) for k, c in enumerate(case_list)]
-    jobs_list = [(sc, method, out_dir / "runs" / f"case{k:02d}-{method}", argv)
+    jobs_list = [(sc, method, out.path("runs") / f"case{k:02d}-{method}", argv)
                  for k, sc in enumerate(scenarios) for method in METHODS]
-    n_jobs = jobs if jobs is not None else min(os.cpu_count() or 1, 8)
-    n_jobs = max(1, min(int(n_jobs), len(jobs_list)))
+    n_jobs = pool_size(jobs, len(jobs_list))
+    progress(f"bench compare: {cases} cases, seed {seed}, {robots} robots, {targets} targets, "
+             f"{n_jobs} worker(s) -> {out.dir}")
     rows: list[dict] = []
-    print(f"bench compare: {cases} cases, seed {seed}, {robots} robots, {targets} targets, "
-          f"{n_jobs} worker(s) -> {out_dir}", flush=True)
-
-    def collect(results_iter):
-        it = iter(results_iter)
+    with closing(run_cases(_run_one, jobs_list, n_jobs)) as results:
         for k, (case, sc) in enumerate(zip(case_list, scenarios)):
             row = {"case": k, "scenario": sc.name, "seed": sc.seed, "max_time_s": sc.max_time_s,
                    "robots": case["robots"], "targets": case["targets"], "obstacles": case["obstacles"]}
             for method in METHODS:
-                row[method] = next(it)
+                row[method] = next(results)
             row["bound"] = case_bounds(case, sc)
             rows.append(row)
-            print(_progress_line(row), flush=True)
-
-    if n_jobs == 1:
-        collect(_run_one(j) for j in jobs_list)
-    else:
-        with ProcessPoolExecutor(n_jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            collect(pool.map(_run_one, jobs_list))
-
+            progress(_progress_line(row))
     mean = {m: _method_means(rows, m) for m in METHODS}
     mean["bound"] = {"mean_travel_m": _mean([r["bound"]["mean_travel_m"] for r in rows]),
                      "mission_time_s": _mean([r["bound"]["mission_time_s"] for r in rows])}
+    shoal_success = sum(1 for r in rows if r["shoal"]["all_foraged"] and r["shoal"]["obstacle_collisions"] == 0
+                        and r["shoal"]["robot_collisions"] == 0)
+    result = {
+        "n_cases": cases, "seed": seed, "robots": robots, "targets": targets,
+        "world_m": list(WORLD), "dt_s": DT_S, "max_time_s": MAX_TIME_S,
+        "cases": rows, "mean": mean, "mission_time_note": MISSION_TIME_NOTE, "ratios": _ratios(rows, mean),
+        "shoal_success": shoal_success, "fira_foraged": mean["fira"]["foraged_cases"],
+        "paper": PAPER, "command": " ".join(shlex.quote(a) for a in argv), "argv": argv,
+    }
+    out.write_json("compare.json", result)
+    md = render_md(result)
+    out.write_text("compare.md", md)
+    out.write_figure("compare.png", lambda path: plot_compare(result, path))
+    print()
+    print(md.split("\n## Per case")[0].rstrip())
+    progress(f"\nwrote {out.path('compare.json')}, compare.md, compare.png")
+    return result
+
+
+def _ratios(rows: list[dict], mean: dict) -> dict:
+    """shoal / FIRA and shoal / bound of the means, and shoal / FIRA over the cases both foraged."""
     both = [r for r in rows if r["shoal"]["all_foraged"] and r["fira"]["all_foraged"]]
-    ratios = {
+    return {
         "shoal_fira": {"travel": _ratio(mean["shoal"]["mean_travel_m"], mean["fira"]["mean_travel_m"]),
                        "time": _ratio(mean["shoal"]["mission_time_s"], mean["fira"]["mission_time_s"]),
                        "arrival_time": _ratio(mean["shoal"]["mean_arrival_time_s"],
@@ -301,20 +307,3 @@ def run_compare(out_dir: Path, cases: int = 20, seed: int = 1, robots: int = 9, 
                            _mean([r["fira"]["mission_time_s"] for r in both]))},
         "paper_proposed_fira": PAPER["ratios"],
     }
-    shoal_success = sum(1 for r in rows if r["shoal"]["all_foraged"] and r["shoal"]["obstacle_collisions"] == 0
-                        and r["shoal"]["robot_collisions"] == 0)
-    result = {
-        "n_cases": cases, "seed": seed, "robots": robots, "targets": targets,
-        "world_m": list(WORLD), "dt_s": DT_S, "max_time_s": MAX_TIME_S,
-        "cases": rows, "mean": mean, "mission_time_note": MISSION_TIME_NOTE, "ratios": ratios,
-        "shoal_success": shoal_success, "fira_foraged": mean["fira"]["foraged_cases"],
-        "paper": PAPER, "command": command, "argv": argv,
-    }
-    (out_dir / "compare.json").write_text(json.dumps(result, indent=2) + "\n")
-    md = render_md(result)
-    (out_dir / "compare.md").write_text(md)
-    plot_compare(result, out_dir / "compare.png")
-    print()
-    print(md.split("\n## Per case")[0].rstrip())
-    print(f"\nwrote {out_dir / 'compare.json'}, compare.md, compare.png", flush=True)
-    return result

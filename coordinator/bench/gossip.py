@@ -7,22 +7,22 @@ chosen so the graph is connected with hop diameter D in 1..6. Every robot runs
 ``agent.core.gossip.GossipGrouping`` exactly as in a run; a round is one tick: every robot
 beacons, hears the beacons of the robots within range, updates. Agreement = every robot holds the
 same assignment; steady-state bytes are measured over 10 rounds starting D + 2 rounds after
-agreement (the last record forwards still flood until then). The agreed grouping is compared with ``central_assignment`` (the oracle) on the agreed epoch's
-snapshot. Writes ``gossip.json`` and ``gossip.png``.
+agreement (the last record forwards still flood until then). The agreed grouping is compared with
+``central_assignment`` (the oracle) on the agreed epoch's snapshot. Writes ``gossip.json`` and ``gossip.png``.
 """
 
 from __future__ import annotations
 
-import json
 from collections import deque
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from agent.core.gossip import GossipGrouping, central_assignment
 from agent.core.params import BrainParams
+from coordinator.bench.harness import BenchOutput, case_rng, progress, pyplot
+from simworld import radio
 from wire.messages import Beacon, Sense, Target
 from wire.physics import Physics
 
@@ -47,13 +47,8 @@ def hop_diameter(adj: dict[int, list[int]]) -> Optional[int]:
 
 
 def graph_of(points: np.ndarray, radius_m: float) -> dict[int, list[int]]:
-    adj: dict[int, list[int]] = {i: [] for i in range(len(points))}
-    for a, b in cKDTree(points).query_pairs(radius_m):
-        adj[a].append(b)
-        adj[b].append(a)
-    for v in adj.values():
-        v.sort()
-    return adj
+    """{robot index: the sorted indices it hears} with simworld's radio model (no partition)."""
+    return radio.neighbour_table(list(range(len(points))), points, radius_m)
 
 
 def make_case(rng: np.random.Generator, world_m: float = 70.0) -> dict:
@@ -145,8 +140,10 @@ def run_case(case: dict, seed: int, params: BrainParams, max_rounds: int = 60, s
 
 
 def run_gossip_bench(out_dir: Path, cases: int = 200, seed: int = 1) -> dict:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0x60,)))
+    """Run ``cases`` cases (drawn one after the other from the stream (seed, 0x60)); writes
+    ``gossip.json`` and ``gossip.png`` and returns the json's content."""
+    out = BenchOutput(out_dir)
+    rng = case_rng(seed, 0x60)
     params = BrainParams()
     rows = []
     for k in range(cases):
@@ -156,7 +153,7 @@ def run_gossip_bench(out_dir: Path, cases: int = 200, seed: int = 1) -> dict:
         rows.append(row)
         if (k + 1) % 20 == 0 or k + 1 == cases:
             ok = sum(r["agrees_with_central"] for r in rows)
-            print(f"  gossip cases {k + 1}/{cases}: agreement {ok}/{len(rows)}", flush=True)
+            progress(f"  gossip cases {k + 1}/{cases}: agreement {ok}/{len(rows)}")
     rmd = [r["rounds_minus_diameter"] for r in rows if "rounds_minus_diameter" in r]
     by_n: dict[int, list[float]] = {}
     for r in rows:
@@ -170,20 +167,16 @@ def run_gossip_bench(out_dir: Path, cases: int = 200, seed: int = 1) -> dict:
         "seed": seed,
         "command": f"shoal bench gossip --cases {cases} --seed {seed}",
     }
-    (out_dir / "gossip.json").write_text(json.dumps(result, indent=2) + "\n")
-    _plot(rows, out_dir / "gossip.png")
+    out.write_json("gossip.json", result)
+    out.write_figure("gossip.png", lambda path: _plot(rows, path))
     print(f"agreement_with_central {result['agreement_with_central']:.3f}  rounds-D p50 "
           f"{result['rounds_minus_diameter']['p50']} max {result['rounds_minus_diameter']['max']}")
-    print(f"wrote {out_dir / 'gossip.json'} and {out_dir / 'gossip.png'}")
+    print(f"wrote {out.path('gossip.json')} and {out.path('gossip.png')}")
     return result
 
 
 def _plot(rows: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110)
     d = [r["diameter"] for r in rows if r["agreed_round"]]
     rr = [r["agreed_round"] for r in rows if r["agreed_round"]]

@@ -26,13 +26,13 @@ widens the trail (μ = 5) and saturates (μ = 10). Figure: ``params.png``, six 3
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
 
 from agent.core.binn import ShuntingField, external_input
 from agent.core.params import FieldParams
+from coordinator.bench.harness import BenchOutput, Column, format_table, pyplot
 
 __all__ = ["run_params_bench", "field_after_path", "CASES"]
 
@@ -53,6 +53,9 @@ CASES = [  # (label, overrides, the paper's words in §5)
     ("(f) μ = 10", {"mu": 10.0}, "network saturated (propagated activity amplified)"),
 ]
 REFERENCE = ("default A = 15, μ = 1", {}, "the defaults used by the robots")
+COLUMNS = [Column("case", "case", "<24"), Column("A", "A", ">6g"), Column("mu", "mu", ">6g"),
+           Column("max", "max", ">8.3f"), Column("saturation", "satur.", ">8.3f"), Column("trail", "trail", ">9.4f"),
+           Column("trail_rel", "trail/max", ">11.4f"), Column("reading", "reading", "<", sep="  ")]
 
 
 def source_path() -> list[tuple[int, int]]:
@@ -91,8 +94,7 @@ def measure(activity: np.ndarray, path: list[tuple[int, int]]) -> dict:
 def run_params_bench(out_dir: Path) -> dict:
     """Run the six cases and the reference; write ``params.json`` and ``params.png``; print a
     table; return {"grid", "path", "ticks", "substeps_per_tick", "step_h", "cases": [...]}."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out = BenchOutput(out_dir)
     base = FieldParams()
     path = source_path()
     rows, landscapes = [], []
@@ -105,24 +107,17 @@ def run_params_bench(out_dir: Path) -> dict:
     result = {"grid": [GRID, GRID], "path": [list(c) for c in path], "ticks": PATH_TICKS,
               "substeps_per_tick": base.substeps_per_tick, "step_h": base.step_h,
               "warmup_substeps": base.warmup_substeps, "cases": rows}
-    (out_dir / "params.json").write_text(json.dumps(result, indent=2) + "\n")
-    _plot(landscapes[: len(CASES)], rows[: len(CASES)], path, out_dir / "params.png")
+    out.write_json("params.json", result)
+    out.write_figure("params.png", lambda png: _plot(landscapes[: len(CASES)], rows[: len(CASES)], path, png))
     print(f"fig. 7 study: {GRID}x{GRID} network, source moving {len(path) - 1} cells in {PATH_TICKS} ticks "
           f"({base.substeps_per_tick} sub-steps of h={base.step_h} each)")
-    print(f"{'case':<24}{'A':>6}{'mu':>6}{'max':>8}{'satur.':>8}{'trail':>9}{'trail/max':>11}  reading")
-    for r in rows:
-        print(f"{r['case']:<24}{r['A']:>6g}{r['mu']:>6g}{r['max']:>8.3f}{r['saturation']:>8.3f}"
-              f"{r['trail']:>9.4f}{r['trail_rel']:>11.4f}  {r['reading']}")
-    print(f"wrote {out_dir / 'params.png'} and {out_dir / 'params.json'}")
+    print(format_table(COLUMNS, rows, sep=""))
+    print(f"wrote {out.path('params.png')} and {out.path('params.json')}")
     return result
 
 
 def _plot(landscapes: list[np.ndarray], rows: list[dict], path: list[tuple[int, int]], out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     xs, ys = np.meshgrid(np.arange(GRID), np.arange(GRID), indexing="ij")
     px = [c[0] for c in path]
     py = [c[1] for c in path]

@@ -22,15 +22,14 @@ target (``within 1 s``). Writes ``reelect.json`` and ``reelect.png``; trial run 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import shutil
-import sys
 import time
 from pathlib import Path
 from typing import Optional
 
+from coordinator.bench.harness import BenchOutput, progress, pyplot, run_case
 from coordinator.check.invariants import check_run
+from simworld.scenario import load_scenario
 
 SCENARIO = "paper-4.2"
 FAULT = "kill:pilot@4"
@@ -55,23 +54,17 @@ def _check(run_dir: Path) -> list[str]:
 
 def run_trial(i: int, out_dir: Path, runtime: str, clock: str = "lockstep",
               max_time_s: Optional[float] = None) -> dict:
-    from coordinator.runtime.run import run_scenario
-    from simworld.scenario import load_scenario
-
     seed = 1 + i
     scenario = dataclasses.replace(load_scenario(SCENARIO), seed=seed)
     if max_time_s is not None:
         scenario = dataclasses.replace(scenario, max_time_s=float(max_time_s))
     run_dir = out_dir / f"trial-{i:02d}"
-    if run_dir.exists():
-        shutil.rmtree(run_dir)
     t0 = time.monotonic()
     row: dict = {"trial": i, "seed": seed, "run_dir": str(run_dir), "error": None}
-    try:
-        run_dir, metrics = run_scenario(scenario, runtime=runtime, out=run_dir, faults=[FAULT], clock=clock,
-                                        quiet=True, argv=["bench", "reelect", str(i)])
-    except Exception as exc:
-        row.update(error=f"{type(exc).__name__}: {exc}", wall_s=round(time.monotonic() - t0, 1))
+    run_dir, metrics, error = run_case(scenario, run_dir, ["bench", "reelect", str(i)], runtime=runtime,
+                                       faults=[FAULT], clock=clock)
+    if error is not None:
+        row.update(error=error, wall_s=round(time.monotonic() - t0, 1))
         return row
     faults = metrics.get("faults") or []
     f = faults[0] if faults else {}
@@ -105,11 +98,7 @@ def _stats(rows: list[dict], key: str) -> dict:
 
 
 def plot_reelect(rows: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 3.4))
     idx = [r["trial"] for r in rows]
     sim = [r.get("recovered_after_s") if r.get("recovered_after_s") is not None else float("nan") for r in rows]
@@ -133,19 +122,30 @@ def plot_reelect(rows: list[dict], path: Path) -> None:
 
 def run_reelect(out_dir: Path, trials: int = 20, runtime: str = "processes", clock: str = "lockstep",
                 max_time_s: Optional[float] = None) -> dict:
-    """``max_time_s`` (tests) cuts each run short: recovery is measured, foraging is not."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    """Run the trials; print and write the results (module doc); returns ``reelect.json``'s
+    content. ``max_time_s`` (tests) cuts each run short: recovery is measured, foraging is not."""
+    out = BenchOutput(out_dir)
     rows = []
-    print(f"bench reelect: {trials} trials of {SCENARIO} --fault {FAULT} ({runtime}, {clock})", flush=True)
+    progress(f"bench reelect: {trials} trials of {SCENARIO} --fault {FAULT} ({runtime}, {clock})")
     for i in range(trials):
-        row = run_trial(i, out_dir, runtime, clock, max_time_s)
+        row = run_trial(i, out.dir, runtime, clock, max_time_s)
         rows.append(row)
-        print(f"  trial {i:2d} seed {row['seed']:2d}: killed {row.get('killed')} pilot_hit {row.get('pilot_hit')} "
-              f"recovered {row.get('recovered_after_s')} s (wall {row.get('recovered_after_wall_s')} s), "
-              f"dropped {row.get('dropped_after_s')} s, all_foraged {row.get('all_foraged')}, "
-              f"violations {row.get('violation_count')}, wall {row.get('wall_s')} s"
-              + (f", ERROR {row['error']}" if row.get("error") else ""), flush=True)
+        progress(f"  trial {i:2d} seed {row['seed']:2d}: killed {row.get('killed')} pilot_hit {row.get('pilot_hit')} "
+                 f"recovered {row.get('recovered_after_s')} s (wall {row.get('recovered_after_wall_s')} s), "
+                 f"dropped {row.get('dropped_after_s')} s, all_foraged {row.get('all_foraged')}, "
+                 f"violations {row.get('violation_count')}, wall {row.get('wall_s')} s"
+                 + (f", ERROR {row['error']}" if row.get("error") else ""))
+    summary = _summary(rows, trials)
+    _print_summary(summary)
+    result = {"scenario": SCENARIO, "fault": FAULT, "runtime": runtime, "clock": clock,
+              "max_time_s": max_time_s, "summary": summary, "rows": rows}
+    out.write_json("reelect.json", result)
+    out.write_figure("reelect.png", lambda path: plot_reelect(rows, path))
+    return result
+
+
+def _summary(rows: list[dict], trials: int) -> dict:
+    """Recovery percentiles over the hit trials, foraging, ``shoal check`` and the 1 s target."""
     hit = [r for r in rows if r.get("pilot_hit")]
     not_recovered = [r["trial"] for r in hit if r.get("recovered_after_s") is None]
     sim = _stats(hit, "recovered_after_s")
@@ -155,7 +155,8 @@ def run_reelect(out_dir: Path, trials: int = 20, runtime: str = "processes", clo
         "trials": trials, "pilot_hit": len(hit), "not_recovered": not_recovered,
         "errors": [r["trial"] for r in rows if r.get("error")],
         "recovered_after_s": sim, "recovered_after_wall_s": wall,
-        "detected_after_s": _stats(hit, "detected_after_s"), "dropped_after_wall_s": _stats(hit, "dropped_after_wall_s"),
+        "detected_after_s": _stats(hit, "detected_after_s"),
+        "dropped_after_wall_s": _stats(hit, "dropped_after_wall_s"),
         "all_foraged": sum(1 for r in rows if r.get("all_foraged")),
         "violations_total": sum(viol) if rows else None,
         "runs_with_violations": sum(1 for v in viol if v),
@@ -163,23 +164,22 @@ def run_reelect(out_dir: Path, trials: int = 20, runtime: str = "processes", clo
     ok_sim = not not_recovered and sim["p99"] is not None and sim["p99"] <= TARGET_S
     ok_wall = not not_recovered and wall["p99"] is not None and wall["p99"] <= TARGET_S
     summary["target_within_1s"] = {"sim_met": ok_sim, "wall_met": ok_wall if wall["n"] else None}
+    return summary
 
+
+def _print_summary(summary: dict) -> None:
     def fmt(s):
         return "-" if s is None else f"{s:.3f}"
 
-    print(f"acknowledgement of the new pilot after {FAULT}, over {sim['n']} recovered of {len(hit)} hit trials:")
-    print(f"  simulated: p50 {fmt(sim['p50'])} s  p99 {fmt(sim['p99'])} s  (min {fmt(sim['min'])}, max {fmt(sim['max'])})")
-    print(f"  wall:      p50 {fmt(wall['p50'])} s  p99 {fmt(wall['p99'])} s  (min {fmt(wall['min'])}, max {fmt(wall['max'])})")
-    print(f"  not recovered: {not_recovered or 'none'}; all foraged {summary['all_foraged']}/{trials}; "
+    sim, wall, trials = summary["recovered_after_s"], summary["recovered_after_wall_s"], summary["trials"]
+    target = summary["target_within_1s"]
+    print(f"acknowledgement of the new pilot after {FAULT}, over {sim['n']} recovered of {summary['pilot_hit']} "
+          "hit trials:")
+    for label, st in (("simulated:", sim), ("wall:     ", wall)):
+        print(f"  {label} p50 {fmt(st['p50'])} s  p99 {fmt(st['p99'])} s  "
+              f"(min {fmt(st['min'])}, max {fmt(st['max'])})")
+    print(f"  not recovered: {summary['not_recovered'] or 'none'}; all foraged {summary['all_foraged']}/{trials}; "
           f"shoal check: {summary['runs_with_violations']} of {trials} runs with violations "
           f"({summary['violations_total']} in all)")
-    print(f"  target within {TARGET_S:g} s: simulated {'MET' if ok_sim else 'NOT MET'}, wall "
-          f"{'-' if not wall['n'] else ('MET' if ok_wall else 'NOT MET')}")
-    result = {"scenario": SCENARIO, "fault": FAULT, "runtime": runtime, "clock": clock,
-              "max_time_s": max_time_s, "summary": summary, "rows": rows}
-    (out_dir / "reelect.json").write_text(json.dumps(result, indent=2) + "\n")
-    try:
-        plot_reelect(rows, out_dir / "reelect.png")
-    except Exception as exc:
-        print(f"reelect.png not written: {exc}", file=sys.stderr)
-    return result
+    print(f"  target within {TARGET_S:g} s: simulated {'MET' if target['sim_met'] else 'NOT MET'}, wall "
+          f"{'-' if not wall['n'] else ('MET' if target['wall_met'] else 'NOT MET')}")

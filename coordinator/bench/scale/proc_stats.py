@@ -1,7 +1,7 @@
 """CPU and memory of the processes of a run, sampled from ``/proc`` (Linux only).
 
 CPU is ``utime + stime`` of ``/proc/<pid>/stat`` (all threads of the process; the kernel scales
-these to the scheduler's exact runtime, docs/zenoh.md section "How things were
+these to the scheduler's exact runtime, ``docs/zenoh.md`` section "How things were
 measured"). Percentages are of **one core** (a 2-core machine has 200 %). Peak RSS is ``VmHWM``
 of ``/proc/<pid>/status``. Per-thread CPU (``/proc/<pid>/task/<tid>/stat``, named by ``comm``:
 ``python`` is the main thread, ``rx-0``/``net-0``/``tx-0``/``app-*`` are zenoh's) tells Python
@@ -11,7 +11,7 @@ work from zenoh's own.
 directory (by their command line), classifies them (``router``, ``simworld``, ``robot``), and
 samples them every ``period_s``. A caller-supplied ``progress()`` (e.g. the latest tick) is
 stored with every sample, so a steady-state window can be cut by tick afterwards
-(``window_stats``). Nothing here decides anything about the run; it only watches.
+(``window_samples``). Nothing here decides anything about the run; it only watches.
 """
 
 from __future__ import annotations
@@ -334,10 +334,8 @@ class ChildSampler:
 def window_cpu_pct(p: Proc, start: Callable[[object], bool], end: Callable[[object], bool]) -> Optional[float]:
     """CPU % of one core between the first sample whose progress satisfies ``start`` and the
     last sample whose progress does not yet satisfy ``end``; None without two such samples."""
-    inside = [s for s in p.samples if s[2] is not None and start(s[2]) and not end(s[2])]
-    if len(inside) < 2 or inside[-1][0] - inside[0][0] <= 0:
-        return None
-    return 100.0 * (inside[-1][1] - inside[0][1]) / (inside[-1][0] - inside[0][0])
+    w = window_samples(p, start, end)
+    return None if w is None else 100.0 * (w[1][1] - w[0][1]) / (w[1][0] - w[0][0])
 
 
 def lifetime_cpu_pct(p: Proc) -> Optional[float]:
