@@ -10,8 +10,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from coordinator.bench.bounds import (bottleneck_time_s, coverage_min_sum_travel_m, grid_distances, obstacle_grid,
-                                random_case, robot_target_distances)
+from coordinator.bench.bounds import (
+    bottleneck_time_s,
+    coverage_min_sum_travel_m,
+    grid_distances,
+    obstacle_grid,
+    random_case,
+    robot_target_distances,
+)
 
 
 def octile(dx, dy):

@@ -8,11 +8,11 @@ import json
 
 import pytest
 
-from wire.physics import Physics
 from coordinator.check.invariants import check_run
-from wire.ticklog import load_run
 from coordinator.runtime.run import run_scenario
 from simworld.scenario import load_scenario, load_scenario_text
+from wire.physics import Physics
+from wire.ticklog import load_run
 
 REGION = """\
 name = "region"

@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from wire.physics import Physics
 from simworld.radio import parse_partition
 from simworld.scenario import ObstacleSpec, load_scenario_text
 from simworld.world import World
+from wire.physics import Physics
 
 V_MAX = Physics().V_max_mps
 D_F = Physics().capture_radius_m

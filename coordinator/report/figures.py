@@ -13,10 +13,10 @@ from typing import Optional
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from wire.ticklog import TickRecord  # noqa: E402
+from wire.ticklog import TickRecord
 
 
 def obstacle_mask_from_header(header: dict, phase_at_most: int) -> np.ndarray:
@@ -46,7 +46,7 @@ def plot_trajectories(header: dict, ticks: list[dict], out_path: Path, title: Op
     for rec in recs:
         for p in rec.poses:
             paths.setdefault(p.robot, []).append((p.x_m, p.y_m))
-    for rid, pts in paths.items():
+    for pts in paths.values():
         arr = np.array(pts)
         ax.plot(arr[:, 0], arr[:, 1], "-", color="tab:blue", lw=1.0, alpha=0.85)
         ax.plot(arr[0, 0], arr[0, 1], "o", mfc="none", mec="gray", ms=5)

@@ -13,8 +13,8 @@ from pathlib import Path
 from typing import Optional
 
 from agent.core.epoch import format_epoch
-from coordinator.runtime.faults import FaultPlan
 from coordinator.report.metrics import compute_metrics
+from coordinator.runtime.faults import FaultPlan
 from simworld.scenario import Scenario
 from wire.ticklog import load_run
 
@@ -45,8 +45,8 @@ def print_progress(status: dict) -> None:
 
 def finish_run(run_dir: Path, extra_metrics: Optional[dict] = None, quiet: bool = False) -> dict:
     """Metrics and figures from the tick log; writes metrics.json and trajectories.png."""
-    from coordinator.report.figures import plot_trajectories
     from coordinator.report.fault_metrics import fault_outcomes
+    from coordinator.report.figures import plot_trajectories
 
     header, ticks, end = load_run(run_dir)
     metrics = compute_metrics(header, ticks, end)
