@@ -2,7 +2,7 @@
 
 - ``trajectories.png``: as the paper's figures 4-6 — obstacles black squares, targets, every
   robot's path as a blue line, start positions, final pilots yellow and foragers red.
-- ``field_landscape``: one robot's neural activity landscape as in figure 3b.
+- ``plot_field``: one robot's neural activity landscape as in figure 3b.
 """
 
 from __future__ import annotations
