@@ -1,0 +1,7 @@
+"""``shoal bench``: each bench prints its numbers and writes its files through ``harness``.
+
+- ``harness``: output directory and files, progress lines, tables, seeded case streams, runs,
+  the process pool;
+- ``compare`` (Table 1, with the lower bounds of ``bounds``), ``brain``, ``params`` (fig. 7),
+  ``gossip``, ``reelect``; ``scale/``: the processes runtime at N robots.
+"""

@@ -1,0 +1,7 @@
+"""``shoal check``: the invariants of a run, from its tick log only.
+
+- ``invariants``: ``check_run(run_dir)`` / ``check_log(header, ticks)``: one pilot per group and
+  epoch, epoch fencing, agreement within ``agreement_bound_ticks``;
+- ``comm_graph``: the communication graph of every logged tick (simworld's radio model, the
+  faults replayed), shared with the field plot.
+"""
