@@ -257,12 +257,6 @@ class Bus(abc.ABC):
         """Ask every queryable matching ``key``; returns the replies (key, payload) that came
         within ``timeout_s`` (none when nobody answers)."""
 
-    # -- conveniences on top of the port ---------------------------------------------
-    def publish_msg(self, key: str, msg: Any) -> None:
-        from .codec import encode
-
-        self.publish(key, encode(msg))
-
     def __enter__(self) -> "Bus":
         return self
 
