@@ -191,7 +191,7 @@ def cmd_scenarios(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from coordinator.check import check_run
+    from coordinator.check.invariants import check_run
     from wire.logcheck import scan_ticklog
 
     run_dir = run_dir_arg(args.run_dir)
@@ -217,7 +217,7 @@ def cmd_router(args) -> int:
 
 
 def cmd_plot_field(args) -> int:
-    from coordinator.field_plot import plot_run_field
+    from coordinator.report.field_plot import plot_run_field
 
     run_dir = run_dir_arg(args.run)
     out = args.out
@@ -253,30 +253,30 @@ def cmd_export(args) -> int:
 def cmd_bench(args) -> int:
     out = Path(args.out) if args.out else None
     if args.bench == "brain":
-        from coordinator.bench_brain import run_brain_bench
+        from coordinator.bench.brain import run_brain_bench
 
         result = run_brain_bench(out or Path("runs/bench-brain"))
     elif args.bench == "compare":
-        from coordinator.bench_compare import run_compare
+        from coordinator.bench.compare import run_compare
 
         result = run_compare(out or Path("runs/bench-compare"), cases=args.cases, seed=args.seed,
                              robots=args.robots, targets=args.targets)
     elif args.bench == "params":
-        from coordinator.bench_params import run_params_bench
+        from coordinator.bench.params import run_params_bench
 
         result = run_params_bench(out or Path("runs/bench-params"))
     elif args.bench == "scale":
-        from coordinator.bench_scale import run_scale
+        from coordinator.bench.scale.bench import run_scale
 
         result = run_scale(out or Path("runs/bench-scale"), [int(n) for n in args.robots_list.split(",")],
                            clock=args.clock, seconds=args.seconds,
                            profile=args.profile if args.profile is not None else args.clock == "lockstep")
     elif args.bench == "gossip":
-        from coordinator.bench_gossip import run_gossip_bench
+        from coordinator.bench.gossip import run_gossip_bench
 
         result = run_gossip_bench(out or Path("runs/bench-gossip"), cases=args.cases, seed=args.seed)
     elif args.bench == "reelect":
-        from coordinator.bench_reelect import run_reelect
+        from coordinator.bench.reelect import run_reelect
 
         result = run_reelect(out or Path("runs/bench-reelect"), trials=args.trials, runtime=args.runtime)
     else:  # pragma: no cover - argparse restricts choices
@@ -315,7 +315,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="processes runtime: allow more robots than the cap (100: one OS process each)")
     r.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault (repeatable): kill:r3@5, pause:r3@5+3, garbage:all@0+60, kill:pilot@4, "
-                        "pause:pilot:all@4+3, partition:x<35@3+6 (times in seconds)")
+                        "pause:pilot:all@4+3, partition:x<35@3+6 (times in seconds); processes runtime: "
+                        "kill:router@10+2, kill:simworld@10+2 (restarted after D wall seconds)")
     r.add_argument("--quiet", action="store_true", help="no progress line")
     r.add_argument("--view", nargs="?", type=_port, const=0, default=None, metavar="PORT",
                    help="processes runtime: watch the run live in the browser (printed URL; PORT default: free)")

@@ -81,7 +81,11 @@ class SimworldNode:
         if msg.kind == "stop":
             self.stop_requested = True
         elif msg.kind == "partition":  # [edges #13] op "end" removes that rule only: partitions compose
-            self.session.set_partition(msg.args.get("rule") or None, end=msg.args.get("op") == "end")
+            rule = msg.args.get("rule") or None
+            end = msg.args.get("op") == "end"
+            self.session.set_partition(rule, end=end)
+            # a resumed simworld replays it from the log
+            self.session.note("partition", rule=rule, **({"op": "end"} if end else {}))
         elif msg.kind == "fault":
             self._note_fault(dict(msg.args))
 
@@ -130,6 +134,11 @@ class SimworldNode:
         self.apply_liveliness()
         live = set(self.session.world.live_ids)
         return (self._sensed & live) <= self._got.keys()
+
+    def missing(self) -> list[int]:
+        """Live robots sensed this tick whose command is not in yet, by id."""
+        live = set(self.session.world.live_ids)
+        return sorted((self._sensed & live) - self._got.keys())
 
     def advance(self) -> Outgoing:
         """Lockstep: integrate tick t with the commands that came; the missing ones are late."""

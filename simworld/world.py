@@ -9,14 +9,30 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Mapping, Optional
+from typing import Mapping, Optional
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from simworld import radio
 from simworld.scenario import Scenario
 from wire.messages import Sense, Target
 from wire.physics import Physics
+
+
+def sensed_cells(obstacles: np.ndarray, x_m: float, y_m: float, radius_m: float) -> np.ndarray:
+    """The cells of the obstacle grid ``obstacles`` (W, H) within ``radius_m`` of (x_m, y_m)
+    (inclusive, cell centres), as int64 (k, 2) rows (x, y) in the grid's row order."""
+    W, H = obstacles.shape
+    cx, cy = int(round(x_m)), int(round(y_m))
+    k = int(math.ceil(radius_m))
+    x0, x1 = max(cx - k, 0), min(cx + k, W - 1)
+    y0, y1 = max(cy - k, 0), min(cy + k, H - 1)
+    xs, ys = np.nonzero(obstacles[x0 : x1 + 1, y0 : y1 + 1])
+    xs = xs + x0
+    ys = ys + y0
+    near = (xs - x_m) ** 2 + (ys - y_m) ** 2 <= radius_m * radius_m
+    return np.stack([xs[near], ys[near]], axis=1).astype(np.int64) if near.any() else np.zeros((0, 2), np.int64)
 
 
 @dataclass
@@ -54,9 +70,6 @@ class Event:
     data: dict = field(default_factory=dict)
 
 
-Hearing = Callable[[int, int, "World"], bool]  # (sender, receiver, world) -> can receiver hear sender
-
-
 class World:
     """Ground truth of one run. ``tick`` counts applied steps; ``time_s = tick * dt_s``."""
 
@@ -76,7 +89,7 @@ class World:
         self.robot_collisions = 0
         self.min_separation_m = math.inf
         self._touching: set[tuple[int, int]] = set()
-        self.hearing_filter: Optional[Hearing] = None  # partitions: extra "can hear" predicate
+        self.partition: radio.Partitions = None  # rules on top of the range (``set_partition``)
         self._nbr_tick: Optional[int] = None
         self._nbr_cache: dict[int, list[int]] = {}
         self._reveal_targets()
@@ -101,16 +114,7 @@ class World:
         sensing radius (flat x, y pairs in row order of the grid), the visible targets (by id)
         and the live robots whose beacons it hears (sorted ids)."""
         r = self.robots[robot_id]
-        radius = self.physics.sensing_radius_m
-        cx, cy = int(round(r.x_m)), int(round(r.y_m))
-        k = int(math.ceil(radius))
-        x0, x1 = max(cx - k, 0), min(cx + k, self.width - 1)
-        y0, y1 = max(cy - k, 0), min(cy + k, self.height - 1)
-        xs, ys = np.nonzero(self.obstacles[x0 : x1 + 1, y0 : y1 + 1])
-        xs = xs + x0
-        ys = ys + y0
-        near = (xs - r.x_m) ** 2 + (ys - r.y_m) ** 2 <= radius * radius
-        cells = np.stack([xs[near], ys[near]], axis=1).reshape(-1).tolist() if near.any() else []
+        cells = sensed_cells(self.obstacles, r.x_m, r.y_m, self.physics.sensing_radius_m).reshape(-1).tolist()
         targets = tuple(Target(id=t.target_id, x_m=t.x_m, y_m=t.y_m, open=t.open)
                         for t in sorted(self.targets, key=lambda t: t.target_id) if t.appear_s is not None)
         return Sense(robot=robot_id, tick=self.tick, time_s=self.time_s, x_m=r.x_m, y_m=r.y_m,
@@ -118,27 +122,18 @@ class World:
                      in_range=tuple(self.in_range(robot_id)), alive=True)
 
     def in_range(self, robot_id: int) -> list[int]:
-        """Live robots whose beacons ``robot_id`` hears: within the communication radius and not
-        cut off by a partition rule (ground truth's range model)."""
+        """Live robots whose beacons ``robot_id`` hears (``simworld.radio``: within the
+        communication radius, inclusive, and not cut off by the partition)."""
         return self.neighbour_table().get(robot_id, [])
 
     def neighbour_table(self) -> dict[int, list[int]]:
-        """{robot: sorted ids it hears} for every live robot, computed once per tick."""
+        """{robot: sorted ids it hears} for every live robot (``simworld.radio``), computed once
+        per tick."""
         if self._nbr_tick == self.tick:
             return self._nbr_cache
         ids = self.live_ids
-        table: dict[int, list[int]] = {i: [] for i in ids}
-        if len(ids) > 1:
-            pts = np.array([[self.robots[i].x_m, self.robots[i].y_m] for i in ids])
-            tree = cKDTree(pts)
-            for a, b in sorted(tree.query_pairs(self.physics.comm_radius_m)):
-                ia, ib = ids[a], ids[b]
-                if self.hearing_filter is None or self.hearing_filter(ia, ib, self):
-                    table[ia].append(ib)
-                if self.hearing_filter is None or self.hearing_filter(ib, ia, self):
-                    table[ib].append(ia)
-        for v in table.values():
-            v.sort()
+        xy_m = np.array([[self.robots[i].x_m, self.robots[i].y_m] for i in ids]).reshape(-1, 2)
+        table = radio.neighbour_table(ids, xy_m, self.physics.comm_radius_m, self.partition)
         self._nbr_tick, self._nbr_cache = self.tick, table
         return table
 
@@ -182,9 +177,10 @@ class World:
             r.alive = False
             self._nbr_tick = None
 
-    def set_hearing(self, can_hear: Optional[Hearing]) -> None:
-        """Install (or, with None, remove) a partition rule on top of the range model."""
-        self.hearing_filter = can_hear
+    def set_partition(self, partition: radio.Partitions) -> None:
+        """Install a partition rule, or several that compose, on top of the range (None or ():
+        heal)."""
+        self.partition = partition
         self._nbr_tick = None
 
     def revive(self, robot_id: int) -> None:
@@ -251,13 +247,3 @@ class World:
         """(id, x, y, heading) of every live robot, sorted by id."""
         return [(i, self.robots[i].x_m, self.robots[i].y_m, self.robots[i].heading_rad) for i in self.live_ids]
 
-
-def half_plane_partition(axis: str, threshold_m: float) -> Hearing:
-    """A partition rule: robots on different sides of ``axis < threshold_m`` cannot hear each other."""
-    idx = 0 if axis == "x" else 1
-
-    def can_hear(sender: int, receiver: int, world: World) -> bool:
-        a, b = world.robots[sender], world.robots[receiver]
-        return ((a.x_m, a.y_m)[idx] < threshold_m) == ((b.x_m, b.y_m)[idx] < threshold_m)
-
-    return can_hear

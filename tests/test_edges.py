@@ -30,7 +30,7 @@ from coordinator.cli import build_parser, main
 from coordinator.runtime.configs import PROCESSES_MAX_ROBOTS, load_run_scenario
 from simworld.scenario import ScenarioError, load_scenario
 from wire.logcheck import scan_ticklog
-from wire.ticklog import read_ticklog
+from wire.ticklog import TickRecord, read_ticklog
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -411,7 +411,8 @@ def test_a_fault_that_never_applied_is_recorded(tmp_path):
     faults = json.loads((tmp_path / "o" / "metrics.json").read_text())["faults"]
     by = {(f["target"], f["at_s"]): f for f in faults}
     late, no_pilot = by[("pilot", 999.0)], by[("pilot", 2.0)]
-    assert late["applied"] is False and "the run ended at" in late["not_applied"] and "before 999 s" in late["not_applied"]
+    assert late["applied"] is False
+    assert "the run ended at" in late["not_applied"] and "before 999 s" in late["not_applied"]
     assert no_pilot["applied"] is False and "no running robot was pilot at 2 s" in no_pilot["not_applied"]
     assert "did nothing" in err
     # `shoal report` tells the same from the log alone
@@ -452,10 +453,10 @@ def test_overlapping_partitions_in_an_in_process_run_and_its_check(tmp_path):
     code, _o, err = shoal("run", "paper-4.2", "--runtime", "inproc", "--out", str(tmp_path / "o"), "--quiet",
                           "--fault", "partition:x<35@2+6", "--fault", "partition:y<30@4+2")
     assert code == 0, err
-    from coordinator.check import comm_timeline
+    from coordinator.check.comm_graph import comm_timeline
 
     scan = scan_ticklog(tmp_path / "o" / "ticks.log")
-    active = {g.tick: g.partition for _r, g in comm_timeline(scan.header, scan.ticks)}
+    active = {g.tick: g.partition for _r, g in comm_timeline(scan.header, [TickRecord.of(r) for r in scan.ticks])}
     assert active[30] == "partition:x<35@2+6"
     assert active[50] == "partition:x<35@2+6 + partition:y<30@4+2"
     assert active[70] == "partition:x<35@2+6"  # y<30 ended at 6 s; x<35 holds until 8 s

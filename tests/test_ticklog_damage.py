@@ -7,7 +7,6 @@ from __future__ import annotations
 import contextlib
 import io
 import os
-import shutil
 from pathlib import Path
 
 import pytest
@@ -18,7 +17,6 @@ from coordinator.cli import main
 from coordinator.runtime.run import run_scenario
 from simworld.scenario import load_scenario
 from wire.logcheck import scan_ticklog
-from wire.ticklog import encode_record
 
 EXAMPLES = int(os.environ.get("SHOAL_LOG_EXAMPLES", "150"))
 

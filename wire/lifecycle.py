@@ -14,7 +14,6 @@ import signal
 import threading
 import time
 
-
 PARENT_GONE = threading.Event()  # set by ``watch_parent`` just before its SIGTERM
 
 

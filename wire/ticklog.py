@@ -33,14 +33,18 @@ import struct
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, NamedTuple
+from typing import Any, Iterator, NamedTuple, Optional
 
 import msgpack
 
 _LEN = struct.Struct("<I")
 _POSE = struct.Struct("<iiddd")
-LOG_FORMAT = 2  # the header's ``log_format``: 2 = CRCs in the end record (module doc)
+LOG_FORMAT = 2  # the header's ``log_format``: 2 = the CRC chain (module doc)
 _INTEGRITY_FIELDS = ("pc", "crc32")
+
+
+_REQUIRED = {"header": ("scenario", "robots", "dt_s", "world", "targets", "obstacles"),
+             "tick": ("t", "s", "poses", "cmds", "ev"), "end": ("reason", "t", "s")}  # what readers index
 
 
 class TickLogError(ValueError):
@@ -55,13 +59,17 @@ def encode_record(record: dict[str, Any]) -> bytes:
 
 class TickLogWriter:
     """Appends records to a new ``ticks.log`` (never to an existing one: two runs never mix in
-    one log) and writes the integrity fields of the module doc."""
+    one log) and writes the integrity fields of the module doc. ``append=True``: go on with the
+    log of this same run (a restarted simworld, ``simworld.recovery``, after it cut a partial
+    frame): the CRC chain continues from its last frame."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, append: bool = False):
         self.path = Path(path)
-        self._f = open(self.path, "xb", buffering=0)
-        self.on_frame = None  # optional callable(body: bytes), e.g. publish on ``Keys.log()``
         self._prev_crc: int | None = None  # CRC-32 of the last frame's body (None: no frame yet)
+        if append:
+            self._prev_crc = last_frame_crc(self.path)
+        self._f = open(self.path, "ab" if append else "xb", buffering=0)
+        self.on_frame = None  # optional callable(body: bytes), e.g. publish on ``Keys.log()``
 
     def write(self, record: dict[str, Any]) -> bytes:
         """Append one record; returns its msgpack body (what the ``log`` key streams)."""
@@ -91,10 +99,39 @@ class TickLogWriter:
         self.close()
 
 
+def last_frame_crc(path: Path) -> int | None:
+    """The CRC-32 of the body of the last whole frame of the log at ``path`` (None: no frame)."""
+    data = Path(path).read_bytes() if Path(path).exists() else b""
+    pos, crc = 0, None
+    while pos + 4 <= len(data):
+        (n,) = _LEN.unpack_from(data, pos)
+        if pos + 4 + n > len(data):
+            break
+        crc = zlib.crc32(data[pos + 4 : pos + 4 + n])
+        pos += 4 + n
+    return crc
+
+
+def truncate_partial_frame(path: Path) -> int:
+    """Cut a final frame that a crash left incomplete, so appending goes on at a frame boundary;
+    returns the bytes removed."""
+    data = Path(path).read_bytes()
+    pos = 0
+    while pos + 4 <= len(data):
+        (n,) = _LEN.unpack_from(data, pos)
+        if pos + 4 + n > len(data):
+            break
+        pos += 4 + n
+    if pos < len(data):
+        with open(path, "r+b") as f:
+            f.truncate(pos)
+    return len(data) - pos
+
+
 def read_ticklog(path: Path) -> Iterator[dict[str, Any]]:
     """Every complete record in order; a truncated final frame is ignored (a log being written,
-    or whose writer crashed). A frame that is not a msgpack map with a ``k`` raises
-    ``TickLogError`` naming the file, the frame and its offset."""
+    or whose writer crashed). A frame that is not a msgpack map with a ``k`` and its kind's fields
+    raises ``TickLogError`` naming the file, the frame and its offset."""
     data = Path(path).read_bytes()
     pos = frame = 0
     while pos + 4 <= len(data):
@@ -109,9 +146,31 @@ def read_ticklog(path: Path) -> Iterator[dict[str, Any]]:
         if not isinstance(rec, dict) or not isinstance(rec.get("k"), str):
             raise TickLogError(f"{path}: frame {frame} (byte {pos}) is not a tick-log record; "
                                "`shoal check` names the damage")
+        if frame == 0 and rec["k"] != "header":
+            raise TickLogError(f"{path}: frame 0 is a '{rec['k']}' record, not the header")
+        missing = [key for key in _REQUIRED.get(rec["k"], ()) if key not in rec]
+        if missing:
+            raise TickLogError(f"{path}: frame {frame} (byte {pos}) is not a tick-log record (a '{rec['k']}' "
+                               f"without '{missing[0]}'); `shoal check` names the damage")
         yield rec
         pos += 4 + n
         frame += 1
+
+
+def load_run(run_dir: Path) -> tuple[dict[str, Any], list[dict[str, Any]], Optional[dict[str, Any]]]:
+    """The ``ticks.log`` of a run directory as (header, tick records in order, end record or None
+    when the writer died before it); ValueError if the log has no header."""
+    header, ticks, end = None, [], None
+    for rec in read_ticklog(Path(run_dir) / "ticks.log"):
+        if rec["k"] == "header":
+            header = rec
+        elif rec["k"] == "tick":
+            ticks.append(rec)
+        elif rec["k"] == "end":
+            end = rec
+    if header is None:
+        raise ValueError(f"{run_dir}: tick log has no header")
+    return header, ticks, end
 
 
 class PoseRecord(NamedTuple):

@@ -128,7 +128,7 @@ class GossipParams:
     # comm_radius_m minus this (and minus both robots' travel during silence_ticks) cannot have
     # driven out of range: it left
     view_refresh_ticks: int = param(600, ge=1, le=10_000_000)  # a delta census reuses its base
-    # view's positions (module agent.core.delta_census); once they are older than this, an event
+    # view's positions (module docs/gossip.md §4); once they are older than this, an event
     # takes a full census instead
     census_stall_ticks: int = param(6, ge=1, le=10_000)  # an incomplete census that got no new
     # record this long is blocked (a link it flooded over broke, a listed robot died before

@@ -59,7 +59,7 @@ def header_fields(scenario: Scenario, method: str, runtime: str, clock: str,
                   fault_plan: Sequence[str] = ()) -> dict[str, Any]:
     """The tick-log header fields the coordinator contributes (simworld adds the world's);
     ``fault_plan``: the spec of every planned fault, so the log alone tells one that never
-    applied (``coordinator.fault_metrics``)."""
+    applied (``coordinator.report.fault_metrics``)."""
     return {"method": method, "runtime": runtime, "clock": clock, "brain": brain_params(scenario).as_dict(),
             "fault_plan": list(fault_plan)}
 

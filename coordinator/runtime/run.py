@@ -15,10 +15,11 @@ from pathlib import Path
 from typing import Optional
 
 from agent.core.epoch import format_epoch
+from coordinator.report.metrics import compute_metrics
 from coordinator.runtime.faults import FaultPlan
 from coordinator.runtime.rundir import RunDir
-from coordinator.metrics import compute_metrics, load_run
 from simworld.scenario import Scenario
+from wire.ticklog import load_run
 
 
 class RunFailed(RuntimeError):
@@ -60,8 +61,8 @@ def write_report(run_dir: Path, header: dict, ticks: list[dict], end: Optional[d
                  extra_metrics: Optional[dict] = None) -> dict:
     """metrics.json and trajectories.png of ``run_dir`` from tick records (and ``extra_metrics``,
     the run's live sections); returns the metrics."""
-    from coordinator.fault_metrics import fault_outcomes
-    from coordinator.figures import plot_trajectories
+    from coordinator.report.fault_metrics import fault_outcomes
+    from coordinator.report.figures import plot_trajectories
 
     metrics = compute_metrics(header, ticks, end)
     metrics["faults"] = fault_outcomes(header, ticks, end)
@@ -121,6 +122,7 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
     if runtime == "inproc" and clock != "lockstep":
         raise ValueError(f"the in-process runtime runs lockstep only, not --clock {clock}")
     plan = FaultPlan.parse(faults or [], robot_ids=range(len(scenario.robots)))
+    plan.check_runtime(runtime)
     rundir = RunDir.create(out, scenario.name, force)
     try:
         return _run_in(rundir, scenario, runtime, method, plan, faults or [], clock, quiet, argv,
