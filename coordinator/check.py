@@ -21,7 +21,8 @@ is_pilot, pilot_id, followed_epoch] and ``poses`` = [rid, x, y, heading] (``wire
     events hold its ``fault_end``; as in ``World`` the latest started rule applies and any end
     clears it. Participants are the robots with a pose at t, minus robots hit by a ``kill`` fault
     (from its tick on: a killed process may linger in the world until simworld drops it) and
-    robots hit by a ``pause`` fault (from its tick up to, excluding, its ``fault_end``).
+    robots hit by a ``pause`` or ``cut`` fault (from its tick up to, excluding, its ``fault_end``: a
+    cut-off robot hears no one, like a paused one).
 
     A component's *clock* ``t0`` is the tick since which it has had exactly its current member
     set, or the latest tick at which a target appeared (a new target starts an epoch everywhere),
@@ -225,13 +226,13 @@ def comm_timeline(header: dict, ticks: list[dict]) -> Iterator[tuple[dict, TickG
                     partition = (ev.get("spec", ev["target"]), axis, thr)
                 elif fk == "kill":
                     killed |= set(ev.get("robots", []))
-                elif fk == "pause":
-                    paused[ev.get("spec", "pause")] = set(ev.get("robots", []))
+                elif fk in ("pause", "cut"):
+                    paused[ev.get("spec", fk)] = set(ev.get("robots", []))
             elif kind == "fault_end":
                 if fk == "partition":
                     partition = None
-                elif fk == "pause":
-                    paused.pop(ev.get("spec", "pause"), None)
+                elif fk in ("pause", "cut"):
+                    paused.pop(ev.get("spec", fk), None)
         out = killed.union(*paused.values())
         pts = {p[0]: (float(p[1]), float(p[2])) for p in rec["poses"]}
         ids = sorted(r for r in pts if r not in out)

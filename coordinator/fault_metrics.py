@@ -6,13 +6,15 @@ For each fault: ``kind``, ``target``, ``at_s``, ``robots`` (who was hit), and, i
 - ``detected_after_s``: the first sign the system noticed: simworld dropped a hit robot (a
   ``death`` event), or any live robot reported an epoch newer than the newest at ``at_s``.
 - ``recovered_after_s``:
-  - kill/pause of a pilot: every surviving member of its group (at ``at_s``) reports a pilot
+  - kill/pause/cut of a pilot: every surviving member of its group (at ``at_s``) reports a pilot
     that is not a hit robot, in an epoch newer than at ``at_s`` (they acknowledge the new pilot);
   - kill/pause of another robot, and partitions: every live robot reports one and the same
     epoch, newer than at ``at_s`` and started after the fault ended (for partitions: after the
     heal; ``one_grouping_after_heal_s`` is that time measured from the heal).
 - ``dropped_after_s``: when simworld dropped a hit robot (its liveliness was lost), if it did.
 - garbage: no detection or recovery times (see ``messages.rejected_total``).
+- ``spec``: the fault as given; network faults (loss, delay, cut, bandwidth) also get ``network``,
+  what the network layer measured (``coordinator.runtime.netfaults``, attached by ``finish_run``).
 
 In the processes runtime the log also carries wall-clock stamps, and each time above has a
 ``*_wall_s`` twin measured in wall seconds from the moment the fault was injected.
@@ -37,7 +39,8 @@ def fault_outcomes(header: dict, ticks: list[dict]) -> list[dict]:
         hit = set(f.get("robots", []))
         dur = f.get("duration_s")
         row = {"kind": f["fault_kind"], "target": f["target"], "at_s": at, "duration_s": dur,
-               "robots": sorted(hit), "detected_after_s": None, "recovered_after_s": None}
+               "robots": sorted(hit), "detected_after_s": None, "recovered_after_s": None,
+               "spec": f.get("spec")}
         before = [r for r in ticks if r["s"] < at - 1e-9]  # hit robots are gone from the fault tick
         after = [r for r in ticks if r["s"] > at + 1e-9]
         base_epoch = max((c[3] for r in before[-1:] for c in r["cmds"]), default=-1)
@@ -76,7 +79,7 @@ def fault_outcomes(header: dict, ticks: list[dict]) -> list[dict]:
             if r["s"] < end_s - 1e-9 or not r["cmds"]:
                 continue
             cmds = {c[0]: c for c in r["cmds"]}
-            if hit_pilot and f["fault_kind"] in ("kill", "pause"):
+            if hit_pilot and f["fault_kind"] in ("kill", "pause", "cut"):
                 members = [m for m in group_members if m in cmds]
                 ok = members and all(cmds[m][6] >= 0 and cmds[m][6] not in hit
                                      and epoch_counter(cmds[m][3]) > epoch_counter(base_epoch)

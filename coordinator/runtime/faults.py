@@ -9,7 +9,20 @@ Spec grammar (repeatable flag)::
     pause:pilot@4+3
     partition:x<35@3+6   robots on either side of x = 35 cannot hear each other for 6 s (also y<...)
 
-Every fault kind behaves the same in both runtimes (``FaultInjector``, one actuator per runtime).
+Network faults act below zenoh, on the robot processes' own links (processes runtime only; the
+network layer is ``coordinator.runtime.netns``, ``netfaults`` and ``delay_relay``)::
+
+    loss:all@0+999=10%       drop 10 % of the target's packets, both directions
+    delay:r3@5+10=50,25      delay its traffic by 50 ms +- 25 ms (uniform, seeded), both directions
+    cut:pilot@5+3            black-hole its traffic for 3 s (no FIN, no RST: leases expire)
+    bandwidth:all@2+20=200kbit   limit its link to 200 kbit/s each way (bit, kbit, mbit, gbit)
+
+Their targets are ``all``, ``rN``, ``pilot`` or ``pilot:all``; each needs a duration and (but
+``cut``) a value after ``=``. A runtime whose actuator cannot carry them out (``network`` false:
+the in-process runtime) fails at start (``FaultPlan.check_runtime``, ``FaultInjector``).
+
+Every fault kind behaves the same in both runtimes (``FaultInjector``, one actuator per runtime)
+or fails at start.
 Every applied fault is recorded in the tick log as an event ``fault`` with ``fault_kind``,
 ``target``, ``at_s`` (and ``robots`` actually hit); metrics derive ``detected_after_s`` and
 ``recovered_after_s`` from the log.
@@ -23,19 +36,27 @@ from dataclasses import dataclass, field
 from typing import Callable, Optional, Protocol
 
 
-_SPEC = re.compile(r"^(kill|pause|garbage|partition):([^@]+)@([0-9.]+)(?:\+([0-9.]+))?$")
+NETWORK_KINDS = ("loss", "delay", "cut", "bandwidth")
+KINDS = ("kill", "pause", "garbage", "partition", *NETWORK_KINDS)
+_SPEC = re.compile(r"^(" + "|".join(KINDS) + r"):([^@=]+)@([0-9.]+)(?:\+([0-9.]+))?(?:=(.+))?$")
+_RATE_UNITS = {"bit": 1, "kbit": 1_000, "mbit": 1_000_000, "gbit": 1_000_000_000}
 
 
 class FaultSpecError(ValueError):
     pass
 
 
+class FaultUnsupported(FaultSpecError):
+    """A well-formed fault this runtime or machine cannot carry out (raised at start)."""
+
+
 @dataclass
 class Fault:
-    kind: str  # kill | pause | garbage | partition
+    kind: str  # kill | pause | garbage | partition | loss | delay | cut | bandwidth
     target: str  # "r3" | "pilot" | "pilot:all" | "all" | "x<35"
     at_s: float
     duration_s: Optional[float] = None
+    value: Optional[str] = None  # network faults: "10%" (loss), "50,25" (delay), "200kbit" (bandwidth)
     robots: list[int] = field(default_factory=list)  # resolved when applied
     started: bool = False
     ended: bool = False
@@ -43,16 +64,65 @@ class Fault:
     @property
     def spec(self) -> str:
         d = f"+{self.duration_s:g}" if self.duration_s is not None else ""
-        return f"{self.kind}:{self.target}@{self.at_s:g}{d}"
+        v = f"={self.value}" if self.value is not None else ""
+        return f"{self.kind}:{self.target}@{self.at_s:g}{d}{v}"
+
+    @property
+    def network(self) -> bool:
+        return self.kind in NETWORK_KINDS
+
+    @property
+    def loss_fraction(self) -> float:
+        """loss: the fraction of packets dropped (``10%`` -> 0.1)."""
+        return _loss(self.value) / 100.0
+
+    @property
+    def delay_ms(self) -> tuple[float, float]:
+        """delay: (mean, jitter) in ms; each chunk waits mean +- jitter (uniform)."""
+        return _delay(self.value)
+
+    @property
+    def rate_bit_s(self) -> int:
+        """bandwidth: the rate in bit/s (``200kbit`` -> 200000)."""
+        return _rate(self.value)
+
+
+def _loss(value: Optional[str]) -> float:
+    m = re.fullmatch(r"([0-9]+(?:\.[0-9]*)?)%", value or "")
+    if not m or not 0.0 <= float(m.group(1)) <= 100.0:
+        raise ValueError("a percentage 0..100 with its %, e.g. 10%")
+    return float(m.group(1))
+
+
+def _delay(value: Optional[str]) -> tuple[float, float]:
+    m = re.fullmatch(r"([0-9]+(?:\.[0-9]*)?)(?:,([0-9]+(?:\.[0-9]*)?))?", value or "")
+    if not m:
+        raise ValueError("MEAN[,JITTER] in milliseconds, e.g. 50 or 50,25")
+    mean, jitter = float(m.group(1)), float(m.group(2) or 0.0)
+    if jitter > mean or mean > 10_000:
+        raise ValueError("a jitter no larger than the mean (delays stay >= 0) and a mean <= 10000 ms")
+    return mean, jitter
+
+
+def _rate(value: Optional[str]) -> int:
+    m = re.fullmatch(r"([0-9]+(?:\.[0-9]*)?)(bit|kbit|mbit|gbit)", (value or "").lower())
+    if not m or float(m.group(1)) * _RATE_UNITS[m.group(2)] < 8_000:
+        raise ValueError("a rate of at least 8kbit with its unit (bit, kbit, mbit, gbit), e.g. 200kbit")
+    return int(float(m.group(1)) * _RATE_UNITS[m.group(2)])
 
 
 def parse_fault(spec: str) -> Fault:
     m = _SPEC.match(spec.strip())
     if not m:
-        raise FaultSpecError(f"--fault {spec!r}: expected KIND:TARGET@T[+D], e.g. kill:r3@5, "
-                             "pause:r3@5+3, garbage:all@0+60, kill:pilot@4, partition:x<35@3+6")
-    kind, target, at, dur = m.group(1), m.group(2), float(m.group(3)), m.group(4)
+        raise FaultSpecError(f"--fault {spec!r}: expected KIND:TARGET@T[+D][=VALUE], e.g. kill:r3@5, "
+                             "pause:r3@5+3, garbage:all@0+60, kill:pilot@4, partition:x<35@3+6, "
+                             "loss:all@0+60=10%, delay:r3@5+10=50,25, cut:pilot@5+3, bandwidth:all@0+60=200kbit")
+    kind, target, at, dur, value = m.group(1), m.group(2), float(m.group(3)), m.group(4), m.group(5)
     duration = float(dur) if dur is not None else None
+    if kind in NETWORK_KINDS:
+        return _network_fault(spec, kind, target, at, duration, value)
+    if value is not None:
+        raise FaultSpecError(f"--fault {spec!r}: {kind} takes no value (=...)")
     if kind in ("pause", "garbage", "partition") and duration is None:
         raise FaultSpecError(f"--fault {spec!r}: {kind} needs a duration: {kind}:{target}@{at:g}+D")
     if kind == "kill" and duration is not None:
@@ -65,6 +135,30 @@ def parse_fault(spec: str) -> Fault:
     if kind == "partition" and not re.fullmatch(r"[xy]<-?[0-9.]+", target):
         raise FaultSpecError(f"--fault {spec!r}: partition target must be x<N or y<N")
     return Fault(kind, target, at, duration)
+
+
+_VALUE_EXAMPLE = {"loss": "=10%", "delay": "=50,25", "bandwidth": "=200kbit"}
+
+
+def _network_fault(spec: str, kind: str, target: str, at: float, duration: Optional[float],
+                   value: Optional[str]) -> Fault:
+    if not (re.fullmatch(r"r\d+", target) or target in ("all", "pilot", "pilot:all")):
+        raise FaultSpecError(f"--fault {spec!r}: target must be all, rN, pilot or pilot:all")
+    if duration is None:
+        raise FaultSpecError(f"--fault {spec!r}: {kind} needs a duration: "
+                             f"{kind}:{target}@{at:g}+D{_VALUE_EXAMPLE.get(kind, '')}")
+    if kind == "cut":
+        if value is not None:
+            raise FaultSpecError(f"--fault {spec!r}: cut takes no value (it drops everything)")
+    else:
+        if value is None:
+            raise FaultSpecError(f"--fault {spec!r}: {kind} needs a value: "
+                                 f"{kind}:{target}@{at:g}+{duration:g}{_VALUE_EXAMPLE[kind]}")
+        try:
+            {"loss": _loss, "delay": _delay, "bandwidth": _rate}[kind](value)
+        except ValueError as exc:
+            raise FaultSpecError(f"--fault {spec!r}: {kind} value {value!r}: expected {exc}") from None
+    return Fault(kind, target, at, duration, value)
 
 
 def pilots_claimed(claims, which: str) -> list[int]:
@@ -80,21 +174,36 @@ def pilots_claimed(claims, which: str) -> list[int]:
     return sorted(pilots.values()) if which == "pilot:all" else [pilots[min(pilots)]]
 
 
-def resolve_targets(fault: "Fault", claims) -> list[int]:
-    """The robots a kill/pause fault hits now."""
+def resolve_targets(fault: "Fault", claims, everyone=()) -> list[int]:
+    """The robots a kill/pause/network fault hits now (``all``: ``everyone``)."""
+    if fault.target == "all":
+        return sorted(everyone)
     if fault.target.startswith("r"):
         return [int(fault.target[1:])]
     return pilots_claimed(claims, fault.target)
 
 
 class FaultPlan:
-    def __init__(self, faults: list[Fault]):
+    def __init__(self, faults: list[Fault], robot_ids=None):
         self.faults = faults
+        self.robot_ids = sorted(robot_ids) if robot_ids is not None else None
+
+    @property
+    def network(self) -> bool:
+        """Does the plan hold a network fault (the run then needs ``coordinator.runtime.netns``)?"""
+        return any(f.network for f in self.faults)
+
+    def check_runtime(self, runtime: str) -> None:
+        """Fail at start if ``runtime`` cannot carry out every fault of the plan."""
+        if runtime != "processes" and self.network:
+            bad = ", ".join(f.spec for f in self.faults if f.network)
+            raise FaultUnsupported(f"--fault {bad}: network faults act on the robot processes' links; "
+                                   f"the {runtime} runtime has none (use --runtime processes)")
 
     @classmethod
     def parse(cls, specs: list[str], robot_ids=None) -> "FaultPlan":
         """``robot_ids``: the scenario's robots; a fault naming another robot fails here, at start."""
-        plan = cls([parse_fault(s) for s in specs])
+        plan = cls([parse_fault(s) for s in specs], robot_ids)
         if robot_ids is not None:
             ids = sorted(robot_ids)
             for f in plan.faults:
@@ -118,6 +227,16 @@ class Actuator(Protocol):
 
     def start_garbage(self, duration_s: float) -> None: ...
 
+    # network faults (``NETWORK_KINDS``): an actuator that cannot carry them out says so with
+    # ``network = False``, and a plan holding one fails when the injector is made
+    network: bool
+
+    def impair(self, fault: Fault) -> None:
+        """Start network fault ``fault`` on ``fault.robots`` (resolved by the injector)."""
+
+    def restore(self, fault: Fault) -> None:
+        """End network fault ``fault``; what the network layer measured is its own record."""
+
 
 ControlSender = Callable[..., None]  # control(kind, tick, **args): a Control message to the run
 
@@ -131,7 +250,11 @@ class FaultInjector:
 
     def __init__(self, plan: FaultPlan, actuator: Actuator, control: ControlSender,
                  stamp_wall: bool = False):
-        """``stamp_wall``: fault notes carry the coordinator's CLOCK_MONOTONIC (processes)."""
+        """``stamp_wall``: fault notes carry the coordinator's CLOCK_MONOTONIC (processes).
+        Raises ``FaultUnsupported`` if the plan holds a network fault the actuator cannot do."""
+        if plan.network and not getattr(actuator, "network", False):
+            raise FaultUnsupported(f"--fault {', '.join(f.spec for f in plan.faults if f.network)}: "
+                                   "this runtime cannot apply network faults")
         self.plan, self.actuator, self.control = plan, actuator, control
         self.stamp_wall = stamp_wall
 
@@ -140,9 +263,13 @@ class FaultInjector:
         for f in self.plan.faults:
             if not f.started and now >= f.at_s:
                 f.started = True
-                if f.kind in ("kill", "pause"):
-                    f.robots = [r for r in resolve_targets(f, claims.live(self.actuator.running))
-                                if self.actuator.running(r)]
+                if f.kind in ("kill", "pause") or f.network:
+                    live = claims.live(self.actuator.running)
+                    everyone = self.plan.robot_ids if self.plan.robot_ids is not None else [c[0] for c in live]
+                    f.robots = [r for r in resolve_targets(f, live, everyone) if self.actuator.running(r)]
+                if f.network:
+                    self.actuator.impair(f)
+                elif f.kind in ("kill", "pause"):
                     for rid in f.robots:
                         (self.actuator.kill if f.kind == "kill" else self.actuator.pause)(rid)
                 elif f.kind == "partition":
@@ -158,6 +285,8 @@ class FaultInjector:
                             self.actuator.resume(rid)
                 elif f.kind == "partition":
                     self.control("partition", tick, rule="")
+                elif f.network:
+                    self.actuator.restore(f)
                 self._note(f, "end")
 
     def _note(self, f: Fault, phase: str) -> None:

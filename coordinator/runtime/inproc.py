@@ -107,7 +107,10 @@ class InprocRun:
 
 
 class NodeActuator:
-    """Faults on robot nodes in one process: the in-process side of ``FaultInjector``."""
+    """Faults on robot nodes in one process: the in-process side of ``FaultInjector``. It has
+    no network, so a plan with network faults fails at start (``network`` false)."""
+
+    network = False
 
     def __init__(self, run: InprocRun):
         self.run = run
@@ -129,6 +132,11 @@ class NodeActuator:
         self.run.paused.discard(robot)
         if robot in self.run.robots:
             self.run.robots[robot].announce()
+
+    def impair(self, fault) -> None:  # pragma: no cover - refused at start (network = False)
+        raise NotImplementedError("the in-process runtime has no network")
+
+    restore = impair
 
     def start_garbage(self, duration_s: float) -> None:
         r = self.run

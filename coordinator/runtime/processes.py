@@ -89,42 +89,68 @@ def reap(procs: list[subprocess.Popen], grace_s: float = 3.0) -> None:
 
 
 class Swarm:
-    """The children of one run."""
+    """The children of one run. With ``network`` (a plan with network faults) every robot runs
+    in its own network namespace and dials the run's relay (``coordinator.runtime.netfaults``);
+    ``net`` is that network layer (None otherwise). If starting fails, what started is stopped."""
 
     def __init__(self, scenario: Scenario, run_dir: Path, method: str, clock: str, run_id: str,
-                 security: str = "usrpwd", fault_injector: bool = False):
+                 security: str = "usrpwd", fault_injector: bool = False, network: bool = False):
         self.run_dir = run_dir
+        self.router: Optional[Router] = None
+        self.simworld: Optional[subprocess.Popen] = None
+        self.robots: dict[int, subprocess.Popen] = {}
+        self.extra: list[subprocess.Popen] = []
+        self._files = []
+        self.trust = None
+        self.net = None
+        try:
+            self._start(scenario, run_dir, method, clock, run_id, security, fault_injector, network)
+        except BaseException:
+            self.stop()
+            raise
+
+    def _start(self, scenario: Scenario, run_dir: Path, method: str, clock: str, run_id: str,
+               security: str, fault_injector: bool, network: bool) -> None:
         logs = run_dir / "logs"
         logs.mkdir(exist_ok=True)
-        self.trust = create_trust(run_dir, Keys(run_id), range(len(scenario.robots)), security, free_port(),
-                                  fault_injector)
+        port, robot_endpoint, extra_ips = free_port(), None, []
+        if network:
+            from coordinator.runtime.netfaults import NetworkLayer
+
+            self.net = NetworkLayer(run_dir, range(len(scenario.robots)), scenario.seed)
+            relay = self.net.start_relay(f"127.0.0.1:{port}", logs / "relay.log")
+            self.extra.append(self.net.relay.proc)
+            robot_endpoint = f"{'tls' if security == 'tls' else 'tcp'}/{relay}"
+            extra_ips = [self.net.lab.bridge_ip]
+        self.trust = create_trust(run_dir, Keys(run_id), range(len(scenario.robots)), security, port,
+                                  fault_injector, robot_endpoint, extra_ips)
         self.router = Router(logs / "router.log", self.trust.endpoint, self.trust.router_config)
         self.endpoint = self.router.endpoint
+        self.robot_endpoint = robot_endpoint or self.endpoint
         self.run_id = run_id
         # live viewers (``shoal view --live``) find the run here before simworld starts, and the
         # read-only observer identity they connect as (None when insecure)
         observer = self.trust.client_config(OBSERVER)
         (run_dir / "live.json").write_text(json.dumps({"endpoint": self.endpoint, "run_id": run_id,
                                                        "zenoh_config": str(observer) if observer else None}) + "\n")
-        self._files = []
         env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
         header = header_fields(scenario, method, "processes", clock)
         header["security"] = security
         self.simworld = self._spawn([sys.executable, "-m", "simworld", "--run-dir", str(run_dir), "--clock", clock,
                                      *self.common_args(SIMWORLD)], logs / "simworld.log", env, stdin_json=header)
-        self.robots: dict[int, subprocess.Popen] = {}
         # a robot reads no file of the run: its RobotConfig comes on its standard input
         for rid, config in robot_configs(scenario, method, clock).items():
-            self.robots[rid] = self._spawn([sys.executable, "-m", "agent", "--robot", str(rid),
-                                            *self.common_args(robot_identity(rid))],
+            netns = self.net.exec_prefix(rid) if self.net is not None else []
+            self.robots[rid] = self._spawn([*netns, sys.executable, "-m", "agent", "--robot", str(rid),
+                                            *self.common_args(robot_identity(rid), self.robot_endpoint)],
                                            logs / f"robot-{rid}.log", env, stdin_json=config.as_dict())
-        self.extra: list[subprocess.Popen] = []
         self.write_pids()
 
-    def common_args(self, identity: str) -> list[str]:
-        """The run id, the router and, when secure, the path of the identity's own zenoh config."""
+    def common_args(self, identity: str, endpoint: Optional[str] = None) -> list[str]:
+        """The run id, the router (or ``endpoint``) and, when secure, the path of the identity's
+        own zenoh config."""
         config = self.trust.client_config(identity)
-        return ["--run-id", self.run_id, "--connect", self.endpoint,
+        return ["--run-id", self.run_id, "--connect", endpoint or self.endpoint,
                 *(["--zenoh-config", str(config)] if config is not None else [])]
 
     def write_pids(self) -> None:
@@ -154,14 +180,23 @@ class Swarm:
         return p
 
     def children(self) -> list[subprocess.Popen]:
-        return [self.simworld, *self.robots.values(), *self.extra]
+        return [p for p in (self.simworld, *self.robots.values(), *self.extra) if p is not None]
 
     def stop(self) -> None:
-        reap(self.children(), grace_s=5.0)
-        self.router.stop()
-        for f in self._files:
-            f.close()
-        self.trust.remove()
+        """Reap every child, stop the router, remove the secrets and the network (idempotent)."""
+        try:
+            if self.net is not None:
+                self.net.finish()  # measure the network faults still active while the relay runs
+            reap(self.children(), grace_s=5.0)
+            if self.router is not None:
+                self.router.stop()
+            for f in self._files:
+                f.close()
+        finally:
+            if self.trust is not None:
+                self.trust.remove()
+            if self.net is not None:
+                self.net.close()
 
 
 class SignalActuator:
@@ -190,6 +225,16 @@ class SignalActuator:
                        "--duration-s", str(duration_s),
                        "--robots", str(self.robot_count)], "garbage")
 
+    @property
+    def network(self) -> bool:
+        return self.swarm.net is not None
+
+    def impair(self, fault) -> None:
+        self.swarm.net.impair(fault)
+
+    def restore(self, fault) -> None:
+        self.swarm.net.restore(fault)
+
 
 def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPlan, clock: str,
                   progress: Optional[Callable[[dict], None]], security: str = "usrpwd",
@@ -201,7 +246,7 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
     run_id = f"{scenario.name.replace('.', '-')}-{secrets.token_hex(3)}"
     keys = Keys(run_id)
     swarm = Swarm(scenario, run_dir, method, clock, run_id, security,
-                  fault_injector=any(f.kind == "garbage" for f in plan.faults))
+                  fault_injector=any(f.kind == "garbage" for f in plan.faults), network=plan.network)
     try:
         bus = ZenohBus(swarm.endpoint, name="coordinator", config_path=swarm.trust.client_config(COORDINATOR))
     except BaseException:
@@ -264,6 +309,8 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
         except subprocess.TimeoutExpired:
             pass
     finally:
+        if swarm.net is not None:  # the mission is over: the links heal for the final reports
+            swarm.net.end_all()
         control("stop", 0)
         # robots answer stop with a final report; give them a moment
         end = time.monotonic() + 3.0
@@ -278,7 +325,8 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
     reason = _end_reason(run_dir) or ended
     return reason, {"messages": message_metrics(run_dir, latest_reports),
                     "processes": {"robots": len(swarm.robots), "router": swarm.endpoint, "run_id": run_id,
-                                  "security": security, "ended": ended}}
+                                  "security": security, "ended": ended,
+                                  **({"robot_endpoint": swarm.robot_endpoint} if swarm.net is not None else {})}}
 
 
 def _end_reason(run_dir: Path) -> Optional[str]:

@@ -46,10 +46,12 @@ def finish_run(run_dir: Path, extra_metrics: Optional[dict] = None, quiet: bool 
     """Metrics and figures from the tick log; writes metrics.json and trajectories.png."""
     from coordinator.figures import plot_trajectories
     from coordinator.fault_metrics import fault_outcomes
+    from coordinator.runtime.netfaults import attach_measurements
 
     header, ticks, end = load_run(run_dir)
     metrics = compute_metrics(header, ticks, end)
     metrics["faults"] = fault_outcomes(header, ticks)
+    attach_measurements(run_dir, metrics["faults"])  # network faults: what the network layer measured
     if extra_metrics:
         metrics.update(extra_metrics)
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
@@ -76,6 +78,11 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
     network to secure. ``view_port``: serve a live view of a processes run on that port (0: any
     free one) while it runs (``coordinator.view``)."""
     plan = FaultPlan.parse(faults or [], robot_ids=range(len(scenario.robots)))
+    plan.check_runtime(runtime)  # before anything exists: network faults need the processes runtime,
+    if plan.network:             # root, namespaces, iptables and tc
+        from coordinator.runtime.netns import preflight
+
+        preflight(len(scenario.robots))
     run_dir = make_run_dir(out, scenario)
     (run_dir / "scenario.toml").write_text(scenario.to_toml())
     progress = None if quiet else print_progress

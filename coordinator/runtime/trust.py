@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Optional
 
-from wire.acl import identities, run_acl
+from wire.acl import identities, robot_identity, run_acl
 from wire.keys import Keys
 from wire.zenoh_bus import CLIENT_CONFIG, ROUTER_CONFIG, client_overrides, router_overrides, write_config
 
@@ -60,10 +60,15 @@ def _private_file(path: Path, data: bytes) -> None:
 
 
 def create_trust(run_dir: Path, keys: Keys, robot_ids: Iterable[int], mode: str, port: int,
-                 fault_injector: bool = False) -> RunTrust:
-    """Make the run's identities for a router on loopback ``port``; returns where they are."""
+                 fault_injector: bool = False, robot_endpoint: Optional[str] = None,
+                 extra_ips: Iterable[str] = ()) -> RunTrust:
+    """Make the run's identities for a router on loopback ``port``; returns where they are.
+    ``robot_endpoint``: what the robots dial instead (a run with network faults: the relay on its
+    bridge, ``coordinator.runtime.netfaults``), written into their configs; ``extra_ips``: more
+    addresses the router's TLS certificate must name (that bridge address)."""
     if mode not in MODES:
         raise ValueError(f"security mode must be one of {', '.join(MODES)}, got {mode!r}")
+    robot_ids = list(robot_ids)
     scheme = "tls" if mode == "tls" else "tcp"
     endpoint = f"{scheme}/127.0.0.1:{port}"
     if mode == "insecure":
@@ -77,19 +82,22 @@ def create_trust(run_dir: Path, keys: Keys, robot_ids: Iterable[int], mode: str,
     _private_file(dictionary, "".join(f"{n}:{pw}\n" for n, pw in passwords.items()).encode())
     tls_router = tls_clients = None
     if mode == "tls":
-        tls_router, tls_clients = _make_certificates(folder, names)
+        tls_router, tls_clients = _make_certificates(folder, names, list(extra_ips))
     acl = run_acl(keys, names)
     write_config(folder / "router.json5", ROUTER_CONFIG,
                  router_overrides(endpoint, str(dictionary), secrets.token_urlsafe(24), acl, tls_router))
+    robots = {robot_identity(r) for r in robot_ids}
     for name in names:
+        dial = robot_endpoint if robot_endpoint is not None and name in robots else endpoint
         write_config(folder / f"{name}.json5", CLIENT_CONFIG,
-                     client_overrides(endpoint, name, passwords[name], tls_clients[name] if tls_clients else None))
+                     client_overrides(dial, name, passwords[name], tls_clients[name] if tls_clients else None))
     return RunTrust(mode, endpoint, folder)
 
 
-def _make_certificates(folder: Path, names: list[str]) -> tuple[dict[str, str], dict[str, dict[str, str]]]:
-    """A per-run CA, the router's certificate (SAN 127.0.0.1 and localhost) and one client
-    certificate per identity (CN = identity). Returns the router's and each client's TLS paths."""
+def _make_certificates(folder: Path, names: list[str], extra_ips: Iterable[str] = ()
+                       ) -> tuple[dict[str, str], dict[str, dict[str, str]]]:
+    """A per-run CA, the router's certificate (SAN 127.0.0.1, localhost and ``extra_ips``) and one
+    client certificate per identity (CN = identity). Returns the router's and each client's TLS paths."""
     import ipaddress
 
     from cryptography import x509
@@ -111,7 +119,8 @@ def _make_certificates(folder: Path, names: list[str]) -> tuple[dict[str, str], 
              .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True))
         if server:
             b = b.add_extension(x509.SubjectAlternativeName(
-                [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False)
+                [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1")),
+                 *(x509.IPAddress(ipaddress.ip_address(ip)) for ip in extra_ips)]), critical=False)
         if not ca:
             usage = ExtendedKeyUsageOID.SERVER_AUTH if server else ExtendedKeyUsageOID.CLIENT_AUTH
             b = b.add_extension(x509.ExtendedKeyUsage([usage]), critical=False)
