@@ -113,9 +113,25 @@ def cmd_bench(args) -> int:
         from coordinator.bench_reelect import run_reelect
 
         result = run_reelect(out or Path("runs/bench-reelect"), trials=args.trials, runtime=args.runtime)
+    elif args.bench == "chaos":
+        from coordinator.bench_chaos import DEFAULT_DELAY, DEFAULT_LOSS, DEFAULT_SCENARIOS, run_chaos
+
+        result = run_chaos(out or Path("runs/bench-chaos"), loss=_floats(args.loss) or DEFAULT_LOSS,
+                           delay=_floats(args.delay) or DEFAULT_DELAY, seeds=args.seeds,
+                           scenarios=tuple(args.scenarios.split(",")) if args.scenarios else DEFAULT_SCENARIOS,
+                           kill_at=args.kill_at, max_time_s=args.max_time, quick=args.quick)
+    elif args.bench == "soak":
+        from coordinator.bench_soak import run_soak
+
+        result = run_soak(out or Path("runs/bench-soak"), robots=args.robots if args.robots_arg else 50,
+                          duration_s=args.duration, period_s=args.period)
     else:  # pragma: no cover - argparse restricts choices
         raise SystemExit(f"unknown bench {args.bench}")
     return 0 if result is not None else 1
+
+
+def _floats(text):
+    return tuple(float(v) for v in text.split(",")) if text else None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -187,7 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     ex.set_defaults(fn=cmd_export)
 
     b = sub.add_parser("bench", help="benchmarks: print numbers and write files")
-    b.add_argument("bench", choices=["compare", "brain", "params", "scale", "gossip", "reelect"])
+    b.add_argument("bench", choices=["compare", "brain", "params", "scale", "gossip", "reelect", "chaos", "soak"])
     b.add_argument("--out", default=None)
     b.add_argument("--cases", type=int, default=None)
     b.add_argument("--seed", type=int, default=1)
@@ -201,6 +217,16 @@ def build_parser() -> argparse.ArgumentParser:
                         "sampling and write-out load the machine and would count as late real-time ticks)")
     b.add_argument("--trials", type=int, default=20)
     b.add_argument("--runtime", choices=["processes", "inproc"], default="processes")
+    ch = b.add_argument_group("chaos (needs root: network faults) and soak")
+    ch.add_argument("--loss", default=None, help="chaos: loss percentages, e.g. 0,5,10,20,30 (the default)")
+    ch.add_argument("--delay", default=None, help="chaos: one-way delays in ms (jitter half), e.g. 0,20,50,100")
+    ch.add_argument("--seeds", type=int, default=2, help="chaos: seeds per cell")
+    ch.add_argument("--scenarios", default=None, help="chaos: e.g. paper-4.2,chaos-25 (the default)")
+    ch.add_argument("--kill-at", type=float, default=4.0, help="chaos: kill:pilot at this time (negative: none)")
+    ch.add_argument("--max-time", type=float, default=None, help="chaos: seconds per run (default per scenario)")
+    ch.add_argument("--quick", action="store_true", help="chaos: loss 0,20 x delay 0,50, one seed, paper-4.2, 12 s")
+    ch.add_argument("--duration", type=float, default=1800.0, help="soak: seconds (default 30 minutes)")
+    ch.add_argument("--period", type=float, default=10.0, help="soak: seconds between samples")
     b.set_defaults(fn=cmd_bench)
     return p
 

@@ -1,0 +1,221 @@
+"""``shoal bench soak``: do the processes of a long real-time run grow?
+
+One processes run of ``--robots`` robots (default 50) in real time for ``--duration`` seconds
+(default 1800, not run in CI) on a ``soak-N`` scenario: a 200 x 200 m world, communication radius
+25 m (the scale bench's layout), and phase after phase of 4 seeded random targets, so the swarm
+keeps regrouping and travelling until the time is up. Every ``--period`` seconds (default 10) it
+samples every process of the run (from ``RUN_DIR/logs/pids.json``: router, simworld, robots,
+extras; and the coordinator itself) from ``/proc``: RSS (``VmRSS``), open file descriptors
+(entries of ``/proc/<pid>/fd``) and threads (``Threads``).
+
+Growth, per process, after the warm-up (``--warmup`` seconds, default max(60 s, 10 % of the
+duration)): the mean over the last ``WINDOW`` fraction of the samples against the mean over the
+first ``WINDOW`` fraction after the warm-up; a process is **flagged** when its RSS, descriptors or
+threads grew by more than ``LIMIT`` (5 %). Also the RSS slope (least squares, MB per hour).
+Writes ``soak.json`` (every sample and the summary) and ``soak.png`` (RSS, descriptors and
+threads over time: robots' median and range, simworld, router, coordinator).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Optional
+
+LIMIT = 0.05
+WINDOW = 0.1
+COMM_RADIUS_M = 25.0
+WORLD_M = 200
+PHASES = 200  # more than 30 minutes can use up
+
+
+def soak_scenario(n: int, duration_s: float, seed: int = 3):
+    import numpy as np
+
+    from simworld.scenario import load_scenario_text
+
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0x50A4,)))
+    lines = [f'name = "soak-{n}"', f"seed = {seed}", "[world]", f"size_m = [{WORLD_M}, {WORLD_M}]", "dt_s = 0.1",
+             f"max_time_s = {float(duration_s)!r}", "[robots]", f"count = {n}",
+             f"region = [20, 20, {WORLD_M - 20}, {WORLD_M - 20}]"]
+    for phase in range(PHASES):
+        for x, y in np.round(rng.uniform(5, WORLD_M - 5, (4, 2)), 1):
+            lines += ["[[targets]]", f"position = [{float(x)!r}, {float(y)!r}]", f"phase = {phase}"]
+    lines += ["[params]", f"comm_radius_m = {COMM_RADIUS_M!r}"]
+    return load_scenario_text("\n".join(lines) + "\n", f"<bench soak n={n}>")
+
+
+def read_proc(pid: int) -> Optional[tuple[int, int, int]]:
+    """(RSS kB, open descriptors, threads) of ``pid``; None if it is gone or a zombie."""
+    try:
+        rss = threads = None
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("State:") and "Z" in line.split()[1]:
+                    return None
+                if line.startswith("VmRSS:"):
+                    rss = int(line.split()[1])
+                elif line.startswith("Threads:"):
+                    threads = int(line.split()[1])
+        fds = len(os.listdir(f"/proc/{pid}/fd"))
+    except (OSError, ValueError, IndexError):
+        return None
+    if rss is None or threads is None:
+        return None
+    return rss, fds, threads
+
+
+class Sampler:
+    """Samples the run's processes every ``period_s`` once ``logs/pids.json`` exists."""
+
+    def __init__(self, run_dir: Path, period_s: float):
+        self.run_dir, self.period_s = Path(run_dir), period_s
+        self.series: dict[str, list[list[float]]] = {}  # "robot-3" -> [[t, rss_kb, fds, threads], ...]
+        self.t0 = time.monotonic()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="soak-sampler", daemon=True)
+
+    def start(self) -> "Sampler":
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+
+    def _pids(self) -> dict[str, int]:
+        try:
+            p = json.loads((self.run_dir / "logs" / "pids.json").read_text())
+        except (OSError, ValueError):
+            return {}
+        out = {"router": p["router"], "simworld": p["simworld"], "coordinator": os.getpid()}
+        out.update({f"robot-{r}": pid for r, pid in p.get("robots", {}).items()})
+        out.update({f"extra-{i}": pid for i, pid in enumerate(p.get("extra", []))})
+        return out
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            pids = self._pids()
+            now = round(time.monotonic() - self.t0, 2)
+            for name, pid in pids.items():
+                v = read_proc(pid)
+                if v is not None:
+                    self.series.setdefault(name, []).append([now, *v])
+            self._stop.wait(self.period_s)
+
+
+def growth(samples: list[list[float]], warmup_s: float) -> dict:
+    """Per metric: first/last window means after the warm-up and their relative growth."""
+    post = [s for s in samples if s[0] >= warmup_s]
+    out: dict = {"samples": len(post)}
+    if len(post) < 4:
+        return out
+    k = max(int(len(post) * WINDOW), 1)
+    for i, name in ((1, "rss_kb"), (2, "fds"), (3, "threads")):
+        a = statistics.fmean(s[i] for s in post[:k])
+        b = statistics.fmean(s[i] for s in post[-k:])
+        out[name] = {"first": round(a, 1), "last": round(b, 1), "growth": round((b - a) / a, 4) if a else None,
+                     "max": max(s[i] for s in post)}
+    ts = [s[0] for s in post]
+    rss = [s[1] / 1024 for s in post]
+    tm = statistics.fmean(ts)
+    den = sum((t - tm) ** 2 for t in ts)
+    out["rss_slope_mb_per_h"] = round(sum((t - tm) * (r - statistics.fmean(rss)) for t, r in zip(ts, rss))
+                                      / den * 3600, 3) if den else None
+    out["flags"] = [n for n in ("rss_kb", "fds", "threads") if (out[n]["growth"] or 0) > LIMIT]
+    return out
+
+
+def plot_soak(series: dict, warmup_s: float, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
+    robots = [v for k, v in series.items() if k.startswith("robot-")]
+    for ax, (i, label, scale) in zip(axes, ((1, "RSS (MB)", 1 / 1024), (2, "open descriptors", 1), (3, "threads", 1))):
+        if robots:
+            n = min(len(v) for v in robots)
+            t = np.array([s[0] for s in robots[0][:n]]) / 60
+            m = np.array([[s[i] * scale for s in v[:n]] for v in robots])
+            ax.fill_between(t, m.min(0), m.max(0), alpha=0.25, label=f"robots (range of {len(robots)})")
+            ax.plot(t, np.median(m, 0), label="robots (median)")
+        for name in ("simworld", "router", "coordinator"):
+            v = series.get(name)
+            if v:
+                ax.plot([s[0] / 60 for s in v], [s[i] * scale for s in v], label=name)
+        ax.axvspan(0, warmup_s / 60, color="grey", alpha=0.15, label="warm-up")
+        ax.set_xlabel("minutes")
+        ax.set_title(label, fontsize=9)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_soak(out_dir: Path, robots: int = 50, duration_s: float = 1800.0, period_s: float = 10.0,
+             warmup_s: Optional[float] = None, seed: int = 3) -> dict:
+    from coordinator.runtime.run import run_scenario
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    warmup = warmup_s if warmup_s is not None else max(60.0, 0.1 * duration_s)
+    run_dir = out_dir / "run"
+    scenario = soak_scenario(robots, duration_s, seed)
+    print(f"bench soak: {robots} robots, real time, {duration_s:g} s, sampling every {period_s:g} s, "
+          f"warm-up {warmup:g} s -> {out_dir}", flush=True)
+    sampler = Sampler(run_dir, period_s).start()
+    t0 = time.monotonic()
+    try:
+        run_dir, metrics = run_scenario(scenario, runtime="processes", out=run_dir, clock="realtime", quiet=True,
+                                        argv=["bench", "soak"])
+    finally:
+        sampler.stop()
+    wall = time.monotonic() - t0
+    per = {name: growth(s, warmup) for name, s in sorted(sampler.series.items())}
+    flagged = {name: g["flags"] for name, g in per.items() if g.get("flags")}
+    robot_rows = [g for name, g in per.items() if name.startswith("robot-") and "rss_kb" in g]
+
+    def med(key, sub="growth"):
+        vals = [g[key][sub] for g in robot_rows if g.get(key) and g[key].get(sub) is not None]
+        return statistics.median(vals) if vals else None
+
+    summary = {
+        "robots": robots, "duration_s": duration_s, "wall_s": round(wall, 1), "period_s": period_s,
+        "warmup_s": warmup, "limit": LIMIT, "end_reason": metrics.get("end_reason"),
+        "captures": len(metrics.get("captures", [])), "epochs": len(metrics.get("groups", [])),
+        "collisions": metrics.get("obstacle_collisions", 0) + metrics.get("robot_collisions", 0),
+        "late_commands": metrics.get("late_commands"), "ticks": metrics.get("ticks"),
+        "robot_rss_mb_median_last": round(med("rss_kb", "last") / 1024, 1) if med("rss_kb", "last") else None,
+        "robot_rss_growth_median": med("rss_kb"), "robot_rss_growth_max": max(
+            (g["rss_kb"]["growth"] for g in robot_rows), default=None),
+        "robot_fds_growth_max": max((g["fds"]["growth"] for g in robot_rows), default=None),
+        "robot_threads_growth_max": max((g["threads"]["growth"] for g in robot_rows), default=None),
+        "flagged": flagged,
+    }
+    result = {"summary": summary, "processes": per, "series": sampler.series, "run_dir": str(run_dir)}
+    (out_dir / "soak.json").write_text(json.dumps(result) + "\n")
+    try:
+        plot_soak(sampler.series, warmup, out_dir / "soak.png",
+                  f"shoal bench soak: {robots} robots, real time, {duration_s / 60:g} min")
+    except Exception as exc:
+        print(f"soak.png not written: {exc}", file=sys.stderr)
+    print(f"  ended {summary['end_reason']} after {wall:.0f} s wall; robots' RSS growth after warm-up: median "
+          f"{summary['robot_rss_growth_median']}, max {summary['robot_rss_growth_max']}; descriptors max "
+          f"{summary['robot_fds_growth_max']}, threads max {summary['robot_threads_growth_max']}")
+    for name in ("simworld", "router", "coordinator"):
+        g = per.get(name, {})
+        if "rss_kb" in g:
+            print(f"  {name}: RSS {g['rss_kb']['first'] / 1024:.1f} -> {g['rss_kb']['last'] / 1024:.1f} MB "
+                  f"({g['rss_kb']['growth']:+.1%}), fds {g['fds']['first']:g} -> {g['fds']['last']:g}, "
+                  f"threads {g['threads']['first']:g} -> {g['threads']['last']:g}")
+    print(f"  flagged (> {LIMIT:.0%} growth): {flagged or 'none'}", flush=True)
+    return result
