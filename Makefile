@@ -3,7 +3,8 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-# the viewer's tests drive Debian's headless Chromium (coordinator/view/headless.py)
+# the viewer's tests drive Debian's headless Chromium (coordinator/view/headless.py); the network
+# faults' tests need iptables and iproute2 (ip, tc: coordinator/runtime/netns.py)
 BROWSER_STAMP := $(VENV)/.chromium
 SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
 
@@ -16,9 +17,10 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 $(BROWSER_STAMP): | $(STAMP)
-	@if [ ! -x /usr/bin/chromium ] || [ ! -x /usr/bin/chromedriver ]; then \
+	@if [ ! -x /usr/bin/chromium ] || [ ! -x /usr/bin/chromedriver ] || [ ! -x /usr/sbin/iptables ] || \
+	    [ ! -x /usr/sbin/tc ]; then \
 		$(SUDO) apt-get update -q && \
-		$(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium chromium-driver; \
+		$(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium chromium-driver iptables iproute2; \
 	fi
 	touch $(BROWSER_STAMP)
 
