@@ -31,7 +31,8 @@ LIMIT = 0.05
 WINDOW = 0.1
 COMM_RADIUS_M = 25.0
 WORLD_M = 200
-PHASES = 200  # more than 30 minutes can use up
+TARGETS_PER_PHASE = 4
+PHASES = 255 // TARGETS_PER_PHASE  # a scenario holds at most 255 targets: ~60 phases outlast 30 minutes
 
 
 def soak_scenario(n: int, duration_s: float, seed: int = 3):
@@ -44,7 +45,7 @@ def soak_scenario(n: int, duration_s: float, seed: int = 3):
              f"max_time_s = {float(duration_s)!r}", "[robots]", f"count = {n}",
              f"region = [20, 20, {WORLD_M - 20}, {WORLD_M - 20}]"]
     for phase in range(PHASES):
-        for x, y in np.round(rng.uniform(5, WORLD_M - 5, (4, 2)), 1):
+        for x, y in np.round(rng.uniform(5, WORLD_M - 5, (TARGETS_PER_PHASE, 2)), 1):
             lines += ["[[targets]]", f"position = [{float(x)!r}, {float(y)!r}]", f"phase = {phase}"]
     lines += ["[params]", f"comm_radius_m = {COMM_RADIUS_M!r}"]
     return load_scenario_text("\n".join(lines) + "\n", f"<bench soak n={n}>")

@@ -403,3 +403,33 @@ def test_bench_chaos_runs_a_tiny_grid(tmp_path):
     row = result["rows"][0]
     assert row["error"] is None and row["pilot_hit"] and row["killed"]
     assert 0.1 <= row["drop_fraction"] <= 0.3 and row["delay_realised_ms"] >= 15
+
+
+# ---------------------------------------------------------------------------------------------
+# shoal bench soak (its machinery; the 30-minute run is not for CI)
+
+
+def test_soak_growth_flags_what_grew_after_the_warm_up():
+    from coordinator.bench_soak import growth, read_proc
+
+    rss, fds, threads = read_proc(os.getpid())
+    assert rss > 0 and fds > 0 and threads >= 1
+    flat = [[t, 50_000.0, 20, 8] for t in range(0, 100)]
+    g = growth(flat, warmup_s=10)
+    assert g["flags"] == [] and g["rss_kb"]["growth"] == 0.0 and g["rss_slope_mb_per_h"] == 0.0
+    leaky = [[t, 50_000.0 + 200 * t, 20 + (t > 80), 8] for t in range(0, 100)]  # +36 % RSS, +5 % fds
+    g = growth(leaky, warmup_s=10)
+    assert g["flags"] == ["rss_kb"] and g["rss_slope_mb_per_h"] > 0
+    assert growth(flat[:3], warmup_s=0) == {"samples": 3}
+
+
+@pytest.mark.slow
+def test_bench_soak_samples_every_process_of_a_short_run(tmp_path):
+    from coordinator.bench_soak import run_soak
+
+    result = run_soak(tmp_path / "soak", robots=6, duration_s=6.0, period_s=0.5, warmup_s=1.0)
+    saved = json.loads((tmp_path / "soak" / "soak.json").read_text())
+    names = set(saved["series"])
+    assert {"router", "simworld", "coordinator"} <= names and {f"robot-{r}" for r in range(6)} <= names
+    assert all(len(v) >= 3 for k, v in saved["series"].items() if k.startswith("robot-"))
+    assert result["summary"]["end_reason"] == "max_time" and (tmp_path / "soak" / "soak.png").stat().st_size > 0
