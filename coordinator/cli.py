@@ -146,7 +146,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=None)
     r.add_argument("--out", type=Path, default=None)
     r.add_argument("--fault", action="append", default=[], metavar="SPEC",
-                   help="kill:r3@5, pause:r3@5+3, garbage:all@0+60, kill:pilot@4, partition:x<35@3+6")
+                   help="kill:r3@5, pause:r3@5+3, garbage:all@0+60, kill:pilot@4, partition:x<35@3+6; "
+                        "network (processes runtime, root): loss:all@0+60=10%%, delay:r3@5+10=50,25, "
+                        "cut:pilot@5+3, bandwidth:all@0+60=200kbit")
     r.add_argument("--quiet", action="store_true", help="no progress line")
     r.add_argument("--view", nargs="?", type=int, const=0, default=None, metavar="PORT",
                    help="processes runtime: watch the run live in the browser (printed URL; PORT default: free)")
