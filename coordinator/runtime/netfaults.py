@@ -37,6 +37,9 @@ after simworld has closed the log. ``measured`` per kind:
   and ``max_robot_throughput_bit_s``;
 - delay: the relay's ``stats`` (chunks, bytes delayed, drawn and realised delays).
 
+The file also holds the lab's names and addresses (``lab``), the relay's address, its byte and
+connection counts per robot (``relay_totals``) and its CPU seconds over its life (``relay_cpu``).
+
 Every command runs as root (``netns.preflight`` has checked). A failing command is recorded in
 the fault's ``errors`` and printed; the run goes on.
 """
@@ -86,6 +89,7 @@ class NetworkLayer:
         """Start the relay (robots dial it) in front of ``upstream`` (IP:PORT); returns IP:PORT."""
         prefix = self.lab.bridge_ip.rsplit(".", 1)[0] + "."
         self.relay = RelayClient(self.lab.bridge_ip, upstream, prefix, FIRST_HOST, self.seed, log_path)
+        self._started = time.monotonic()
         self._write()
         return self.relay.address
 
@@ -176,7 +180,12 @@ class NetworkLayer:
             reply = self.relay.request({"op": "stats"}, timeout_s=2.0)
             if reply.get("ok"):
                 self._relay_totals = reply.get("totals")
-                self._write()
+            from coordinator.proc_stats import read_stat
+
+            st = read_stat(self.relay.proc.pid)
+            if st is not None:  # what the relay cost: CPU seconds over its life
+                self._relay_cpu = {"cpu_s": round(st[2], 2), "wall_s": round(time.monotonic() - self._started, 2)}
+            self._write()
 
     def close(self) -> None:
         """``finish``, stop the relay, remove the lab (idempotent, never raises; call it after
@@ -265,6 +274,8 @@ class NetworkLayer:
         totals = getattr(self, "_relay_totals", None)
         if totals is not None:
             data["relay_totals"] = totals
+        if getattr(self, "_relay_cpu", None) is not None:
+            data["relay_cpu"] = self._relay_cpu
         (self.run_dir / NETWORK_FILE).write_text(json.dumps(data, indent=1) + "\n")
 
 
