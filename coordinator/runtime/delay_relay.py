@@ -31,7 +31,8 @@ Contract:
   (write time minus read time, so scheduling lateness of this process counts too), per
   direction (``to_router``, ``to_robot``) and in total.
 - Prints ``READY IP:PORT`` once listening; stops on SIGTERM, on EOF of stdin, or when its parent
-  dies (``wire.lifecycle``).
+  dies (``wire.lifecycle``). It runs at nice ``NICE`` (-10): it stands for the wire, so a busy
+  machine should delay the robots, not their links (at 25 robots it used ~10 % of one core).
 
 ``RelayClient`` starts and drives one from the coordinator.
 """
@@ -54,6 +55,7 @@ from typing import Optional
 QUEUE_CAP = 1 << 20
 READ_SIZE = 1 << 16
 HIST_MS = 10_000
+NICE = -10  # scheduling priority (root: the network layer runs only as root)
 HALF_OPEN_GRACE_S = 10.0  # after one direction of a connection ends, the other may finish within this  # 1 ms bins for percentiles, the last one holds everything above
 
 
@@ -311,6 +313,10 @@ def main(argv: Optional[list[str]] = None) -> int:
     from wire.lifecycle import watch_parent
 
     watch_parent()
+    try:  # the relay stands for the wire: a busy machine should starve the robots, not it
+        os.setpriority(os.PRIO_PROCESS, 0, NICE)
+    except OSError:
+        pass
     return asyncio.run(_serve(args))
 
 

@@ -254,6 +254,7 @@ class NetworkLayer:
         outs = self._jobs(st, jobs)
         if len(outs) != 2 * len(robots):
             return {}
+        window_s = time.monotonic() - st.started  # up to the reading (the qdiscs ran meanwhile)
         out = {"rate_bit_s": rate, "window_s": round(window_s, 3)}
         best = 0.0
         for direction, chunk in (("from_robot", outs[:len(robots)]), ("to_robot", outs[len(robots):])):

@@ -223,15 +223,20 @@ class NetLab:
         if self.closed:
             return
         self.closed = True
-        _teardown(self.tag, self.subnet, list(self.namespaces.values()) or
-                  [self.namespace(r) for r in self.robot_ids])
+        _teardown(self.tag, self.subnet, [self.namespace(r) for r in self.robot_ids],
+                  [self.host_veth(r) for r in self.robot_ids])
 
 
-def _teardown(tag: str, subnet: str, namespaces: list[str]) -> None:
+def _teardown(tag: str, subnet: str, namespaces: list[str], veths: list[str]) -> None:
     chain = f"SHOAL-{tag}"
     try:
-        if namespaces:
-            _run(["ip", "-force", "-batch", "-"], "".join(f"netns del {ns}\n" for ns in namespaces), check=False)
+        # deleting a veth removes both ends at once; a namespace's deletion would take its end
+        # with it too, but later, from a kernel work queue
+        existing = set(os.listdir("/sys/class/net"))
+        batch = [f"link del {v}" for v in veths if v in existing]
+        batch += [f"netns del {ns}" for ns in namespaces if os.path.exists(f"/run/netns/{ns}")]
+        if batch:
+            _run(["ip", "-force", "-batch", "-"], "\n".join(batch) + "\n", check=False)
         _run(["ip", "link", "del", f"shb{tag}"], check=False)
         for _ in range(10):  # the jump, however often it was inserted
             if subprocess.run(["iptables", "-w", "-D", "INPUT", "-s", subnet, "-j", chain],
@@ -258,7 +263,8 @@ def sweep_stale() -> list[str]:
             continue
         if pid == os.getpid() or _alive(pid):
             continue
-        _teardown(rec["tag"], rec["subnet"], [r["namespace"] for r in rec.get("robots", {}).values()])
+        robots = rec.get("robots", {}).values()
+        _teardown(rec["tag"], rec["subnet"], [r["namespace"] for r in robots], [r["host_veth"] for r in robots])
         gone.append(rec["tag"])
     return gone
 
