@@ -205,21 +205,33 @@ def test_the_relay_delays_each_chunk_keeps_order_and_reports(tmp_path):
         host, port = relay.address.rsplit(":", 1)
         c = socket.create_connection((host, int(port)))
         c.settimeout(10)
-        assert relay.request({"op": "delay", "id": "f1", "robots": [0], "mean_ms": 30, "jitter_ms": 15})["ok"]
+        # one chunk in flight at a time: 2 chunks per round trip, each drawn from U(10, 30) ms
+        assert relay.request({"op": "delay", "id": "f1", "robots": [0], "mean_ms": 20, "jitter_ms": 10})["ok"]
+        for i in range(60):
+            c.sendall(b"p%05d" % i)
+            got = b""
+            while len(got) < 6:
+                got += c.recv(64)
+            assert got == b"p%05d" % i
+        stats = relay.request({"op": "clear", "id": "f1"})["stats"]
+        assert stats["chunks"] == 120 and stats["bytes"] == 720
+        assert stats["to_router"]["chunks"] == stats["to_robot"]["chunks"] == 60
+        assert 17 <= stats["drawn_mean_ms"] <= 23  # seeded draws; the mean of 120 is within +-3 ms
+        assert stats["realised_mean_ms"] >= stats["drawn_mean_ms"]  # never early
+        # many chunks closer together than the jitter: order is kept, bytes unchanged
+        assert relay.request({"op": "delay", "id": "f2", "robots": [0], "mean_ms": 30, "jitter_ms": 15})["ok"]
         payload = b"".join(b"%06d" % i for i in range(4000))
-        for i in range(0, len(payload), 240):  # many chunks, closer together than the jitter
+        for i in range(0, len(payload), 240):
             c.sendall(payload[i:i + 240])
             time.sleep(0.001)
         got = b""
         while len(got) < len(payload):
             got += c.recv(65536)
-        assert got == payload  # ordered, unchanged
-        stats = relay.request({"op": "clear", "id": "f1"})["stats"]
-        assert stats["chunks"] > 50 and stats["bytes"] == 2 * len(payload)  # both directions
-        assert 25 <= stats["drawn_mean_ms"] <= 35  # U(15, 45) per chunk, seeded
-        assert stats["realised_mean_ms"] >= stats["drawn_mean_ms"]  # never early: order costs, never gains
+        assert got == payload
+        stats = relay.request({"op": "clear", "id": "f2"})["stats"]
+        assert stats["bytes"] == 2 * len(payload) and stats["realised_mean_ms"] >= stats["drawn_mean_ms"]
         totals = relay.request({"op": "stats"})["totals"]["0"]
-        assert totals["bytes_to_router"] == totals["bytes_to_robot"] == len(payload)
+        assert totals["bytes_to_router"] == totals["bytes_to_robot"] == 360 + len(payload)
         c.close()
     finally:
         relay.stop()
