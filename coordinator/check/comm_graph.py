@@ -84,13 +84,13 @@ class _FaultState:
                 self.partition = (ev.get("spec", ev["target"]), radio.parse_partition(ev["target"]))
             elif fk == "kill":
                 self.killed |= set(ev.get("robots", []))
-            elif fk == "pause":
-                self.paused[ev.get("spec", "pause")] = set(ev.get("robots", []))
+            elif fk in ("pause", "cut"):  # a cut-off robot hears no one, like a paused one
+                self.paused[ev.get("spec", fk)] = set(ev.get("robots", []))
         elif kind == "fault_end":
             if fk == "partition":
                 self.partition = None
-            elif fk == "pause":
-                self.paused.pop(ev.get("spec", "pause"), None)
+            elif fk in ("pause", "cut"):
+                self.paused.pop(ev.get("spec", fk), None)
 
     @property
     def out(self) -> set[int]:

@@ -38,7 +38,8 @@ def _outcome(recs: Sequence[TickRecord], index: int, f: dict) -> dict:
     at = f["at_s"]
     hit = set(f.get("robots", []))
     row = {"kind": f["fault_kind"], "target": f["target"], "at_s": at, "duration_s": f.get("duration_s"),
-           "robots": sorted(hit), "detected_after_s": None, "recovered_after_s": None}
+           "robots": sorted(hit), "detected_after_s": None, "recovered_after_s": None,
+           "spec": f.get("spec")}
     if f["fault_kind"] == "garbage":
         return row
     before = [r for r in recs if r.time_s < at - 1e-9]  # hit robots are gone from the fault tick
@@ -96,7 +97,7 @@ def _recovered(recs: Sequence[TickRecord], r: TickRecord, kind: str, hit: set[in
     def newer(epoch: int) -> bool:
         return epoch_counter(epoch) > epoch_counter(base_epoch)
 
-    if hit_pilot and kind in ("kill", "pause"):
+    if hit_pilot and kind in ("kill", "pause", "cut"):
         members = [m for m in group_members if m in cmds]
         return bool(members) and all(cmds[m].pilot_id >= 0 and cmds[m].pilot_id not in hit and newer(cmds[m].epoch)
                                      for m in members)
