@@ -29,6 +29,7 @@ run: $(STAMP)
 	$(BIN)/shoal run paper-4.3 $(if $(OUT),--out $(OUT),)
 
 test: $(STAMP) $(BROWSER_STAMP)
+	$(BIN)/ruff check .
 	$(BIN)/pytest -q
 
 test-fast: $(STAMP) $(BROWSER_STAMP)

@@ -153,7 +153,7 @@ def test_shift_keeps_overlap_and_zero_fills():
 def test_external_input():
     obst = np.zeros((5, 4), bool)
     obst[1, 1] = obst[2, 2] = True
-    I = external_input((5, 4), [(2, 2), (4, 3), (9, 9), (-1, 0)], obst, 40.0)
+    I = external_input((5, 4), [(2, 2), (4, 3), (9, 9), (-1, 0)], obst, 40.0)  # noqa: E741 (the paper names it I)
     assert I.dtype == np.float64
     assert I[2, 2] == 40.0 and I[4, 3] == 40.0 and I[1, 1] == -40.0
     assert np.count_nonzero(I) == 3

@@ -83,9 +83,9 @@ class _Router:
             proc = subprocess.Popen([sys.executable, "-m", "wire.router", "--listen", ep], cwd=REPO, env=env,
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             lines: list[str] = []
-            t = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)
+            t = threading.Thread(target=lambda p=proc, out=lines: out.extend(iter(p.stdout.readline, "")), daemon=True)
             t.start()
-            if wait_for(lambda: any(ln.startswith("READY") for ln in lines) or proc.poll() is not None):
+            if wait_for(lambda p=proc, out=lines: any(ln.startswith("READY") for ln in out) or p.poll() is not None):
                 if proc.poll() is None:
                     self.proc, self.endpoint = proc, ep
                     return

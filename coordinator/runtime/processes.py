@@ -303,15 +303,15 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
 
     def drain() -> None:
         nonlocal sim_time, last_tick
-        for key, msg in guard.decode_all(ticks.drain(), expect=TickEvent):
+        for _key, msg in guard.decode_all(ticks.drain(), expect=TickEvent):
             sim_time, last_tick = msg.time_s, msg.tick
             stats["alive"] = len(msg.live)
             stats["captures"] = msg.captures
         # claims name the pilot a fault hits: none from a tick simworld has not reached
         window = (0, (last_tick if last_tick is not None else 0) + 1)
-        for key, msg in guard.decode_all(cmds.drain(), expect=Cmd, tick_window=window):
+        for _key, msg in guard.decode_all(cmds.drain(), expect=Cmd, tick_window=window):
             claims.take(msg)
-        for key, msg in guard.decode_all(reports.drain(), expect=Report):
+        for _key, msg in guard.decode_all(reports.drain(), expect=Report):
             latest_reports[msg.sender] = dict(msg.counts)
 
     try:

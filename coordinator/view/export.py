@@ -134,7 +134,7 @@ def _targets(m: _Messages, replay: Replay, f: Frame, ns: int):
     M = m.Marker
     by_id = {t.id: t for t in replay.info.targets}
     out = [m.delete_all(ns)]
-    for tid, state, by, at in f.targets:
+    for tid, state, by, _at in f.targets:
         t = by_id[tid]
         colour = GROUP_COLOURS[tid % len(GROUP_COLOURS)]
         rgba = {PENDING: m.colour(colour), CAPTURED: m.colour("#9aa0a6", 0.8), HIDDEN: m.colour(colour, 0.15)}[state]
