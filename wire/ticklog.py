@@ -63,32 +63,33 @@ class TickLogWriter:
         self.close()
 
 
-def truncate_partial_frame(path: Path) -> int:
-    """Cut a final frame that a crash left incomplete, so appending goes on at a frame boundary;
-    returns the bytes removed."""
-    data = Path(path).read_bytes()
-    pos = 0
-    while pos + 4 <= len(data):
-        (n,) = _LEN.unpack_from(data, pos)
-        if pos + 4 + n > len(data):
-            break
-        pos += 4 + n
-    if pos < len(data):
-        with open(path, "r+b") as f:
-            f.truncate(pos)
-    return len(data) - pos
-
-
-def read_ticklog(path: Path) -> Iterator[dict[str, Any]]:
-    """Every complete record in order; a truncated final frame is ignored."""
-    data = Path(path).read_bytes()
+def _frames(data: bytes) -> Iterator[tuple[int, int]]:
+    """(start, end) of each complete frame's body, in order; stops at a truncated final frame."""
     pos = 0
     while pos + 4 <= len(data):
         (n,) = _LEN.unpack_from(data, pos)
         if pos + 4 + n > len(data):
             return
-        yield msgpack.unpackb(data[pos + 4 : pos + 4 + n], raw=False, strict_map_key=False)
+        yield pos + 4, pos + 4 + n
         pos += 4 + n
+
+
+def truncate_partial_frame(path: Path) -> int:
+    """Cut a final frame that a crash left incomplete, so appending goes on at a frame boundary;
+    returns the bytes removed."""
+    data = Path(path).read_bytes()
+    end = max((e for _s, e in _frames(data)), default=0)
+    if end < len(data):
+        with open(path, "r+b") as f:
+            f.truncate(end)
+    return len(data) - end
+
+
+def read_ticklog(path: Path) -> Iterator[dict[str, Any]]:
+    """Every complete record in order; a truncated final frame is ignored."""
+    data = Path(path).read_bytes()
+    for start, end in _frames(data):
+        yield msgpack.unpackb(data[start:end], raw=False, strict_map_key=False)
 
 
 def load_run(run_dir: Path) -> tuple[dict[str, Any], list[dict[str, Any]], Optional[dict[str, Any]]]:

@@ -61,12 +61,7 @@ def plot_trajectories(header: dict, ticks: list[dict], out_path: Path, title: Op
     ax.plot([], [], "o", color="gold", mec="k", label="pilot (final)")
     ax.plot([], [], "o", color="red", mec="k", label="forager (final)")
     ax.plot([], [], "-", color="tab:blue", label="trajectory")
-    ax.set_xlim(-1, w)
-    ax.set_ylim(-1, h)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.grid(alpha=0.2)
+    world_axes(ax, w, h)
     ax.legend(loc="lower left", fontsize=7, framealpha=0.8)
     ax.set_title(title or f"{header['scenario']} — {header.get('method')} / {header.get('runtime')}")
     fig.tight_layout()
@@ -90,3 +85,13 @@ def plot_field(activity: np.ndarray, origin_cell: tuple[int, int], out_path: Pat
     fig.savefig(out_path)
     plt.close(fig)
     return out_path
+
+
+def world_axes(ax, w: float, h: float) -> None:
+    """Axes over a W x H m world: limits, equal aspect, labels in metres, a light grid."""
+    ax.set_xlim(-1, w)
+    ax.set_ylim(-1, h)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(alpha=0.2)

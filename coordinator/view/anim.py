@@ -24,6 +24,8 @@ from matplotlib import animation  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
+from coordinator.report.figures import world_axes  # noqa: E402
+
 from coordinator.view.replay import (CAPTURED, HIDDEN, GROUP_COLOURS, NO_GROUP_COLOUR, PILOT_COLOUR,  # noqa: E402
                                      group_colour, load_run)
 
@@ -68,12 +70,7 @@ def write_animation(run_dir: Path, out: Optional[Path] = None, every: Optional[i
 
     fig, ax = plt.subplots(figsize=(6.0, 6.4), dpi=dpi)
     w, h = info.width_m, info.height_m
-    ax.set_xlim(-1, w)
-    ax.set_ylim(-1, h)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.grid(alpha=0.2)
+    world_axes(ax, w, h)
     obstacle_patches = []
     for o in info.obstacles:
         for x0, y0, x1, y1 in o.rects:
