@@ -99,33 +99,33 @@ class TickLogWriter:
         self.close()
 
 
-def last_frame_crc(path: Path) -> int | None:
-    """The CRC-32 of the body of the last whole frame of the log at ``path`` (None: no frame)."""
-    data = Path(path).read_bytes() if Path(path).exists() else b""
-    pos, crc = 0, None
+def _frames(data: bytes) -> Iterator[tuple[int, int]]:
+    """(start, end) of each complete frame's body, in order; stops at a truncated final frame."""
+    pos = 0
     while pos + 4 <= len(data):
         (n,) = _LEN.unpack_from(data, pos)
         if pos + 4 + n > len(data):
-            break
-        crc = zlib.crc32(data[pos + 4 : pos + 4 + n])
+            return
+        yield pos + 4, pos + 4 + n
         pos += 4 + n
-    return crc
+
+
+def last_frame_crc(path: Path) -> int | None:
+    """The CRC-32 of the body of the last whole frame of the log at ``path`` (None: no frame)."""
+    data = Path(path).read_bytes() if Path(path).exists() else b""
+    frames = list(_frames(data))
+    return zlib.crc32(data[frames[-1][0] : frames[-1][1]]) if frames else None
 
 
 def truncate_partial_frame(path: Path) -> int:
     """Cut a final frame that a crash left incomplete, so appending goes on at a frame boundary;
     returns the bytes removed."""
     data = Path(path).read_bytes()
-    pos = 0
-    while pos + 4 <= len(data):
-        (n,) = _LEN.unpack_from(data, pos)
-        if pos + 4 + n > len(data):
-            break
-        pos += 4 + n
-    if pos < len(data):
+    end = max((e for _s, e in _frames(data)), default=0)
+    if end < len(data):
         with open(path, "r+b") as f:
-            f.truncate(pos)
-    return len(data) - pos
+            f.truncate(end)
+    return len(data) - end
 
 
 def read_ticklog(path: Path) -> Iterator[dict[str, Any]]:
@@ -133,13 +133,10 @@ def read_ticklog(path: Path) -> Iterator[dict[str, Any]]:
     or whose writer crashed). A frame that is not a msgpack map with a ``k`` and its kind's fields
     raises ``TickLogError`` naming the file, the frame and its offset."""
     data = Path(path).read_bytes()
-    pos = frame = 0
-    while pos + 4 <= len(data):
-        (n,) = _LEN.unpack_from(data, pos)
-        if pos + 4 + n > len(data):
-            return
+    for frame, (start, end) in enumerate(_frames(data)):
+        pos = start - 4
         try:
-            rec = msgpack.unpackb(data[pos + 4 : pos + 4 + n], raw=False, strict_map_key=False)
+            rec = msgpack.unpackb(data[start:end], raw=False, strict_map_key=False)
         except Exception as exc:
             raise TickLogError(f"{path}: frame {frame} (byte {pos}) is not msgpack "
                                f"({type(exc).__name__}); `shoal check` names the damage") from None
@@ -153,8 +150,6 @@ def read_ticklog(path: Path) -> Iterator[dict[str, Any]]:
             raise TickLogError(f"{path}: frame {frame} (byte {pos}) is not a tick-log record (a '{rec['k']}' "
                                f"without '{missing[0]}'); `shoal check` names the damage")
         yield rec
-        pos += 4 + n
-        frame += 1
 
 
 def load_run(run_dir: Path) -> tuple[dict[str, Any], list[dict[str, Any]], Optional[dict[str, Any]]]:

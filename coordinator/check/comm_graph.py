@@ -86,16 +86,16 @@ class _FaultState:
                 self.partitions.append((ev.get("spec", ev["target"]), radio.parse_partition(ev["target"])))
             elif fk == "kill":
                 self.killed |= set(ev.get("robots", []))
-            elif fk == "pause":
-                self.paused[ev.get("spec", "pause")] = set(ev.get("robots", []))
+            elif fk in ("pause", "cut"):  # a cut-off robot hears no one, like a paused one
+                self.paused[ev.get("spec", fk)] = set(ev.get("robots", []))
         elif kind == "fault_end":
             if fk == "partition":  # ends its own rule only (simworld.session.set_partition)
                 spec = ev.get("spec", ev["target"])
                 mine = next((i for i, p in enumerate(self.partitions) if p[0] == spec), None)
                 if mine is not None:
                     del self.partitions[mine]
-            elif fk == "pause":
-                self.paused.pop(ev.get("spec", "pause"), None)
+            elif fk in ("pause", "cut"):
+                self.paused.pop(ev.get("spec", fk), None)
 
     @property
     def out(self) -> set[int]:

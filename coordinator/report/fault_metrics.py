@@ -26,8 +26,10 @@ from __future__ import annotations
 from typing import Optional, Sequence
 
 from agent.core.epoch import epoch_counter
-from coordinator.runtime.faults import PROCESS_TARGETS
+from coordinator.runtime.faults import NETWORK_KINDS, PROCESS_TARGETS
 from wire.ticklog import TickRecord
+
+ROBOT_KINDS = ("kill", "pause", *NETWORK_KINDS)  # faults that hit robots: none hit, nothing done
 
 
 def fault_outcomes(header: dict, ticks: list[dict], end: Optional[dict] = None) -> list[dict]:
@@ -60,7 +62,7 @@ def never_applied(header: dict, started: list[dict], recs: Sequence[TickRecord],
             continue
         rows.append({"kind": f.kind, "target": f.target, "at_s": f.at_s, "duration_s": f.duration_s,
                      "robots": [], "applied": False, "detected_after_s": None, "recovered_after_s": None,
-                     "not_applied": f"{how} at {last_s:g} s, before {f.at_s:g} s"})
+                     "spec": spec, "not_applied": f"{how} at {last_s:g} s, before {f.at_s:g} s"})
     return rows
 
 
@@ -69,11 +71,13 @@ def _outcome(recs: Sequence[TickRecord], index: int, f: dict) -> dict:
     at = f["at_s"]
     hit = set(f.get("robots", []))
     row = {"kind": f["fault_kind"], "target": f["target"], "at_s": at, "duration_s": f.get("duration_s"),
-           "robots": sorted(hit), "applied": True, "detected_after_s": None, "recovered_after_s": None}
-    if f["fault_kind"] in ("kill", "pause") and not hit and f["target"] not in PROCESS_TARGETS:
+           "robots": sorted(hit), "applied": True, "detected_after_s": None, "recovered_after_s": None,
+           "spec": f.get("spec")}
+    if f["fault_kind"] in ROBOT_KINDS and not hit and f["target"] not in PROCESS_TARGETS:
         row["applied"] = False
         row["not_applied"] = (f"no running robot was {f['target']} at {at:g} s" if f["target"].startswith("pilot")
-                              else f"robot {f['target'][1:]} was not running at {at:g} s")
+                              else f"robot {f['target'][1:]} was not running at {at:g} s"
+                              if f["target"].startswith("r") else f"no running robot at {at:g} s")
         return row
     if f["fault_kind"] == "garbage":
         return row
@@ -132,7 +136,7 @@ def _recovered(recs: Sequence[TickRecord], r: TickRecord, kind: str, hit: set[in
     def newer(epoch: int) -> bool:
         return epoch_counter(epoch) > epoch_counter(base_epoch)
 
-    if hit_pilot and kind in ("kill", "pause"):
+    if hit_pilot and kind in ("kill", "pause", "cut"):
         members = [m for m in group_members if m in cmds]
         return bool(members) and all(cmds[m].pilot_id >= 0 and cmds[m].pilot_id not in hit and newer(cmds[m].epoch)
                                      for m in members)

@@ -63,9 +63,11 @@ def write_report(run_dir: Path, header: dict, ticks: list[dict], end: Optional[d
     the run's live sections); returns the metrics."""
     from coordinator.report.fault_metrics import fault_outcomes
     from coordinator.report.figures import plot_trajectories
+    from coordinator.runtime.netfaults import attach_measurements
 
     metrics = compute_metrics(header, ticks, end)
     metrics["faults"] = fault_outcomes(header, ticks, end)
+    attach_measurements(run_dir, metrics["faults"])  # network faults: what the network layer measured
     if extra_metrics:
         metrics.update(extra_metrics)
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
@@ -122,7 +124,11 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
     if runtime == "inproc" and clock != "lockstep":
         raise ValueError(f"the in-process runtime runs lockstep only, not --clock {clock}")
     plan = FaultPlan.parse(faults or [], robot_ids=range(len(scenario.robots)))
-    plan.check_runtime(runtime)
+    plan.check_runtime(runtime)  # before anything exists: network faults need the processes runtime,
+    if plan.network:             # root, namespaces, iptables and tc
+        from coordinator.runtime.netns import preflight
+
+        preflight(len(scenario.robots))
     rundir = RunDir.create(out, scenario.name, force)
     try:
         return _run_in(rundir, scenario, runtime, method, plan, faults or [], clock, quiet, argv,
