@@ -43,10 +43,11 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Callable, Optional
 
 import numpy as np
 
+from simworld.placement import NoRoom, place_robots, start_problem
 from wire.messages import MAX_TARGETS
 from wire.physics import Physics
 from wire.strict_config import ParamError, ParamTypeError
@@ -317,99 +318,21 @@ def load_scenario_text(text: str, source: str = "<memory>", brain_check: Optiona
         x0, y0, x1, y1 = r.vector(robots_raw["region"], "robots.region", 4)
         if not (0 <= x0 < x1 <= width - 1 and 0 <= y0 < y1 <= height - 1):
             raise r.fail("robots.region", "[x0, y0, x1, y1] inside the world with x0 < x1, y0 < y1", robots_raw["region"])
-        robots = place_robots(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0x5C,))),
-                              count, (x0, y0, x1, y1), phase0_mask, source,
-                              min_gap_m=max(1.0, physics.robot_collision_m),
-                              keep_out=[(t.x_m, t.y_m, physics.capture_radius_m) for t in targets
-                                        if t.phase == 0 and t.delay_s == 0])
+        gap = max(1.0, physics.robot_collision_m)
+        try:
+            robots = place_robots(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0x5C,))),
+                                  count, (x0, y0, x1, y1), phase0_mask, min_gap_m=gap,
+                                  keep_out=[(t.x_m, t.y_m, physics.capture_radius_m) for t in targets
+                                            if t.phase == 0 and t.delay_s == 0])
+        except NoRoom as exc:
+            raise r.fail("robots.region", f"room for {count} robots {gap:g} m apart on free cells; {exc}") from None
     robots_key = "robots.positions" if "positions" in robots_raw else "robots.region"
-    _check_start(r, robots, robots_key, targets, base, physics)
+    problem = start_problem(robots, robots_key, targets, base.obstacle_mask, physics)
+    if problem is not None:
+        raise r.fail(*problem)
 
     return Scenario(name, seed, width, height, dt_s, max_time_s, tuple(robots), tuple(targets),
                     tuple(obstacles), dict(overrides), source)
-
-
-def _check_start(r: _Reader, robots: list, robots_key: str, targets: list, base: Scenario,
-                 physics: Physics) -> None:
-    """The start is a state the world can run from: no two robots closer than the collision
-    distance, no target inside an obstacle of its phase, no target visible at start (phase 0, no
-    delay) already within capture distance of a robot."""
-    pts = np.asarray(robots, dtype=float).reshape(-1, 2)
-    if len(pts) > 1:
-        from scipy.spatial import cKDTree
-
-        close = sorted(cKDTree(pts).query_pairs(physics.robot_collision_m, eps=0.0))
-        close = [(a, b) for a, b in close if math.dist(pts[a], pts[b]) < physics.robot_collision_m]
-        if close:
-            a, b = close[0]
-            where = f"{robots_key}[{a}] and [{b}]" if robots_key == "robots.positions" else robots_key
-            raise r.fail(where, f"robots at least robot_collision_m = {physics.robot_collision_m:g} m apart "
-                                f"at start ({len(close)} pair(s) closer)",
-                         [list(robots[a]), list(robots[b])])
-    masks: dict[int, np.ndarray] = {}
-    for t in targets:
-        key = f"targets[{t.target_id}].position"
-        mask = masks.setdefault(t.phase, base.obstacle_mask(t.phase))
-        if mask[int(round(t.x_m)), int(round(t.y_m))]:
-            raise r.fail(key, f"a point outside every obstacle of phases 0..{t.phase}", [t.x_m, t.y_m])
-        if t.phase == 0 and t.delay_s == 0 and len(pts):
-            d = np.hypot(pts[:, 0] - t.x_m, pts[:, 1] - t.y_m)
-            i = int(np.argmin(d))
-            if d[i] <= physics.capture_radius_m:
-                raise r.fail(key, f"a target farther than capture_radius_m = {physics.capture_radius_m:g} m "
-                                  f"from every robot at start (robot {i} is {d[i]:.2f} m away)", [t.x_m, t.y_m])
-
-
-def packing_bound(width_m: float, height_m: float, gap_m: float) -> int:
-    """An upper bound on how many points pairwise >= ``gap_m`` apart fit in a ``width_m`` x
-    ``height_m`` rectangle (Groemer's inequality for a convex region of area A and perimeter P:
-    ``N <= 2 A / (sqrt(3) d^2) + P / (2 d) + 1``)."""
-    area, perimeter = width_m * height_m, 2 * (width_m + height_m)
-    return int(2 * area / (math.sqrt(3) * gap_m**2) + perimeter / (2 * gap_m) + 1)
-
-
-def place_robots(rng: np.random.Generator, count: int, region: tuple[float, float, float, float],
-                 obstacle_mask: np.ndarray, source: str = "<memory>", min_gap_m: float = 1.0,
-                 keep_out: Sequence[tuple[float, float, float]] = ()) -> list[tuple[float, float]]:
-    """``count`` points in ``region`` on free cells, pairwise >= ``min_gap_m`` apart and outside
-    the ``keep_out`` discs (x, y, radius: the capture discs of the targets visible at start), from
-    ``rng``: candidates drawn uniformly (x then y, rounded to mm), each kept when it is on a free
-    cell and far enough from those kept, up to ``count * 2000`` candidates. A region that cannot
-    hold ``count`` such points (``packing_bound``, free cells) fails at once."""
-    x0, y0, x1, y1 = region
-    fail = f"{source}: key 'robots.region': expected room for {count} robots {min_gap_m:g} m apart on free cells"
-    bound = packing_bound(x1 - x0, y1 - y0, min_gap_m)
-    cells = obstacle_mask[int(round(x0)) : int(round(x1)) + 1, int(round(y0)) : int(round(y1)) + 1]
-    free = int(cells.size - cells.sum())
-    if count > bound or free == 0:
-        raise ScenarioError(f"{fail}; a {x1 - x0:g} x {y1 - y0:g} m region holds at most {bound}"
-                            + (" and has no free cell" if free == 0 else ""))
-    placed: list[tuple[float, float]] = []
-    grid: dict[tuple[int, int], list[tuple[float, float]]] = {}  # cells of side min_gap_m
-    gap2 = min_gap_m**2
-    budget = count * 2000
-    batch = 4096
-    while budget > 0 and len(placed) < count:
-        n = min(batch, budget)
-        budget -= n
-        xy = rng.uniform((x0, y0), (x1, y1), size=(n, 2))  # the same stream as x, y draws in turn
-        for fx, fy in xy.tolist():
-            x, y = float(round(fx, 3)), float(round(fy, 3))
-            if obstacle_mask[int(round(x)), int(round(y))]:
-                continue
-            if any((x - kx) ** 2 + (y - ky) ** 2 <= kr * kr for kx, ky, kr in keep_out):
-                continue
-            gx, gy = int(x // min_gap_m), int(y // min_gap_m)
-            if any((x - px) ** 2 + (y - py) ** 2 < gap2
-                   for i in (gx - 1, gx, gx + 1) for j in (gy - 1, gy, gy + 1) for px, py in grid.get((i, j), ())):
-                continue
-            placed.append((x, y))
-            grid.setdefault((gx, gy), []).append((x, y))
-            if len(placed) == count:
-                break
-    if len(placed) < count:
-        raise ScenarioError(f"{fail}, placed only {len(placed)}")
-    return placed
 
 
 def builtin_names() -> list[str]:

@@ -187,6 +187,8 @@ def _run_in(rundir: RunDir, scenario: Scenario, runtime: str, method: str, plan:
     if shown is not None:
         sys.stderr.write("\n")
     if not rundir.has_ticks():
+        if ended == "interrupted":  # Ctrl-C before the first tick: nothing to report, nothing kept
+            raise KeyboardInterrupt
         raise RunFailed(f"the run ended ({ended}) before its first tick" + _failure_hint(run_dir))
     rundir.started()
     wall = time.time() - started
