@@ -24,7 +24,7 @@ collisions, false deaths and violations. Writes ``chaos.json`` (cells and every 
 ``chaos.png`` (one row per scenario: success rate, mission time, false deaths, re-election time
 over loss x delay). ``--quick``: loss 0/20, delay 0/50, one seed, paper-4.2 only, 12 s runs.
 
-Self-contained (only ``coordinator.runtime.run``, ``coordinator.check``, ``coordinator.metrics``
+Self-contained (only ``coordinator.runtime.run``, ``coordinator.check``, ``wire.ticklog``
 and ``simworld.scenario``), so it moves as one file. Needs root (network faults, see
 ``coordinator.runtime.netns``).
 """
@@ -125,7 +125,7 @@ def false_deaths(ticks: list[dict]) -> list[dict]:
 
 def _check(run_dir: Path) -> Optional[int]:
     try:
-        from coordinator.check import check_run
+        from coordinator.check.invariants import check_run
 
         return len(check_run(run_dir))
     except Exception:  # a checker being refactored elsewhere must not sink the bench
@@ -134,7 +134,7 @@ def _check(run_dir: Path) -> Optional[int]:
 
 def run_cell(out_dir: Path, scenario: str, loss: float, delay: float, seed_offset: int,
              kill_at: Optional[float], max_time_s: Optional[float]) -> dict:
-    from coordinator.metrics import load_run
+    from wire.ticklog import load_run
     from coordinator.runtime.run import run_scenario
 
     sc = chaos_scenario(scenario, seed_offset, max_time_s)

@@ -180,7 +180,7 @@ class NetworkLayer:
             reply = self.relay.request({"op": "stats"}, timeout_s=2.0)
             if reply.get("ok"):
                 self._relay_totals = reply.get("totals")
-            from coordinator.proc_stats import read_stat
+            from coordinator.bench.scale.proc_stats import read_stat
 
             st = read_stat(self.relay.proc.pid)
             if st is not None:  # what the relay cost: CPU seconds over its life
