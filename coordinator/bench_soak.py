@@ -13,7 +13,9 @@ duration)): the mean over the last ``WINDOW`` fraction of the samples against th
 first ``WINDOW`` fraction after the warm-up; a process is **flagged** when its RSS, descriptors or
 threads grew by more than ``LIMIT`` (5 %). Also the RSS slope (least squares, MB per hour).
 Writes ``soak.json`` (every sample and the summary) and ``soak.png`` (RSS, descriptors and
-threads over time: robots' median and range, simworld, router, coordinator).
+threads over time: robots' median and range, simworld, router, coordinator). Sampling stops
+when simworld exits (the mission is over); a robot whose samples stop earlier is counted in
+``robots_exited_early`` (its growth covers its life only).
 """
 
 from __future__ import annotations
@@ -107,6 +109,8 @@ class Sampler:
                 v = read_proc(pid)
                 if v is not None:
                     self.series.setdefault(name, []).append([now, *v])
+                elif name == "simworld" and name in self.series:
+                    return  # the mission is over: what follows (metrics, figures) is not the run's
             self._stop.wait(self.period_s)
 
 
@@ -132,6 +136,42 @@ def growth(samples: list[list[float]], warmup_s: float) -> dict:
     return out
 
 
+def summarise(series: dict, warmup_s: float, period_s: float) -> tuple[dict, dict]:
+    """(per-process growth, summary) from the samples, up to the mission's end (simworld's last
+    sample). A process whose samples stop more than two periods before it ``exited_early``."""
+    sim = series.get("simworld") or []
+    end = sim[-1][0] if sim else None
+    if end is None:
+        end = max((v[-1][0] for v in series.values() if v), default=0.0)
+    per = {}
+    for name, samples in sorted(series.items()):
+        samples = [x for x in samples if x[0] <= end]
+        g = growth(samples, warmup_s)
+        g["sampled_s"] = [samples[0][0], samples[-1][0]] if samples else None
+        g["exited_early"] = bool(samples) and samples[-1][0] < end - 2 * period_s
+        per[name] = g
+    robots = {n: g for n, g in per.items() if n.startswith("robot-")}
+    rows = [g for g in robots.values() if "rss_kb" in g]
+
+    def pick(key, sub, fn):
+        vals = [g[key][sub] for g in rows if g.get(key) and g[key].get(sub) is not None]
+        return fn(vals) if vals else None
+
+    exits = sorted(g["sampled_s"][1] for g in robots.values() if g["exited_early"] and g["sampled_s"])
+    summary = {
+        "mission_end_s": end, "robots_exited_early": len(exits),
+        "robot_exit_s_median": statistics.median(exits) if exits else None,
+        "robot_rss_mb_first_median": round(pick("rss_kb", "first", statistics.median) / 1024, 1) if rows else None,
+        "robot_rss_mb_last_median": round(pick("rss_kb", "last", statistics.median) / 1024, 1) if rows else None,
+        "robot_rss_growth_median": pick("rss_kb", "growth", statistics.median),
+        "robot_rss_growth_max": pick("rss_kb", "growth", max),
+        "robot_fds_growth_max": pick("fds", "growth", max),
+        "robot_threads_growth_max": pick("threads", "growth", max),
+        "flagged": {n: g["flags"] for n, g in per.items() if g.get("flags")},
+    }
+    return per, summary
+
+
 def plot_soak(series: dict, warmup_s: float, path: Path, title: str) -> None:
     import matplotlib
 
@@ -140,16 +180,22 @@ def plot_soak(series: dict, warmup_s: float, path: Path, title: str) -> None:
     import numpy as np
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
-    robots = [v for k, v in series.items() if k.startswith("robot-")]
+    sim = series.get("simworld") or []
+    end = sim[-1][0] if sim else float("inf")  # the mission's end: later samples are the finish step
+    robots = [[x for x in v if x[0] <= end] for k, v in series.items() if k.startswith("robot-")]
+    times = sorted({x[0] for v in robots for x in v})
     for ax, (i, label, scale) in zip(axes, ((1, "RSS (MB)", 1 / 1024), (2, "open descriptors", 1), (3, "threads", 1))):
         if robots:
-            n = min(len(v) for v in robots)
-            t = np.array([s[0] for s in robots[0][:n]]) / 60
-            m = np.array([[s[i] * scale for s in v[:n]] for v in robots])
-            ax.fill_between(t, m.min(0), m.max(0), alpha=0.25, label=f"robots (range of {len(robots)})")
-            ax.plot(t, np.median(m, 0), label="robots (median)")
+            at = {t: [] for t in times}
+            for v in robots:
+                for x in v:
+                    at[x[0]].append(x[i] * scale)
+            t = np.array(times) / 60
+            ax.fill_between(t, [min(at[k]) for k in times], [max(at[k]) for k in times], alpha=0.25,
+                            label=f"robots (range of those alive, of {len(robots)})")
+            ax.plot(t, [float(np.median(at[k])) for k in times], label="robots (median)")
         for name in ("simworld", "router", "coordinator"):
-            v = series.get(name)
+            v = [x for x in series.get(name) or [] if x[0] <= end]
             if v:
                 ax.plot([s[0] / 60 for s in v], [s[i] * scale for s in v], label=name)
         ax.axvspan(0, warmup_s / 60, color="grey", alpha=0.15, label="warm-up")
@@ -181,27 +227,15 @@ def run_soak(out_dir: Path, robots: int = 50, duration_s: float = 1800.0, period
     finally:
         sampler.stop()
     wall = time.monotonic() - t0
-    per = {name: growth(s, warmup) for name, s in sorted(sampler.series.items())}
-    flagged = {name: g["flags"] for name, g in per.items() if g.get("flags")}
-    robot_rows = [g for name, g in per.items() if name.startswith("robot-") and "rss_kb" in g]
-
-    def med(key, sub="growth"):
-        vals = [g[key][sub] for g in robot_rows if g.get(key) and g[key].get(sub) is not None]
-        return statistics.median(vals) if vals else None
-
+    per, found = summarise(sampler.series, warmup, period_s)
     summary = {
         "robots": robots, "duration_s": duration_s, "wall_s": round(wall, 1), "period_s": period_s,
         "warmup_s": warmup, "limit": LIMIT, "end_reason": metrics.get("end_reason"),
         "captures": len(metrics.get("captures", [])), "epochs": len(metrics.get("groups", [])),
         "collisions": metrics.get("obstacle_collisions", 0) + metrics.get("robot_collisions", 0),
-        "late_commands": metrics.get("late_commands"), "ticks": metrics.get("ticks"),
-        "robot_rss_mb_median_last": round(med("rss_kb", "last") / 1024, 1) if med("rss_kb", "last") else None,
-        "robot_rss_growth_median": med("rss_kb"), "robot_rss_growth_max": max(
-            (g["rss_kb"]["growth"] for g in robot_rows), default=None),
-        "robot_fds_growth_max": max((g["fds"]["growth"] for g in robot_rows), default=None),
-        "robot_threads_growth_max": max((g["threads"]["growth"] for g in robot_rows), default=None),
-        "flagged": flagged,
+        "late_commands": metrics.get("late_commands"), "ticks": metrics.get("ticks"), **found,
     }
+    flagged = summary["flagged"]
     result = {"summary": summary, "processes": per, "series": sampler.series, "run_dir": str(run_dir)}
     (out_dir / "soak.json").write_text(json.dumps(result) + "\n")
     try:
@@ -209,6 +243,9 @@ def run_soak(out_dir: Path, robots: int = 50, duration_s: float = 1800.0, period
                   f"shoal bench soak: {robots} robots, real time, {duration_s / 60:g} min")
     except Exception as exc:
         print(f"soak.png not written: {exc}", file=sys.stderr)
+    if summary["robots_exited_early"]:
+        print(f"  {summary['robots_exited_early']} robot(s) exited before the mission ended (median at "
+              f"{summary['robot_exit_s_median']:.0f} s): their growth covers their life only")
     print(f"  ended {summary['end_reason']} after {wall:.0f} s wall; robots' RSS growth after warm-up: median "
           f"{summary['robot_rss_growth_median']}, max {summary['robot_rss_growth_max']}; descriptors max "
           f"{summary['robot_fds_growth_max']}, threads max {summary['robot_threads_growth_max']}")
