@@ -68,7 +68,7 @@ def cmd_run(args) -> int:
     scenario = _scenario(args)
     run_dir, metrics = run_scenario(scenario, args.runtime, args.method, args.out, args.fault,
                                     args.clock, args.quiet, sys.argv, args.security or "usrpwd", args.view,
-                                    force=args.force)
+                                    force=args.force, preset=args.preset)
     print(run_dir)
     print(summary_line(metrics))
     for f in metrics.get("faults", []):
@@ -182,7 +182,7 @@ def cmd_bench(args) -> int:
         from coordinator.bench.compare import run_compare
 
         result = run_compare(out or Path("runs/bench-compare"), cases=args.cases, seed=args.seed,
-                             robots=args.robots, targets=args.targets)
+                             robots=args.robots, targets=args.targets, presets=args.presets or ("paper",))
     elif args.bench == "params":
         from coordinator.bench.params import run_params_bench
 

@@ -89,8 +89,26 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _presets(text: str) -> tuple[str, ...]:
+    """argparse type of ``bench --preset``: distinct known preset names, comma separated."""
+    from agent.core.params import PRESETS
+
+    names = tuple(t.strip() for t in text.split(","))
+    bad = [n for n in names if n not in PRESETS]
+    if bad or len(set(names)) != len(names) or not names:
+        raise argparse.ArgumentTypeError(f"expected distinct names of {', '.join(PRESETS)}, comma separated, "
+                                         f"got {text!r}")
+    return names
+
+
 def floats(text):
     return tuple(float(v) for v in text.split(",")) if text else None
+
+
+def _preset_names() -> list[str]:
+    from agent.core.params import PRESETS
+
+    return list(PRESETS)
 
 
 class _Formatter(argparse.RawDescriptionHelpFormatter):
@@ -115,6 +133,9 @@ def build_parser(handlers: Mapping[str, Callable]) -> argparse.ArgumentParser:
                         "wall rate of dt_s on each robot's latest command (processes runtime only)")
     r.add_argument("--method", choices=["shoal", "fira"], default="shoal",
                    help="the robots' brain: shoal (the paper's, default) or the FIRA baseline")
+    r.add_argument("--preset", choices=_preset_names(), default="paper",
+                   help="the shoal brain's parameter preset: paper (the paper's reading, default) or tuned "
+                        "(named deviations, docs/algorithms.md §9), under the scenario's own [params]")
     r.add_argument("--seed", type=_seed, default=None, metavar="N",
                    help="the run's seed, an integer in [0, 2^62] (default: the scenario's)")
     r.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -207,6 +228,9 @@ def build_parser(handlers: Mapping[str, Callable]) -> argparse.ArgumentParser:
     b.add_argument("--robots", dest="robots_arg", default=None,
                    help="compare: robots per case (9); scale: a list like 10,25,50,100")
     b.add_argument("--targets", type=_positive_int, default=2, help="compare: targets per case (default 2)")
+    b.add_argument("--preset", dest="presets", type=_presets, default=None, metavar="LIST",
+                   help="compare: the shoal arms' parameter presets, comma separated, e.g. paper,tuned "
+                        "(default paper)")
     b.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep", help="scale: the clock")
     b.add_argument("--seconds", type=_positive_float, default=10.0, help="scale: seconds per size")
     b.add_argument("--profile", action=argparse.BooleanOptionalAction, default=None,

@@ -32,45 +32,68 @@ def test_cases_are_seeded_and_valid():
 @pytest.fixture(scope="module")
 def compared(tmp_path_factory):
     out = tmp_path_factory.mktemp("cmp")
-    return out, run_compare(out, cases=2, seed=1)
+    return out, run_compare(out, cases=2, seed=1, presets=("paper", "tuned"))
 
 
 def test_outputs(compared):
     out, result = compared
     data = json.loads((out / "compare.json").read_text())
     assert data == json.loads(json.dumps(result))
+    assert data["arms"] == ["fira", "shoal", "shoal_tuned"] and data["presets"] == ["paper", "tuned"]
     assert len(data["cases"]) == 2
     for row in data["cases"]:
-        for method in ("shoal", "fira"):
-            assert RUN_KEYS <= set(row[method])
-            assert (out / "runs" / f"case{row['case']:02d}-{method}" / "trajectories.png").is_file()
+        for arm in data["arms"]:
+            assert RUN_KEYS <= set(row[arm])
+            assert (out / "runs" / f"case{row['case']:02d}-{arm}" / "trajectories.png").is_file()
         assert set(row["bound"]) == {"mean_travel_m", "mission_time_s"}
-    for who in ("shoal", "fira"):
+        tuned_toml = (out / "runs" / f"case{row['case']:02d}-shoal_tuned" / "scenario.toml").read_text()
+        assert 'pilot_choice = "nearest"' in tuned_toml
+        assert "[params]" not in (out / "runs" / f"case{row['case']:02d}-shoal" / "scenario.toml").read_text()
+    for who in data["arms"]:
         m = data["mean"][who]
         assert {"mean_travel_m", "mission_time_s", "mean_over_foraged", "foraged_cases"} <= set(m)
         times = [r[who]["mission_time_s"] if r[who]["all_foraged"] else r["max_time_s"] for r in data["cases"]]
         assert m["mission_time_s"] == pytest.approx(np.mean(times))
         assert m["mean_travel_m"] == pytest.approx(np.mean([r[who]["mean_travel_m"] for r in data["cases"]]))
+        assert data["failures"][who] == sum(not r[who]["all_foraged"] for r in data["cases"])
     assert set(data["mean"]["bound"]) == {"mean_travel_m", "mission_time_s"}
     assert "max_time_s" in data["mission_time_note"]
-    sf, sb = data["ratios"]["shoal_fira"], data["ratios"]["shoal_bound"]
     mean = data["mean"]
-    assert sf["travel"] == pytest.approx(mean["shoal"]["mean_travel_m"] / mean["fira"]["mean_travel_m"])
-    assert sf["time"] == pytest.approx(mean["shoal"]["mission_time_s"] / mean["fira"]["mission_time_s"])
-    assert sb["travel"] == pytest.approx(mean["shoal"]["mean_travel_m"] / mean["bound"]["mean_travel_m"])
-    assert sb["time"] == pytest.approx(mean["shoal"]["mission_time_s"] / mean["bound"]["mission_time_s"])
-    assert data["shoal_success"] == sum(r["shoal"]["all_foraged"] and r["shoal"]["obstacle_collisions"] == 0
-                                        and r["shoal"]["robot_collisions"] == 0 for r in data["cases"])
+    for arm in ("shoal", "shoal_tuned"):
+        sf, sb = data["ratios"][arm]["vs_fira"], data["ratios"][arm]["vs_bound"]
+        assert sf["travel"] == pytest.approx(mean[arm]["mean_travel_m"] / mean["fira"]["mean_travel_m"])
+        assert sf["time"] == pytest.approx(mean[arm]["mission_time_s"] / mean["fira"]["mission_time_s"])
+        assert sb["travel"] == pytest.approx(mean[arm]["mean_travel_m"] / mean["bound"]["mean_travel_m"])
+        assert sb["time"] == pytest.approx(mean[arm]["mission_time_s"] / mean["bound"]["mission_time_s"])
+        assert data["success"][arm] == sum(r[arm]["all_foraged"] and r[arm]["obstacle_collisions"] == 0
+                                           and r[arm]["robot_collisions"] == 0 for r in data["cases"])
+        both = [r for r in data["cases"] if r[arm]["all_foraged"] and r["fira"]["all_foraged"]]
+        bf = data["both_foraged"][arm]
+        assert bf["cases"] == len(both) and bf["case_ids"] == [r["case"] for r in both]
+        if both:
+            assert bf["time"] == pytest.approx(np.mean([r[arm]["mission_time_s"] for r in both])
+                                               / np.mean([r["fira"]["mission_time_s"] for r in both]))
+            assert bf["travel"] == pytest.approx(np.mean([r[arm]["mean_travel_m"] for r in both])
+                                                 / np.mean([r["fira"]["mean_travel_m"] for r in both]))
+            assert bf["wins_time"] == sum(r[arm]["mission_time_s"] < r["fira"]["mission_time_s"] for r in both)
+        for r in data["cases"]:  # every foraged shoal run has its breakdown, and it sums to its gap
+            if r[arm]["all_foraged"]:
+                b = r[arm]["breakdown"]
+                assert b["gap_s"] == pytest.approx(r[arm]["mission_time_s"] - r["bound"]["mission_time_s"])
+                assert sum(b["terms_s"].values()) == pytest.approx(b["gap_s"], abs=1e-6)
+        assert data["breakdown"][arm]["accounted"] == pytest.approx(1.0)
     assert isinstance(data["command"], str)
 
     md = (out / "compare.md").read_text()
-    assert "| Method | Average travel distance | Foraging time |" in md
-    for row in ("| FIRA |", "| Proposed (shoal) |", "| Lower bound |", "| shoal / FIRA |", "| shoal / bound |",
-                "58.7 m", "41.3 s", "27.4 m", "23.5 s", "0.47", "0.57"):
+    assert md.index("## Over the cases both methods forage") < md.index("## Table 1 over every case") \
+        < md.index("## Where the mission time goes")
+    for row in ("| fira |", "| shoal |", "| shoal_tuned |", "| Lower bound |", "| shoal / FIRA |",
+                "| shoal_tuned / bound |", "58.7", "41.3", "27.4", "23.5", "0.47", "0.57", "pilot choice",
+                "compare_breakdown.png", "Cases not foraged"):
         assert row in md
-    assert "FIRA foraged" in md and "shoal" in md
-    png = (out / "compare.png").read_bytes()
-    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+    for name in ("compare.png", "compare_breakdown.png"):
+        png = (out / name).read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
 
 
 def test_bounds_below_shoal(compared):

@@ -67,6 +67,14 @@ class ForceParams:
     # robot_collision_m + V_max*dt of a neighbour and closer than now: with U_per_s = 0.05 a
     # forager arriving from > 10 m with alpha_A near 1 otherwise drives into its pilot (measured
     # minimum distance 0.02-0.2 m); see agent/core/brain.py
+    # -- deviations of the preset "tuned" [S, R §9]; each off (0) by default: the paper's brain
+    sight_cells: int = param(0, ge=0, le=200)  # > 0: aim at the farthest of the next this many cells
+    # of the field's ascent chain in a straight line of sight, not eq. 12's neighbour cell (no grid
+    # zig-zag; agent/core/steering.py)
+    pilot_lead_m: float = param(0.0, ge=0, le=1e4)  # > 0: the pilot drives at V_max while it hears
+    # every group mate within this distance, else at eq. 19's speed
+    full_speed_force: float = param(0.0, ge=0, le=1e4)  # > 0: eq. 19 rescaled so |F| = this gives
+    # V_max (foragers keep up with a leading pilot)
 
     def __post_init__(self) -> None:
         strict_config.check_fields(self)
@@ -82,8 +90,9 @@ class SomParams:
     som_r_m: float = param(10.0, gt=0, le=1e4)  # neighbourhood radius (2 R_d) [R §7, A]
     som_eps_m: float = param(1e-3, gt=0, le=1e4)  # convergence threshold on weight change [R §7, A]
     som_t_max: int = param(300, ge=1, le=1_000_000)  # epoch cap [R §7, A]
-    pilot_choice: str = param("random", choices=("random", "first_locked"))  # "random" (seeded, the
-    # paper) or "first_locked" [P §3.2, R §3.4 item 8]
+    pilot_choice: str = param("random", choices=("random", "first_locked", "nearest"))  # "random"
+    # (seeded, the paper) or "first_locked" [P §3.2, R §3.4 item 8]; "nearest" (the member nearest
+    # its target) [S, preset tuned: R §9]
 
     def __post_init__(self) -> None:
         strict_config.check_fields(self)
@@ -182,3 +191,21 @@ class BrainParams:
         if unknown:
             raise KeyError(sorted(unknown)[0])
         return cls(**{g: strict_config.from_dict(groups[g], kv) for g, kv in data.items()})
+
+
+#: Named sets of parameter overrides (by name, as a scenario's ``[params]``): ``paper`` is the
+#: paper's reading (no override); ``tuned`` turns on every deviation of [R §9], each with its
+#: reason and measured effect there. ``shoal run --preset`` and ``shoal bench compare --preset``
+#: apply one under the scenario's own ``[params]`` (``coordinator.runtime.configs.with_preset``),
+#: so it reaches robot processes in their ``RobotConfig`` like any parameter.
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "tuned": {"pilot_choice": "nearest", "sight_cells": 20, "pilot_lead_m": 15.0, "full_speed_force": 5.0},
+}
+
+
+def preset_overrides(name: str) -> dict[str, Any]:
+    """The overrides of preset ``name`` (a copy); KeyError names the known presets."""
+    if name not in PRESETS:
+        raise KeyError(f"unknown preset {name!r} (expected one of {', '.join(PRESETS)})")
+    return dict(PRESETS[name])

@@ -28,12 +28,14 @@ which the last target was locked (``epochs_run`` counts the epochs that presente
 Partition: group(i) = the target i is locked to, else the target nearest to i's *final weight* (ties lowest
 target id). Pilot per group (``SomParams.pilot_choice``): ``"random"`` = ``rng.choice`` over the group's members
 sorted by id, groups handled in sorted target-id order (the paper's "randomly selected"); ``"first_locked"`` =
-the first neuron locked to the target.
+the first neuron locked to the target; ``"nearest"`` (the ``tuned`` preset, docs/algorithms.md §9) = the member
+whose robot (not weight) is nearest to the target, Euclidean (ties lowest id): the start a pilot's field
+route begins from is the shortest its group has, as far as the census knows (it holds positions, not obstacles).
 
 Special cases:
 * one target (q = 1): no division (the paper: "robots bypass group division"); every robot is in the group;
-  the pilot is drawn as above, with ``"first_locked"`` meaning the robot nearest to the target (the neuron that
-  would win it first). ``epochs_run`` = 0.
+  the pilot is drawn as above, with ``"first_locked"`` and ``"nearest"`` meaning the robot nearest to the
+  target (the neuron that would win it first). ``epochs_run`` = 0.
 * fewer robots than targets (0 < m < q): no SOM; each robot is assigned to a distinct target greedily (repeatedly
   the globally closest (robot, target) pair among the unassigned ones, ties by robot id then target id); it is its
   group's pilot; the remaining targets have no group (absent from ``pilot_of``).
@@ -49,7 +51,7 @@ import hashlib
 import math
 import struct
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -105,6 +107,12 @@ def _pick_pilot(members: tuple[int, ...], rng: np.random.Generator) -> int:
     return int(rng.choice(np.asarray(members, dtype=np.int64)))
 
 
+def _nearest_member(members: Sequence[int], positions: Mapping[int, tuple[float, float]],
+                    target_xy: Sequence[float]) -> int:
+    """The member nearest to the target (Euclidean; ties lowest id): ``pilot_choice = "nearest"``."""
+    return min(members, key=lambda r: (math.hypot(positions[r][0] - target_xy[0], positions[r][1] - target_xy[1]), r))
+
+
 def som_partition(
     robot_positions: Mapping[int, tuple[float, float]],
     targets: Mapping[int, tuple[float, float]],
@@ -151,6 +159,8 @@ def som_partition(
         members = tuple(rids)
         if params.pilot_choice == "random":
             pilot = _pick_pilot(members, rng)
+        elif params.pilot_choice == "nearest":
+            pilot = _nearest_member(members, robot_positions, T[0])
         else:
             d = np.linalg.norm(P - T[0], axis=1)
             pilot = rids[int(np.argmin(d))]  # argmin returns the lowest index on ties
@@ -227,6 +237,8 @@ def som_partition(
         members = tuple(rids[i] for i in range(m) if group_idx[i] == h)
         if params.pilot_choice == "random":
             pilot_of[tids[h]] = _pick_pilot(members, rng)
+        elif params.pilot_choice == "nearest":
+            pilot_of[tids[h]] = _nearest_member(members, robot_positions, T[h])
         else:
             pilot_of[tids[h]] = rids[lock_order[h][0]]
     return Grouping(

@@ -28,6 +28,7 @@ __all__ = [
     "robot_target_distances",
     "coverage_min_sum_travel_m",
     "bottleneck_time_s",
+    "bottleneck_assignment",
     "random_case",
 ]
 
@@ -164,6 +165,39 @@ def bottleneck_time_s(robot_xy, targets, dist: Optional[np.ndarray], capture_rad
         else:
             lo = mid + 1
     return float(vals[lo]) / float(v_max_mps)
+
+
+def bottleneck_assignment(cost: np.ndarray) -> tuple[float, dict[int, int]]:
+    """The bottleneck-optimal assignment of a (q targets, m robots) cost matrix (q <= m): the
+    injective map target -> robot whose largest cost is least, as (that cost, {target index: robot
+    index}); (inf, {}) when no map has a finite cost. A threshold search over the sorted distinct
+    costs: a threshold is feasible when ``linear_sum_assignment`` of the indicator "cost above it"
+    costs 0; of the maps at the least threshold, the one of least total cost (a second
+    ``linear_sum_assignment``). Raises ValueError if q > m or q = 0."""
+    C = np.asarray(cost, dtype=np.float64)
+    q, m = C.shape
+    if q == 0 or m < q:
+        raise ValueError(f"need m >= q >= 1 (m={m}, q={q})")
+    vals = np.unique(C[np.isfinite(C)])
+
+    def feasible(thr: float) -> bool:
+        over = (~(C <= thr)).astype(np.float64)
+        r, c = linear_sum_assignment(over)
+        return float(over[r, c].sum()) == 0.0
+
+    if vals.size == 0 or not feasible(float(vals[-1])):
+        return math.inf, {}
+    lo, hi = 0, vals.size - 1
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if feasible(float(vals[mid])):
+            hi = mid
+        else:
+            lo = mid + 1
+    thr = float(vals[lo])
+    big = 10.0 * float(np.abs(vals).sum()) + 1.0
+    r, c = linear_sum_assignment(np.where(C <= thr, C, big))
+    return thr, {int(i): int(j) for i, j in zip(r, c)}
 
 
 def _surface_distance(points: np.ndarray, cells: np.ndarray) -> np.ndarray:

@@ -42,6 +42,19 @@ def load_run_scenario(name_or_path: str | Path, runtime: Optional[str] = None, a
     return scenario
 
 
+def with_preset(scenario: Scenario, preset: str = "paper") -> Scenario:
+    """``scenario`` with the brain-parameter preset ``preset`` (``agent.core.params.PRESETS``)
+    under its own ``[params]``: a name the scenario sets keeps the scenario's value. The result's
+    ``scenario.toml`` lists the preset's values, so a run directory says what it ran."""
+    import dataclasses
+
+    from agent.core.params import preset_overrides
+
+    overrides = {**preset_overrides(preset), **scenario.params_overrides}
+    check_brain_overrides({k: v for k, v in overrides.items() if k not in Physics.names()})
+    return dataclasses.replace(scenario, params_overrides=overrides)
+
+
 def brain_params(scenario: Scenario) -> BrainParams:
     return BrainParams().with_overrides(scenario.brain_overrides)
 

@@ -110,7 +110,7 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
                  out: Optional[Path] = None, faults: Optional[list[str]] = None, clock: str = "lockstep",
                  quiet: bool = False, argv: Optional[list[str]] = None,
                  security: str = "usrpwd", view_port: Optional[int] = None,
-                 force: bool = True) -> tuple[Path, dict]:
+                 force: bool = True, preset: str = "paper") -> tuple[Path, dict]:
     """Run ``scenario`` into a fresh run directory (``coordinator.runtime.rundir``: ``out`` or
     ``runs/<time>-<name>``); returns it and the metrics. ``force``: an existing non-empty ``out``
     is replaced once the new run has started (``shoal run`` passes ``--force``, default off;
@@ -118,11 +118,17 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
     interrupted (Ctrl-C) after it writes its metrics and figures with end reason
     ``interrupted``. ``security``: the processes runtime's mode (``coordinator.runtime.trust``);
     the in-process runtime has no network to secure. ``view_port``: serve a live view of a
-    processes run on that port (0: any free one) while it runs (``coordinator.view``)."""
+    processes run on that port (0: any free one) while it runs (``coordinator.view``). ``preset``:
+    the brain-parameter preset (``agent.core.params.PRESETS``) under the scenario's own
+    ``[params]`` (``coordinator.runtime.configs.with_preset``); its values are in the run's
+    ``scenario.toml`` and reach every robot in its ``RobotConfig``, and ``run.json`` names it."""
     if runtime not in ("inproc", "processes"):
         raise ValueError(f"unknown runtime {runtime!r}")
     if runtime == "inproc" and clock != "lockstep":
         raise ValueError(f"the in-process runtime runs lockstep only, not --clock {clock}")
+    from coordinator.runtime.configs import with_preset
+
+    scenario = with_preset(scenario, preset)
     plan = FaultPlan.parse(faults or [], robot_ids=range(len(scenario.robots)))
     plan.check_runtime(runtime)  # before anything exists: network faults need the processes runtime,
     if plan.network:             # root, namespaces, iptables and tc
@@ -132,14 +138,14 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
     rundir = RunDir.create(out, scenario.name, force)
     try:
         return _run_in(rundir, scenario, runtime, method, plan, faults or [], clock, quiet, argv,
-                       security, view_port)
+                       security, view_port, preset)
     finally:
         rundir.finish()
 
 
 def _run_in(rundir: RunDir, scenario: Scenario, runtime: str, method: str, plan: FaultPlan, faults: list[str],
             clock: str, quiet: bool, argv: Optional[list[str]], security: str,
-            view_port: Optional[int]) -> tuple[Path, dict]:
+            view_port: Optional[int], preset: str = "paper") -> tuple[Path, dict]:
     run_dir = rundir.path
     (run_dir / "scenario.toml").write_text(scenario.to_toml())
     shown = None if quiet else print_progress
@@ -151,7 +157,7 @@ def _run_in(rundir: RunDir, scenario: Scenario, runtime: str, method: str, plan:
 
     started = time.time()
     extra: dict = {}
-    run_info = {"runtime": runtime, "clock": clock, "method": method, "faults": faults,
+    run_info = {"runtime": runtime, "clock": clock, "method": method, "preset": preset, "faults": faults,
                 "argv": argv or sys.argv}
 
     def on_start(network: dict) -> None:

@@ -1,0 +1,99 @@
+"""Steering deviations of the ``tuned`` preset (docs/algorithms.md §9): where a robot aims on its
+field and how fast its pilot drives. Each is off at its parameter's default, where the shoal
+brain is the paper's (eq. 12's adjacent command neuron, eq. 19's speed). Pure functions.
+
+* **Sight** (``ForceParams.sight_cells`` = k > 0): eq. 12 picks the best of the 8 cells around
+  the robot, so a robot heads at a neighbouring cell's centre and its path zig-zags between the
+  grid's 8 directions (octile paths, up to 8 % longer than straight ones). Instead the robot aims
+  at the farthest cell of the field's steepest-ascent chain (eq. 12 applied again from each
+  chain cell, at most k cells) that it sees in a straight line over free, remembered cells with
+  ``SIGHT_CLEARANCE_M`` to spare. The chain is the field's own route, so the field still decides
+  the way round obstacles; only the corners of the route are cut. When no farther cell is in
+  sight it is eq. 12's command neuron.
+* **Lead** (``ForceParams.pilot_lead_m`` = d > 0): eq. 19 drives a lone force C_A = 5 at
+  (2/π) arctan 5 = 0.87 V_max, so a pilot never reaches V_max. The pilot drives at V_max while it
+  hears every group mate within d of itself (no forager lags), and at eq. 19's speed otherwise.
+* **Pace** (``ForceParams.full_speed_force``, f > 0): a forager's eq. 19 rescaled so that a
+  force of magnitude f gives V_max (``paced_speed``): foragers in free travel keep up with a
+  leading pilot.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+
+from agent.core import forces as fz
+
+__all__ = ["SIGHT_CLEARANCE_M", "ascent_chain", "in_sight", "aim_index", "lead_speed", "paced_speed"]
+
+SIGHT_CLEARANCE_M = 0.3  # a sight line keeps this far from obstacle cells (the safe-step filter's job below it)
+_SAMPLE_M = 0.25  # the sight line is tested at this spacing
+_CORNERS = np.array([(0.0, 0.0), (1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)])
+
+
+def ascent_chain(activity: np.ndarray, start: Tuple[int, int], max_cells: int) -> list[Tuple[int, int]]:
+    """The steepest-ascent chain from ``start`` (eq. 12 from each cell in turn), at most
+    ``max_cells`` cells, ``start`` excluded; it ends at a peak or at the patch's edge."""
+    chain: list[Tuple[int, int]] = []
+    cur = (int(start[0]), int(start[1]))
+    for _ in range(int(max_cells)):
+        nxt = fz.attract_command(activity, cur)
+        if nxt is None:
+            break
+        chain.append(nxt)
+        cur = nxt
+    return chain
+
+
+def in_sight(blocked: np.ndarray, from_ij: Sequence[float], to_ij: Sequence[float],
+             clearance_m: float = SIGHT_CLEARANCE_M) -> bool:
+    """Is the straight line between two points (patch index coordinates, metres) clear: every
+    sample of it, and the corners of a square of half-side ``clearance_m`` around each, in a
+    cell of the patch that is not ``blocked``?"""
+    a = np.asarray(from_ij, dtype=np.float64)
+    b = np.asarray(to_ij, dtype=np.float64)
+    n = max(int(math.ceil(float(np.hypot(*(b - a))) / _SAMPLE_M)), 1)
+    t = np.linspace(0.0, 1.0, n + 1)[:, None]
+    pts = (a + t * (b - a))[:, None, :] + clearance_m * _CORNERS[None, :, :]
+    idx = np.rint(pts.reshape(-1, 2)).astype(np.int64)
+    nx, ny = blocked.shape
+    if np.any((idx[:, 0] < 0) | (idx[:, 1] < 0) | (idx[:, 0] >= nx) | (idx[:, 1] >= ny)):
+        return False
+    return not bool(blocked[idx[:, 0], idx[:, 1]].any())
+
+
+def aim_index(activity: np.ndarray, centre: Tuple[int, int], blocked: np.ndarray, pos_ij: Sequence[float],
+              max_cells: int) -> Optional[Tuple[int, int]]:
+    """The sight rule (module doc): the patch index to aim at, None where eq. 12 says stay.
+    ``pos_ij``: the robot's continuous position in patch index coordinates."""
+    chain = ascent_chain(activity, centre, max_cells)
+    if not chain:
+        return None
+    for cell in reversed(chain[1:]):
+        if in_sight(blocked, pos_ij, cell):
+            return cell
+    return chain[0]
+
+
+def lead_speed(eq19_speed_mps: float, v_max_mps: float, pilot_xy_m: Sequence[float],
+               mates_heard_xy_m: np.ndarray, mates: int, lead_m: float) -> float:
+    """The lead rule (module doc): V_max when all ``mates`` group mates are heard
+    (``mates_heard_xy_m``, (k, 2)) within ``lead_m`` of the pilot, else eq. 19's speed. A
+    pilot with no mates leads nobody: V_max."""
+    xy = np.asarray(mates_heard_xy_m, dtype=np.float64).reshape(-1, 2)
+    if xy.shape[0] < mates:
+        return eq19_speed_mps
+    if xy.shape[0] and float(np.max(np.hypot(xy[:, 0] - pilot_xy_m[0], xy[:, 1] - pilot_xy_m[1]))) > lead_m:
+        return eq19_speed_mps
+    return v_max_mps
+
+
+def paced_speed(force_magnitude: float, v_max_mps: float, full_speed_force: float) -> float:
+    """The pace rule (module doc): eq. 19's (2/π) arctan|F| V_max scaled by 1/((2/π) arctan f),
+    at most V_max."""
+    if force_magnitude <= 0.0:
+        return 0.0
+    return min(math.atan(force_magnitude) / math.atan(full_speed_force), 1.0) * v_max_mps
