@@ -87,6 +87,7 @@ class ShoalBrain:
         self._nb_xy = np.zeros((0, 2))
         self._nb_next_xy = np.zeros((0, 2))
         self._slots: Dict[str, _Slot] = {}
+        self._lead = steering.Lead()  # the tuned preset's lead rule (off by default)
         self._alpha_A = float(params.force.alpha_A0)
         self._alpha_key: Optional[Hashable] = None
         r = params.field.patch_radius_cells
@@ -180,9 +181,9 @@ class ShoalBrain:
             return speed
         if role.pilot_id == self.robot_id:
             if fo.pilot_lead_m > 0:
-                mates = set(role.mates)
-                heard = self._nb_xy[[n.robot_id in mates for n in others]] if others else self._nb_xy
-                speed = steering.lead_speed(speed, v_max, pos, heard, len(mates), fo.pilot_lead_m)
+                self._lead.reset((role.epoch, role.group))
+                heard = {n.robot_id: (n.x_m, n.y_m) for n in others if n.robot_id in role.mates}
+                speed = self._lead.speed(speed, v_max, pos, heard, role.mates, fo.pilot_lead_m)
         elif fo.full_speed_force > 0:
             speed = steering.paced_speed(math.hypot(float(F[0]), float(F[1])), v_max, fo.full_speed_force)
         return speed

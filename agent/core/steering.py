@@ -11,8 +11,9 @@ brain is the paper's (eq. 12's adjacent command neuron, eq. 19's speed). Pure fu
   the way round obstacles; only the corners of the route are cut. When no farther cell is in
   sight it is eq. 12's command neuron.
 * **Lead** (``ForceParams.pilot_lead_m`` = d > 0): eq. 19 drives a lone force C_A = 5 at
-  (2/π) arctan 5 = 0.87 V_max, so a pilot never reaches V_max. The pilot drives at V_max while it
-  hears every group mate within d of itself (no forager lags), and at eq. 19's speed otherwise.
+  (2/π) arctan 5 = 0.87 V_max, so a pilot never reaches V_max. The pilot drives at V_max while no
+  group mate lags (``Lead``: beyond d and falling behind, or not heard), and at eq. 19's speed
+  otherwise, so a lagging forager closes in at V_max - 0.87 V_max.
 * **Pace** (``ForceParams.full_speed_force``, f > 0): a forager's eq. 19 rescaled so that a
   force of magnitude f gives V_max (``paced_speed``): foragers in free travel keep up with a
   leading pilot.
@@ -27,7 +28,7 @@ import numpy as np
 
 from agent.core import forces as fz
 
-__all__ = ["SIGHT_CLEARANCE_M", "ascent_chain", "in_sight", "aim_index", "lead_speed", "paced_speed"]
+__all__ = ["SIGHT_CLEARANCE_M", "ascent_chain", "in_sight", "aim_index", "Lead", "paced_speed"]
 
 SIGHT_CLEARANCE_M = 0.3  # a sight line keeps this far from obstacle cells (the safe-step filter's job below it)
 _SAMPLE_M = 0.25  # the sight line is tested at this spacing
@@ -78,17 +79,29 @@ def aim_index(activity: np.ndarray, centre: Tuple[int, int], blocked: np.ndarray
     return chain[0]
 
 
-def lead_speed(eq19_speed_mps: float, v_max_mps: float, pilot_xy_m: Sequence[float],
-               mates_heard_xy_m: np.ndarray, mates: int, lead_m: float) -> float:
-    """The lead rule (module doc): V_max when all ``mates`` group mates are heard
-    (``mates_heard_xy_m``, (k, 2)) within ``lead_m`` of the pilot, else eq. 19's speed. A
-    pilot with no mates leads nobody: V_max."""
-    xy = np.asarray(mates_heard_xy_m, dtype=np.float64).reshape(-1, 2)
-    if xy.shape[0] < mates:
-        return eq19_speed_mps
-    if xy.shape[0] and float(np.max(np.hypot(xy[:, 0] - pilot_xy_m[0], xy[:, 1] - pilot_xy_m[1]))) > lead_m:
-        return eq19_speed_mps
-    return v_max_mps
+class Lead:
+    """The lead rule (module doc) with its one tick of memory: a mate *lags* when it is heard
+    farther than ``lead_m`` from the pilot and farther than it was the tick before (it is falling
+    behind, not closing in from a wide start), or when it is not heard at all. The memory is per
+    pilot role: ``reset`` when the role changes."""
+
+    def __init__(self) -> None:
+        self._before: dict[int, float] = {}
+        self._key: object = None
+
+    def reset(self, key: object) -> None:
+        if key != self._key:
+            self._key = key
+            self._before = {}
+
+    def speed(self, eq19_speed_mps: float, v_max_mps: float, pilot_xy_m: Sequence[float],
+              mates_heard: dict[int, Tuple[float, float]], mates: Sequence[int], lead_m: float) -> float:
+        """V_max while no mate lags, else eq. 19's speed; a pilot with no mates leads nobody: V_max."""
+        now = {r: math.hypot(xy[0] - pilot_xy_m[0], xy[1] - pilot_xy_m[1]) for r, xy in mates_heard.items()}
+        lags = any(r not in now for r in mates) or any(
+            d > lead_m and d > self._before.get(r, math.inf) for r, d in now.items())
+        self._before = now
+        return eq19_speed_mps if lags else v_max_mps
 
 
 def paced_speed(force_magnitude: float, v_max_mps: float, full_speed_force: float) -> float:
