@@ -88,12 +88,14 @@ def _breakdown(result: dict) -> list[str]:
     lines = ["## Where the mission time goes", "",
              "Each foraged case's mission time minus its bound, split into terms measured from the tick log of the "
              "last group's pilot (coordinator/bench/breakdown.py): they telescope, so they sum to the gap. "
-             "Mean seconds over the arm's foraged cases, and the share of the mean gap.", "",
-             "| term | " + " | ".join(f"{a} (s) | share" for a in arms) + " |",
+             "Mean seconds over the arm's foraged cases, and in per cent of the mean bound (so the terms add up "
+             "to mission time / bound - 1; compare.json has each term's share of the gap too).", "",
+             "| term | " + " | ".join(f"{a} (s) | % of bound" for a in arms) + " |",
              "|---|" + "---|---|" * len(arms)]
     for t in TERMS:
         lines.append(f"| {TERM_NAMES[t]} | " + " | ".join(
-            f"{result['breakdown'][a]['terms_s'][t]:+.2f} | {100 * (result['breakdown'][a]['share'][t] or 0):+.0f} %"
+            f"{result['breakdown'][a]['terms_s'][t]:+.2f} | "
+            f"{100 * result['breakdown'][a]['terms_s'][t] / result['breakdown'][a]['bound_time_s']:+.1f} %"
             for a in arms) + " |")
     lines.append("| **gap to the bound** | " + " | ".join(
         f"**{result['breakdown'][a]['gap_s']:.2f}** | {100 * (result['breakdown'][a]['accounted'] or 0):.0f} % "
@@ -172,7 +174,7 @@ def plot_breakdown(result: dict, path: Path) -> Path:
     plt = pyplot()
     arms = [a for a in _shoal_arms(result) if result["breakdown"].get(a)]
     rows = result["cases"]
-    fig, axes = plt.subplots(len(arms), 1, figsize=(max(7.0, 0.45 * len(rows) + 3), 3.4 * len(arms)), dpi=110,
+    fig, axes = plt.subplots(len(arms), 1, figsize=(max(7.0, 0.45 * len(rows) + 3), 3.4 * len(arms) + 0.4), dpi=110,
                              squeeze=False)
     for ax, arm in zip(axes[:, 0], arms):
         labels, stacks, gaps = [], [], []
@@ -196,15 +198,18 @@ def plot_breakdown(result: dict, path: Path) -> Path:
             up, down = up + pos, down + neg
         ax.scatter(x, gaps, marker="_", s=250, color="black", zorder=3, label="gap to the bound")
         ax.axhline(0, color="black", lw=0.6)
+        span = max(float(up.max()), 0.0) - min(float(down.min()), 0.0) or 1.0
+        ax.set_ylim(min(float(down.min()), 0.0) - 0.05 * span, max(float(up.max()), 0.0) + 0.05 * span)
         ax.set_xticks(x)
         ax.set_xticklabels(labels, fontsize=8)
         ax.set_ylabel("seconds")
         ax.set_title(f"{arm}: mission time minus bound, by term (mean gap {mb['gap_s']:.1f} s over "
                      f"{mb['cases']} cases)", fontsize=9)
         ax.grid(axis="y", alpha=0.3)
-    axes[0, 0].legend(fontsize=7, loc="upper left", ncol=3)
+    handles, names = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, names, fontsize=7, loc="upper center", ncol=5, frameon=False)
     axes[-1, 0].set_xlabel("case")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / (3.4 * len(arms) + 0.4)))
     fig.savefig(path)
     plt.close(fig)
     return path
