@@ -9,7 +9,8 @@ one is counted and dropped, never fatal):
 
 - ``on_control(key, payload)``: run control (``stop`` ends the robot: ``stopped`` turns True);
 - ``on_sense(key, payload)``: simworld's ``Sense`` for me; kept until ``next_sense`` takes it;
-- ``on_beacon(key, payload, now_ns)``: a neighbour's beacon (pose key);
+- ``on_beacon(key, payload, now_ns, arrived_ns)``: a neighbour's beacon (pose key); with the
+  monotonic times it is taken now and it arrived (for the age-at-use and delivery histograms);
 - ``on_liveliness(key, alive)``: a robot's liveliness token appeared or vanished.
 
 Per tick ``t``:
@@ -72,7 +73,8 @@ class RobotNode:
                        "rx_pose_outside_cells": 0, "rx_pose_late": 0, "beacon_timeouts": 0,
                        "beacons_used": 0, "ticks": 0, "gossip_tx_bytes": 0, "waits_cut_by_liveliness": 0,
                        "gossip_backlog_used": 0}
-        self.latency = LatencyHistogram()
+        self.latency = LatencyHistogram()  # a beacon's age when taken (publish -> on_beacon)
+        self.delivery = LatencyHistogram()  # publish -> arrival in my process (the bus's callback)
         self.stopped = False
         self.tick = -1
         self.gone: frozenset[int] = frozenset()  # robots whose liveliness token vanished
@@ -123,7 +125,7 @@ class RobotNode:
         # replace, never mutate: a driver may read the set from another thread
         self.gone = (self.gone - {rid}) if alive else (self.gone | {rid})
 
-    def on_beacon(self, key: str, payload: bytes, now_ns: int = 0) -> None:
+    def on_beacon(self, key: str, payload: bytes, now_ns: int = 0, arrived_ns: int = 0) -> None:
         """A beacon, taken during a tick (between ``begin_tick`` and ``decide``)."""
         self._received(payload)
         self.counts["rx_pose"] += 1
@@ -147,6 +149,8 @@ class RobotNode:
             return
         if b.sent_ns and now_ns:
             self.latency.add((now_ns - b.sent_ns) / 1e3)
+            if arrived_ns:
+                self.delivery.add((arrived_ns - b.sent_ns) / 1e3)
         if b.sender == self.robot_id:
             return
         implausible = self._implausible(b)
@@ -228,6 +232,13 @@ class RobotNode:
         have = self._early.get(self.tick, {})
         return self._want - self.gone <= have.keys()
 
+    def missing(self) -> frozenset[int]:
+        """The robots whose beacon of this tick ``ready`` still waits for (lockstep; real time
+        waits for none): what the driver can sleep until."""
+        if self.clock != "lockstep":
+            return frozenset()
+        return frozenset(self._want - self.gone - self._early.get(self.tick, {}).keys())
+
     def decide(self, timed_out: bool = False) -> Outgoing:
         """Decide tick ``t`` on what is in; returns ``Cmd(t)`` (and a report every 20 ticks).
         ``timed_out``: the driver's wait for ``ready()`` ran out (counted)."""
@@ -274,6 +285,7 @@ class RobotNode:
         counts.update(self.guard.snapshot())
         counts["rx_rejected"] = self.guard.rejected
         counts.update(self.latency.as_counts())
+        counts.update(self.delivery.as_counts("dlv_b"))
         g = self.agent.grouping
         if isinstance(g, GossipGrouping):
             counts["gossip_rejected"] = g.rejected

@@ -11,6 +11,13 @@ in-memory bus, and ``run`` below loops it on zenoh, waiting where a process must
 3. wait, bounded by ``beacon_wait_s``, until the node is ``ready()`` (lockstep), taking beacons;
 4. ``decide``: publish ``Cmd(t)``.
 
+The waits never poll and never wake per message: the inboxes tell one ``agent.wakeup.Wakeup``
+what came, and the main thread is woken when its ``Sense`` (or a control message, or liveliness
+news) is in and when the last beacon the node is missing is in: about two wake-ups a tick, plus
+one every ``RESEND_S`` of a wait. Each phase's CPU time (``time.thread_time``: the main thread
+only) and the wake-ups are counted in the report (``cpu_us_<phase>``, ``wakeups``,
+``wait_timeouts``), so ``shoal bench scale`` can say where a robot's tick goes.
+
 Nothing lost in lockstep: zenoh keeps nothing for a peer that is away, so while the world is
 absent (my router link is down, or simworld's liveliness token is gone: a restart) the waits of
 steps 1 and 3 do not run out, and what I sent last (my beacon while I wait for beacons, my
@@ -31,17 +38,19 @@ import logging
 import sys
 import time
 from pathlib import Path
+from typing import Optional
 
 from agent.config import ConfigError, RobotConfig
 from agent.node import Outgoing, RobotNode
-from wire.bus import Bus, Inbox, SubscriptionSet
+from agent.wakeup import SignalInbox, Wakeup
+from wire.bus import Bus, SubscriptionSet
 from wire.keys import Keys
 from wire.lifecycle import sigterm_as_keyboard_interrupt, watch_parent
 from wire.liveliness import StableLiveliness
 
 log = logging.getLogger("shoal.agent")
 
-POLL_S = 0.05  # longest sleep between checks for control messages while waiting
+WORLD_CHECK_S = 0.1  # a wait looks at the router link and simworld's token at most this often
 RESEND_S = 0.5  # a wait this long sends my last beacon or command again (idempotent)
 OUTAGE_CAP_S = 120.0  # a world absent this long is gone for good: stop waiting for it
 
@@ -53,19 +62,26 @@ class RobotDriver:
     def __init__(self, node: RobotNode, bus: Bus):
         self.node, self.bus = node, bus
         keys = node.keys
-        self.sense_inbox, self.pose_inbox, self.ctl_inbox = Inbox(), Inbox(), Inbox()
+        self.wakeup = wake = Wakeup()
+        self.sense_inbox, self.ctl_inbox = SignalInbox(wake, Wakeup.SENSE), SignalInbox(wake, Wakeup.SENSE)
+        self.pose_inbox = SignalInbox(wake, Wakeup.BEACON)
         self.pose_subs = SubscriptionSet(bus, self.pose_inbox, remote_only=True)
         self.liveliness = StableLiveliness(bus.connected)
+        self.cpu_us: dict[str, int] = {}  # main-thread CPU per phase of ``run`` (module doc)
         self.stamp_time = False  # processes stamp beacons with CLOCK_MONOTONIC (latency); in-process: 0
         self._last: dict[str, tuple[str, bytes]] = {}  # "beacon" / "cmd" -> what I published last
         self._subs = [bus.subscribe(keys.sense(node.robot_id), self.sense_inbox),
                       bus.subscribe(keys.ctl(), self.ctl_inbox),
-                      bus.watch_liveliness(keys.alive_all(), self.liveliness.on_change, history=False)]
+                      bus.watch_liveliness(keys.alive_all(), self._on_liveliness, history=False)]
         # hear the start neighbourhood before announcing myself: simworld starts tick 0 only once
         # every robot's token is up, and the bus has these subscriptions by then
         self.pose_subs.update(node.pose_exprs)
         self.token = None
         self.announce()
+
+    def _on_liveliness(self, key: str, alive: bool) -> None:  # a bus thread
+        self.liveliness.on_change(key, alive)
+        self.wakeup.notify(Wakeup.LIVELINESS)
 
     def announce(self) -> None:
         """Declare my liveliness token (again, after ``withdraw``)."""
@@ -97,11 +113,14 @@ class RobotDriver:
         for key, payload in self.sense_inbox.drain():
             self.node.on_sense(key, payload)
 
-    def take_beacons(self, first=None) -> None:
-        items = ([first] if first is not None else []) + self.pose_inbox.drain()
-        now_ns = time.monotonic_ns() if self.stamp_time else 0
-        for key, payload in items:
-            self.node.on_beacon(key, payload, now_ns)
+    def take_beacons(self) -> None:
+        items = self.pose_inbox.drain()
+        for key, _payload, _at in items:  # what the wake-up expects may have come before ``expect``
+            self.wakeup.beacon_from(key)
+        stamp = self.stamp_time
+        now_ns = time.monotonic_ns() if stamp else 0
+        for key, payload, arrived_ns in items:
+            self.node.on_beacon(key, payload, now_ns, arrived_ns if stamp else 0)
 
     def begin(self, sense) -> None:
         """Start the node's tick on ``sense``: publish the beacon, follow the node's cells."""
@@ -130,6 +149,7 @@ class RobotDriver:
     def run(self, beacon_wait_s: float, start_timeout_s: float = 120.0) -> str:
         """Tick until stopped or no ``Sense`` comes; returns why it ended."""
         first = True
+        clock = time.thread_time_ns
         try:
             while True:
                 sense = self._wait_sense(start_timeout_s if first else 30.0)
@@ -138,20 +158,42 @@ class RobotDriver:
                 if sense is None:
                     return "no_sense"
                 first = False
+                t0 = clock()
                 self.begin(sense)
+                self._count("begin", clock() - t0)
                 self._wait_ready(beacon_wait_s)
         finally:
             self.publish([self.node.report()])
+
+    def _count(self, phase: str, ns: int) -> None:
+        """Add ``ns`` of main-thread CPU to ``phase``; into the node's report counters."""
+        counts = self.node.counts
+        key = "cpu_us_" + phase
+        counts[key] = counts.get(key, 0) + ns // 1000
+        counts["wakeups"] = self.wakeup.wakeups
+        counts["wait_timeouts"] = self.wakeup.timeouts
 
     def _wait_sense(self, timeout_s: float):
         start = time.monotonic()
         deadline = start + timeout_s
         next_resend = start + RESEND_S
+        world = _WorldWatch(self, start)
+        clock = time.thread_time_ns
+        wake = self.wakeup
+        reasons = Wakeup.LIVELINESS  # look at liveliness once on entry
         while True:
-            self.take_control_and_senses()
+            t0 = clock()
+            wake.begin_round()
+            if reasons & Wakeup.LIVELINESS or not reasons:
+                self.take_liveliness()
+            for key, payload in self.ctl_inbox.drain():
+                self.node.on_control(key, payload)
+            for key, payload in self.sense_inbox.drain():
+                self.node.on_sense(key, payload)
+            sense = None if self.node.stopped else self.node.next_sense()
+            self._count("sense", clock() - t0)
             if self.node.stopped:
                 return None
-            sense = self.node.next_sense()
             if sense is not None:
                 return sense
             now = time.monotonic()
@@ -159,37 +201,70 @@ class RobotDriver:
                 self.resend("beacon")  # a neighbour may still wait for it
                 self.resend("cmd")
                 next_resend = now + RESEND_S
-            if not self.world_present() and now - start < OUTAGE_CAP_S:
-                deadline = max(deadline, now + timeout_s)  # an absent world is waited for
-            remaining = deadline - now
-            if remaining <= 0:
+            deadline = world.extend(deadline, now, timeout_s)
+            if now >= deadline:
                 return None
-            item = self.sense_inbox.get(timeout_s=min(POLL_S, remaining))
-            if item is not None:
-                self.node.on_sense(*item)
+            reasons = wake.wait(min(deadline, next_resend) - now)
 
     def _wait_ready(self, beacon_wait_s: float) -> None:
         start = time.monotonic()
         deadline = start + beacon_wait_s
         next_resend = start + RESEND_S
-        item = None
+        world = _WorldWatch(self, start)
+        clock = time.thread_time_ns
+        wake = self.wakeup
+        reasons = 0
         while True:
-            self.take_beacons(item)
-            self.take_liveliness()
-            if self.node.ready():
-                self.finish()
+            t0 = clock()
+            wake.begin_round()
+            wake.expect(self.node.missing())
+            self.take_beacons()
+            if reasons & Wakeup.LIVELINESS or not reasons:
+                self.take_liveliness()
+            ready = self.node.ready()
+            self._count("intake", clock() - t0)
+            if ready:
+                wake.stop_expecting()
+                self._finish_counted()
                 return
             now = time.monotonic()
             if now >= next_resend:  # my beacon may have gone into a gap
                 self.resend("beacon")
                 next_resend = now + RESEND_S
-            if not self.world_present() and now - start < OUTAGE_CAP_S:
-                deadline = max(deadline, now + beacon_wait_s)
-            remaining = deadline - now
-            if remaining <= 0:
-                self.finish(timed_out=True)
+            deadline = world.extend(deadline, now, beacon_wait_s)
+            if now >= deadline:
+                wake.stop_expecting()
+                self._finish_counted(timed_out=True)
                 return
-            item = self.pose_inbox.get(timeout_s=min(remaining, POLL_S))
+            reasons = wake.wait(min(deadline, next_resend) - now)
+
+    def _finish_counted(self, timed_out: bool = False) -> None:
+        clock = time.thread_time_ns
+        t0 = clock()
+        out = self.node.decide(timed_out)
+        t1 = clock()
+        self.publish(out)
+        self._last["cmd"] = out[0]
+        self._count("decide", t1 - t0)
+        self._count("publish", clock() - t1)
+
+
+class _WorldWatch:
+    """A wait's view of the world's presence: while my router link is not steady or simworld's
+    token is gone (and for at most ``OUTAGE_CAP_S``), a wait's deadline moves on. Looked at no
+    more often than ``WORLD_CHECK_S`` (``Bus.connected`` asks zenoh)."""
+
+    def __init__(self, driver: RobotDriver, start: float) -> None:
+        self.driver, self.start = driver, start
+        self.checked: Optional[float] = None
+
+    def extend(self, deadline: float, now: float, timeout_s: float) -> float:
+        if self.checked is not None and now - self.checked < WORLD_CHECK_S and now < deadline:
+            return deadline
+        self.checked = now
+        if not self.driver.world_present() and now - self.start < OUTAGE_CAP_S:
+            return max(deadline, now + timeout_s)  # an absent world is waited for
+        return deadline
 
 
 def read_config(source: str) -> RobotConfig:

@@ -1,7 +1,8 @@
 """Latency histograms that travel in ``Report`` counts and add up across processes.
 
 64 logarithmic bins from 10 us to ~10 s (ratio 10**(6/64) ~ 1.24 per bin); percentiles are read
-at bin resolution (within ~12 %). Counts are keys ``lat_bNN``.
+at bin resolution (within ~12 %). Counts are keys ``lat_bNN`` (another histogram of the same
+report: another ``prefix``, e.g. ``dlv_b`` for delivery latency).
 """
 
 from __future__ import annotations
@@ -31,16 +32,16 @@ class LatencyHistogram:
     def add(self, us: float) -> None:
         self.counts[bin_of(us)] += 1
 
-    def as_counts(self) -> dict[str, int]:
-        return {f"lat_b{b:02d}": n for b, n in enumerate(self.counts) if n}
+    def as_counts(self, prefix: str = "lat_b") -> dict[str, int]:
+        return {f"{prefix}{b:02d}": n for b, n in enumerate(self.counts) if n}
 
 
-def merged(reports: Iterable[Mapping[str, int]]) -> list[int]:
+def merged(reports: Iterable[Mapping[str, int]], prefix: str = "lat_b") -> list[int]:
     total = [0] * BINS
     for r in reports:
         for k, v in r.items():
-            if k.startswith("lat_b"):
-                total[int(k[5:])] += v
+            if k.startswith(prefix):
+                total[int(k[len(prefix):])] += v
     return total
 
 
