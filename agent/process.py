@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -59,8 +60,13 @@ class RobotDriver:
     """One node on one bus. The caller owns the bus (``close`` closes subscriptions and the
     token, not the bus)."""
 
-    def __init__(self, node: RobotNode, bus: Bus):
+    def __init__(self, node: RobotNode, bus: Bus, delivery: str = "cells"):
+        """``delivery``: "cells" (the node's cell subscriptions, moved as it moves) or
+        "broadcast" (every robot's pose, one subscription: the scale bench's comparison)."""
+        if delivery not in ("cells", "broadcast"):
+            raise ValueError(f"delivery must be 'cells' or 'broadcast', not {delivery!r}")
         self.node, self.bus = node, bus
+        self.broadcast = delivery == "broadcast"
         keys = node.keys
         self.wakeup = wake = Wakeup()
         self.sense_inbox, self.ctl_inbox = SignalInbox(wake, Wakeup.SENSE), SignalInbox(wake, Wakeup.SENSE)
@@ -75,7 +81,7 @@ class RobotDriver:
                       bus.watch_liveliness(keys.alive_all(), self._on_liveliness, history=False)]
         # hear the start neighbourhood before announcing myself: simworld starts tick 0 only once
         # every robot's token is up, and the bus has these subscriptions by then
-        self.pose_subs.update(node.pose_exprs)
+        self.pose_subs.update((keys.pose_cells(),) if self.broadcast else node.pose_exprs)
         self.token = None
         self.announce()
 
@@ -125,7 +131,8 @@ class RobotDriver:
     def begin(self, sense) -> None:
         """Start the node's tick on ``sense``: publish the beacon, follow the node's cells."""
         out = self.node.begin_tick(sense, time.monotonic_ns() if self.stamp_time else 0)
-        self.pose_subs.update(self.node.pose_exprs)
+        if not self.broadcast:
+            self.pose_subs.update(self.node.pose_exprs)
         self.publish(out)
         self._last["beacon"] = out[0]
 
@@ -303,6 +310,9 @@ def main(argv=None) -> int:
     # lockstep is deterministic only while no wait runs out (timeouts are counted): generous bounds;
     # garbage:all at 280 KB/robot/tick made 0.5 s run out on 2 cores
     p.add_argument("--beacon-wait-s", type=float, default=2.0)
+    p.add_argument("--delivery", choices=["cells", "broadcast"], default=os.environ.get("SHOAL_DELIVERY", "cells"),
+                   help="pose subscriptions: the cells of my hearing disc (default) or every pose "
+                        "(broadcast: shoal bench scale's comparison; default from SHOAL_DELIVERY)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format=f"r{args.robot} %(levelname)s %(message)s")
     sigterm_as_keyboard_interrupt()
@@ -319,7 +329,7 @@ def main(argv=None) -> int:
         print(f"r{args.robot}: error: config: {exc}", file=sys.stderr, flush=True)
         bus.close()
         return 2
-    driver = RobotDriver(RobotNode(config, keys), bus)
+    driver = RobotDriver(RobotNode(config, keys), bus, args.delivery)
     driver.stamp_time = True
     try:
         reason = driver.run(args.beacon_wait_s)

@@ -190,9 +190,12 @@ def cmd_bench(args) -> int:
     elif args.bench == "scale":
         from coordinator.bench.scale.bench import run_scale
 
+        clocks = ["lockstep", "realtime"] if args.clock == "both" else [args.clock]
         result = run_scale(out or Path("runs/bench-scale"), [int(n) for n in args.robots_list.split(",")],
-                           clock=args.clock, seconds=args.seconds,
-                           profile=args.profile if args.profile is not None else args.clock == "lockstep")
+                           clocks=clocks, seconds=args.seconds,
+                           profile=args.profile if args.profile is not None else "lockstep" in clocks,
+                           deliveries=args.delivery.split(","), securities=args.security.split(","),
+                           launcher=args.launcher)
     elif args.bench == "gossip":
         from coordinator.bench.gossip import run_gossip_bench
 

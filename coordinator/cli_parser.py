@@ -207,7 +207,15 @@ def build_parser(handlers: Mapping[str, Callable]) -> argparse.ArgumentParser:
     b.add_argument("--robots", dest="robots_arg", default=None,
                    help="compare: robots per case (9); scale: a list like 10,25,50,100")
     b.add_argument("--targets", type=_positive_int, default=2, help="compare: targets per case (default 2)")
-    b.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep", help="scale: the clock")
+    b.add_argument("--clock", choices=["lockstep", "realtime", "both"], default="lockstep",
+                   help="scale: the clock (both: lockstep, then real time up to the N where it breaks)")
+    b.add_argument("--delivery", default="cells",
+                   help="scale: pose delivery, 'cells' (neighbour-only cell subscriptions), 'broadcast' (every "
+                        "robot subscribes to every pose) or both, comma-separated")
+    b.add_argument("--security", default="usrpwd",
+                   help="scale: insecure, usrpwd (identities + ACL, the default) or tls, comma-separated for a column")
+    b.add_argument("--launcher", choices=["warm", "spawn"], default="warm",
+                   help="scale: robots forked by the warm launcher (default) or each spawned")
     b.add_argument("--seconds", type=_positive_float, default=10.0, help="scale: seconds per size")
     b.add_argument("--profile", action=argparse.BooleanOptionalAction, default=None,
                    help="scale: py-spy profile of the largest size (default: lockstep only; py-spy's "
@@ -245,6 +253,11 @@ def bench_args(parser: argparse.ArgumentParser, args) -> None:
             sizes = []
         if not sizes or min(sizes) < 1:
             parser.error(f"argument --robots: expected a list of robot counts like 10,25,50, got {args.robots_list!r}")
+        for name, allowed in (("delivery", ("cells", "broadcast")), ("security", ("insecure", "usrpwd", "tls"))):
+            values = getattr(args, name).split(",")
+            if not values or any(v not in allowed for v in values):
+                parser.error(f"argument --{name}: expected some of {', '.join(allowed)} (comma-separated), "
+                             f"got {getattr(args, name)!r}")
     else:
         try:
             args.robots = int(args.robots_arg) if args.robots_arg else 9

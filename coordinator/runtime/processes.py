@@ -24,6 +24,7 @@ from typing import Callable, Optional, Sequence
 from coordinator.runtime.configs import header_fields, robot_configs
 from coordinator.runtime.faults import ClaimTracker, FaultInjector, FaultPlan
 from coordinator.runtime.trust import create_trust
+from coordinator.runtime.warm import WarmLauncher
 from wire.acl import COORDINATOR, FAULT_INJECTOR, OBSERVER, SIMWORLD, robot_identity
 from simworld.scenario import Scenario
 from wire import codec
@@ -32,6 +33,11 @@ from wire.codec import RejectCounter
 from wire.keys import Keys
 from wire.latency import merged, percentile_ms
 from wire.messages import Cmd, Control, Report, TickEvent
+
+
+# a robot's allocator: two malloc arenas, not one per zenoh thread (each thread that allocates
+# would get its own and keep its pages)
+ROBOT_ENV = {"MALLOC_ARENA_MAX": os.environ.get("MALLOC_ARENA_MAX", "2")}
 
 
 def free_port() -> int:
@@ -144,11 +150,24 @@ class Swarm:
         self.simworld = self._spawn(self._simworld_argv, logs / "simworld.log", env, stdin_json=header)
         # a robot reads no file of the run: it asks the coordinator's queryable for its RobotConfig
         self.configs = robot_configs(scenario, method, clock)
-        for rid in self.configs:
-            netns = self.net.exec_prefix(rid) if self.net is not None else []
-            self.robots[rid] = self._spawn([*netns, sys.executable, "-m", "agent", "--robot", str(rid),
-                                            *self.common_args(robot_identity(rid), self.robot_endpoint)],
-                                           logs / f"robot-{rid}.log", env)
+        robot_env = dict(env, **ROBOT_ENV)
+        # robots are forked by a warm launcher (imports done once, pages shared); in network
+        # namespaces (``ip netns exec``), or with SHOAL_LAUNCHER=spawn, each is spawned
+        launcher = None
+        if self.net is None and os.environ.get("SHOAL_LAUNCHER", "warm") != "spawn":
+            launcher = WarmLauncher.start(robot_env, logs / "launcher.log")
+        try:
+            for rid in self.configs:
+                args = ["--robot", str(rid), *self.common_args(robot_identity(rid), self.robot_endpoint)]
+                if launcher is not None:
+                    self.robots[rid] = launcher.spawn(args, logs / f"robot-{rid}.log")
+                    continue
+                netns = self.net.exec_prefix(rid) if self.net is not None else []
+                self.robots[rid] = self._spawn([*netns, sys.executable, "-m", "agent", *args],
+                                               logs / f"robot-{rid}.log", robot_env)
+        finally:
+            if launcher is not None:
+                launcher.close()
         self.write_pids()
 
     def restart_router(self) -> None:

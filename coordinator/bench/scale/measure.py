@@ -20,6 +20,7 @@ from typing import Optional
 from coordinator.bench.harness import run_case
 from coordinator.bench.scale import proc_stats
 from coordinator.bench.scale import row as fields
+from coordinator.bench.scale.breakdown import ThreadSnapshots, breakdown_fields
 from coordinator.bench.scale.observer import RunObserver
 from coordinator.bench.scale.profiler import Profiler
 from coordinator.bench.scale.scenario import scale_scenario
@@ -29,11 +30,16 @@ from wire.ticklog import load_run
 
 
 def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Optional[Path] = None,
-            seed: int = 11) -> tuple[dict, Optional[Profiler]]:
-    """The row of N robots (``scale.json`` ``rows``) and, with ``profile_dir``, its profiler."""
+            seed: int = 11, delivery: str = "cells", security: str = "usrpwd",
+            launcher: str = "warm") -> tuple[dict, Optional[Profiler]]:
+    """The row of N robots (``scale.json`` ``rows``) and, with ``profile_dir``, its profiler.
+    ``delivery``: "cells" (a robot subscribes to the cells of its hearing disc) or "broadcast"
+    (to every pose: ``SHOAL_DELIVERY`` for the robots); ``security``: the runtime's mode;
+    ``launcher``: "warm" (forked by ``agent.launcher``) or "spawn" (``SHOAL_LAUNCHER``)."""
     scenario = scale_scenario(n, seconds, seed)
     warm_tick = steady_from(scenario.max_ticks)
     obs = RunObserver(timeline=profile_dir is not None)
+    snaps = ThreadSnapshots()
     # profile early enough to catch a large run before it degrades (liveliness loss at N=100)
     profiler = (Profiler(profile_dir, at_tick=max(2, min(warm_tick + 2, 10)), robots=(0, n // 3, (2 * n) // 3))
                 if profile_dir is not None else None)
@@ -41,13 +47,23 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     sampler = proc_stats.ChildSampler(run_dir, period_s=min(max(n / 400, 0.05), 0.25), progress=lambda: obs.tick)
     sampler.on_discover.append(obs.attach)
     machine = _Machine()
-    with _Watch(sampler, obs, profiler) as watch:
-        run_dir, metrics, error = run_case(scenario, run_dir, ["bench", "scale", str(n), clock],
-                                           runtime="processes", clock=clock)
+    env = {"SHOAL_DELIVERY": delivery, "SHOAL_LAUNCHER": launcher}
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        with _Watch(sampler, obs, profiler) as watch:
+            snaps.start(sampler, lambda: obs.tick, warm_tick)
+            run_dir, metrics, error = run_case(scenario, run_dir, ["bench", "scale", str(n), clock],
+                                               runtime="processes", clock=clock, security=security)
+            snaps.stop()
+    finally:
+        for k, v in saved.items():
+            os.environ.pop(k) if v is None else os.environ.__setitem__(k, v)
     machine.after(ours=set(sampler.procs) | {p.pid for p in (profiler.procs if profiler else [])})
 
-    row: dict = {"robots": n, "clock": clock, "run_dir": str(run_dir), "error": error,
-                 "end_reason": metrics.get("end_reason"), "warm_tick": warm_tick}
+    row: dict = {"robots": n, "clock": clock, "delivery": delivery, "security": security, "launcher": launcher,
+                 "run_dir": str(run_dir), "error": error, "end_reason": metrics.get("end_reason"),
+                 "warm_tick": warm_tick}
     try:
         _header, ticks, _end = load_run(run_dir)
     except (ValueError, FileNotFoundError) as exc:
@@ -66,7 +82,9 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     # launch (router, simworld, N robots) until the first tick event: process startup + token wait
     firsts = [smp[0] for p in sampler.by_role("simworld") for smp in p.samples if smp[2] is not None][:1]
     row["launch_to_first_tick_s"] = round(firsts[0] - machine.t_start, 1) if firsts else None
-    row.update(fields.message_fields(metrics, obs.steady_rates(warm_tick)))
+    steady = obs.steady_rates(warm_tick)
+    row.update(fields.message_fields(metrics, steady))
+    row["breakdown"] = breakdown_fields(snaps, steady, n)
     row["robots_exited_early"] = fields.early_exits(sampler, run_dir, last_tick)
     row["observer_error"] = obs.error
     if obs.timeline is not None:

@@ -18,6 +18,7 @@ from typing import Optional
 
 from coordinator.bench.scale import proc_stats
 from wire.bus import Inbox
+from wire.latency import BINS, percentile_ms
 
 
 class TimedInbox(Inbox):
@@ -100,17 +101,26 @@ class RunObserver:
                 continue
             robots += 1
             for k, v in last[2].items():
-                if isinstance(v, int) and not k.startswith("lat_b"):
+                if isinstance(v, int):
                     delta[k] += v - first[2].get(k, 0)
         if robots == 0 or delta["ticks"] <= 0:
             return None
         return _rates(robots, delta)
 
 
+PHASES = ("sense", "begin", "intake", "decide", "publish")  # agent.process: main-thread CPU per phase
+
+
 def _rates(robots: int, delta: Counter) -> dict:
     t = delta["ticks"]
     quiet = delta["gossip_quiet_beacons"]
+    age = [delta.get(f"lat_b{b:02d}", 0) for b in range(BINS)]
+    delivery = [delta.get(f"dlv_b{b:02d}", 0) for b in range(BINS)]
     return {"robots": robots, "robot_ticks": t,
+            **{f"cpu_ms_{p}": delta[f"cpu_us_{p}"] / t / 1e3 for p in PHASES},
+            "driver_wakeups": (delta["wakeups"] + delta["wait_timeouts"]) / t,
+            "pose_delivery_p50_ms": percentile_ms(delivery, 0.5), "pose_delivery_p99_ms": percentile_ms(delivery, 0.99),
+            "beacon_age_p50_ms": percentile_ms(age, 0.5), "beacon_age_p99_ms": percentile_ms(age, 0.99),
             "msgs_out": delta["tx_msgs"] / t, "bytes_out": delta["tx_bytes"] / t,
             "msgs_in": delta["rx_msgs"] / t, "bytes_in": delta["rx_bytes"] / t,
             "pose_received": delta["rx_pose"] / t, "gossip_bytes": delta["gossip_tx_bytes"] / t,

@@ -7,7 +7,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Optional
 
-from coordinator.bench.scale.profiler import Profiler
+from coordinator.bench.scale.profiler import RATE_HZ, Profiler
 
 
 def _frame_label(frame: str, line: bool = True) -> str:
@@ -85,7 +85,7 @@ def write_profile(path: Path, profiler: Optional[Profiler], row: Optional[dict],
         lines.append("(no profile: the run never reached the profiling tick)")
         path.write_text("\n".join(lines) + "\n")
         return
-    lines.append(f"Profiles from tick {profiler.at_tick}, ~{profiler.duration_s:.0f} s, py-spy 100 Hz non-blocking.")
+    lines.append(f"Profiles from tick {profiler.at_tick}, ~{profiler.duration_s:.0f} s, py-spy {RATE_HZ} Hz non-blocking, niced.")
     lines += profiler.notes
     if "simworld" in profiler.targets:
         lines += _simworld_lines(profiler)

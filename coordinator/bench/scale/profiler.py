@@ -16,6 +16,9 @@ from typing import Optional
 from coordinator.bench.scale import proc_stats
 
 
+RATE_HZ = 50
+
+
 class Profiler:
     """From ``at_tick`` for ``duration_s``: ``py-spy record`` on simworld and on a few robots
     (``--gil``: where Python CPU goes; ``--idle --threads``, simworld and the first robot only:
@@ -63,8 +66,11 @@ class Profiler:
             for mode, flags in modes:
                 out = self.out_dir / f"pyspy-{name}-{mode}.txt"
                 err = open(self.out_dir / f"pyspy-{name}-{mode}.log", "wb")
+                # niced and at 50 Hz: the robots' own phase timers are the always-on measurement;
+                # py-spy must not starve them (at 100 Hz on 4 processes it cost ~30 % of ticks/s)
                 self.procs.append(subprocess.Popen(
-                    [pyspy, "record", "--pid", str(pid), "--duration", str(int(self.duration_s)), "--rate", "100",
+                    ["nice", "-n", "10", pyspy, "record", "--pid", str(pid), "--duration", str(int(self.duration_s)),
+                     "--rate", str(RATE_HZ),
                      "--format", "raw", "--nonblocking", *flags, "--output", str(out)],
                     stdout=err, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
                 err.close()

@@ -39,7 +39,8 @@ _MESSAGE_KEYS = ("msgs_out_per_robot_tick", "bytes_out_per_robot_tick", "msgs_in
                  "late_beacons", "robots_reporting", "rejected_total")
 _STEADY_PER_TICK = ("msgs_out", "bytes_out", "msgs_in", "bytes_in", "pose_received", "gossip_bytes",
                     "beacons_used", "beacon_timeouts", "gossip_census_bytes")
-_STEADY_OTHER = ("gossip_quiet_fraction", "gossip_quiet_bytes_per_beacon", "epochs_started_per_robot_s")
+_STEADY_OTHER = ("gossip_quiet_fraction", "gossip_quiet_bytes_per_beacon", "epochs_started_per_robot_s",
+                 "pose_delivery_p50_ms", "pose_delivery_p99_ms", "beacon_age_p50_ms", "beacon_age_p99_ms")
 
 
 def _pct(v: Optional[float]) -> Optional[float]:
