@@ -231,6 +231,21 @@ def test_shoal_report_rebuilds_metrics_and_figures_from_the_log(done_run, tmp_pa
     assert "all foraged" in res.stdout
 
 
+@pytest.mark.slow
+def test_shoal_report_rebuilds_a_processes_runs_metrics(tmp_path, short):
+    """A processes run's metrics.json is the log's report plus the live sections (messages and
+    processes, which only the running coordinator saw): ``shoal report`` gives it back whole."""
+    out = tmp_path / "procs"
+    code, _o, err = shoal("run", str(short), "--runtime", "processes", "--out", str(out), "--quiet")
+    assert code == 0, err
+    wrote = json.loads((out / "metrics.json").read_text())
+    (out / "trajectories.png").unlink()
+    res = run_shoal("report", str(out))
+    assert res.returncode == 0, res.stderr
+    assert json.loads((out / "metrics.json").read_text()) == wrote
+    assert (out / "trajectories.png").is_file()
+
+
 def test_shoal_report_of_a_cut_log_reports_up_to_the_damage(done_run, tmp_path):
     cut = tmp_path / "cut"
     shutil.copytree(done_run, cut)
