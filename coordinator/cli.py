@@ -202,14 +202,14 @@ def cmd_bench(args) -> int:
 
         result = run_reelect(out or Path("runs/bench-reelect"), trials=args.trials, runtime=args.runtime)
     elif args.bench == "chaos":
-        from coordinator.bench_chaos import DEFAULT_DELAY, DEFAULT_LOSS, DEFAULT_SCENARIOS, run_chaos
+        from coordinator.bench.chaos import DEFAULT_DELAY, DEFAULT_LOSS, DEFAULT_SCENARIOS, run_chaos
 
         result = run_chaos(out or Path("runs/bench-chaos"), loss=cli_parser.floats(args.loss) or DEFAULT_LOSS,
                            delay=cli_parser.floats(args.delay) or DEFAULT_DELAY, seeds=args.seeds,
                            scenarios=tuple(args.scenarios.split(",")) if args.scenarios else DEFAULT_SCENARIOS,
                            kill_at=args.kill_at, max_time_s=args.max_time, quick=args.quick)
     elif args.bench == "soak":
-        from coordinator.bench_soak import run_soak
+        from coordinator.bench.soak import run_soak
 
         result = run_soak(out or Path("runs/bench-soak"), robots=args.robots if args.robots_arg else 50,
                           duration_s=args.duration, period_s=args.period)

@@ -170,7 +170,7 @@ COMMIT
 
 
 def test_false_deaths_are_the_deaths_no_fault_explains():
-    from coordinator.bench_chaos import false_deaths
+    from coordinator.bench.chaos import false_deaths
 
     def rec(s, *ev):
         return {"s": s, "ev": list(ev)}
@@ -406,7 +406,7 @@ def test_ctrl_c_removes_the_runs_network(tmp_path):
 @needs_net
 @pytest.mark.slow
 def test_bench_chaos_runs_a_tiny_grid(tmp_path):
-    from coordinator.bench_chaos import run_chaos
+    from coordinator.bench.chaos import run_chaos
 
     result = run_chaos(tmp_path / "chaos", loss=(10,), delay=(20,), seeds=1, scenarios=("paper-4.2",),
                        kill_at=3.0, max_time_s=6.0)
@@ -424,7 +424,7 @@ def test_bench_chaos_runs_a_tiny_grid(tmp_path):
 
 
 def test_soak_growth_flags_what_grew_after_the_warm_up():
-    from coordinator.bench_soak import growth, read_proc
+    from coordinator.bench.soak import growth, read_proc
 
     rss, fds, threads = read_proc(os.getpid())
     assert rss > 0 and fds > 0 and threads >= 1
@@ -439,7 +439,7 @@ def test_soak_growth_flags_what_grew_after_the_warm_up():
 
 @pytest.mark.slow
 def test_bench_soak_samples_every_process_of_a_short_run(tmp_path):
-    from coordinator.bench_soak import run_soak
+    from coordinator.bench.soak import run_soak
 
     result = run_soak(tmp_path / "soak", robots=6, duration_s=6.0, period_s=0.5, warmup_s=1.0)
     saved = json.loads((tmp_path / "soak" / "soak.json").read_text())

@@ -3,5 +3,6 @@
 - ``harness``: output directory and files, progress lines, tables, seeded case streams, runs,
   the process pool;
 - ``compare`` (Table 1, with the lower bounds of ``bounds``), ``brain``, ``params`` (fig. 7),
-  ``gossip``, ``reelect``; ``scale/``: the processes runtime at N robots.
+  ``gossip``, ``reelect``; ``chaos`` (real-time runs under loss x delay), ``soak`` (do long runs
+  grow?); ``scale/``: the processes runtime at N robots.
 """

@@ -23,11 +23,12 @@ from __future__ import annotations
 import json
 import os
 import statistics
-import sys
 import threading
 import time
 from pathlib import Path
 from typing import Optional
+
+from coordinator.bench.harness import BenchOutput, progress, pyplot
 
 LIMIT = 0.05
 WINDOW = 0.1
@@ -173,12 +174,9 @@ def summarise(series: dict, warmup_s: float, period_s: float) -> tuple[dict, dic
 
 
 def plot_soak(series: dict, warmup_s: float, path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
 
+    plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
     sim = series.get("simworld") or []
     end = sim[-1][0] if sim else float("inf")  # the mission's end: later samples are the finish step
@@ -212,13 +210,13 @@ def run_soak(out_dir: Path, robots: int = 50, duration_s: float = 1800.0, period
              warmup_s: Optional[float] = None, seed: int = 3) -> dict:
     from coordinator.runtime.run import run_scenario
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out = BenchOutput(out_dir)
+    out_dir = out.dir
     warmup = warmup_s if warmup_s is not None else max(60.0, 0.1 * duration_s)
     run_dir = out_dir / "run"
     scenario = soak_scenario(robots, duration_s, seed)
-    print(f"bench soak: {robots} robots, real time, {duration_s:g} s, sampling every {period_s:g} s, "
-          f"warm-up {warmup:g} s -> {out_dir}", flush=True)
+    progress(f"bench soak: {robots} robots, real time, {duration_s:g} s, sampling every {period_s:g} s, "
+          f"warm-up {warmup:g} s -> {out_dir}")
     sampler = Sampler(run_dir, period_s).start()
     t0 = time.monotonic()
     try:
@@ -237,12 +235,9 @@ def run_soak(out_dir: Path, robots: int = 50, duration_s: float = 1800.0, period
     }
     flagged = summary["flagged"]
     result = {"summary": summary, "processes": per, "series": sampler.series, "run_dir": str(run_dir)}
-    (out_dir / "soak.json").write_text(json.dumps(result) + "\n")
-    try:
-        plot_soak(sampler.series, warmup, out_dir / "soak.png",
-                  f"shoal bench soak: {robots} robots, real time, {duration_s / 60:g} min")
-    except Exception as exc:
-        print(f"soak.png not written: {exc}", file=sys.stderr)
+    out.write_json("soak.json", result)
+    out.write_figure("soak.png", lambda path: plot_soak(
+        sampler.series, warmup, path, f"shoal bench soak: {robots} robots, real time, {duration_s / 60:g} min"))
     if summary["robots_exited_early"]:
         print(f"  {summary['robots_exited_early']} robot(s) exited before the mission ended (median at "
               f"{summary['robot_exit_s_median']:.0f} s): their growth covers their life only")

@@ -24,22 +24,21 @@ collisions, false deaths and violations. Writes ``chaos.json`` (cells and every 
 ``chaos.png`` (one row per scenario: success rate, mission time, false deaths, re-election time
 over loss x delay). ``--quick``: loss 0/20, delay 0/50, one seed, paper-4.2 only, 12 s runs.
 
-Self-contained (only ``coordinator.runtime.run``, ``coordinator.check``, ``wire.ticklog``
-and ``simworld.scenario``), so it moves as one file. Needs root (network faults, see
+Writes through ``coordinator.bench.harness`` like every bench. Needs root (network faults, see
 ``coordinator.runtime.netns``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import shutil
-import sys
 import time
 from pathlib import Path
 from typing import Optional
+
+from coordinator.bench.harness import BenchOutput, progress, pyplot
 
 DEFAULT_LOSS = (0, 5, 10, 20, 30)
 DEFAULT_DELAY = (0, 20, 50, 100)
@@ -123,13 +122,11 @@ def false_deaths(ticks: list[dict]) -> list[dict]:
     return out
 
 
-def _check(run_dir: Path) -> Optional[int]:
-    try:
-        from coordinator.check.invariants import check_run
+def _check(run_dir: Path) -> int:
+    """How many ``shoal check`` violations the run has (a damaged log counts as one)."""
+    from coordinator.check.invariants import check_run
 
-        return len(check_run(run_dir))
-    except Exception:  # a checker being refactored elsewhere must not sink the bench
-        return None
+    return len(check_run(run_dir))
 
 
 def run_cell(out_dir: Path, scenario: str, loss: float, delay: float, seed_offset: int,
@@ -211,12 +208,9 @@ def summarise(rows: list[dict]) -> list[dict]:
 
 
 def plot_chaos(cells: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
 
+    plt = pyplot()
     scenarios = sorted({c["scenario"] for c in cells}, key=lambda s: (s != "paper-4.2", s))
     losses = sorted({c["loss_pct"] for c in cells})
     delays = sorted({c["delay_ms"] for c in cells})
@@ -272,30 +266,30 @@ def run_chaos(out_dir: Path, loss=DEFAULT_LOSS, delay=DEFAULT_DELAY, seeds: int 
     if quick:
         loss, delay, seeds, scenarios = QUICK["loss"], QUICK["delay"], QUICK["seeds"], QUICK["scenarios"]
         max_time_s = max_time_s if max_time_s is not None else QUICK["max_time_s"]
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out = BenchOutput(out_dir)
+    out_dir = out.dir
     from coordinator.runtime.netns import preflight
 
     preflight(25)  # fail before the first run, not in every cell
     grid = [(sc, lo, de, s) for sc in scenarios for s in range(seeds) for lo in loss for de in delay]
-    print(f"bench chaos: {len(grid)} runs ({', '.join(scenarios)}; loss {list(loss)} %; delay {list(delay)} ms; "
-          f"{seeds} seed(s); kill:pilot@{kill_at if kill_at is not None and kill_at >= 0 else '-'})", flush=True)
+    progress(f"bench chaos: {len(grid)} runs ({', '.join(scenarios)}; loss {list(loss)} %; delay {list(delay)} ms; "
+          f"{seeds} seed(s); kill:pilot@{kill_at if kill_at is not None and kill_at >= 0 else '-'})")
     rows = []
     started = time.monotonic()
     result: dict = {}
     for k, (sc, lo, de, s) in enumerate(grid):
         row = run_cell(out_dir, sc, lo, de, s, kill_at, max_time_s)
         rows.append(row)
-        print(f"  [{k + 1}/{len(grid)}] {sc} loss {lo:g}% delay {de:g}ms seed {row['seed']}: "
+        progress(f"  [{k + 1}/{len(grid)}] {sc} loss {lo:g}% delay {de:g}ms seed {row['seed']}: "
               + (f"ERROR {row['error']}" if row.get("error") else
                  f"foraged {row['foraged']} in {_fmt(row['mission_time_s'])} s, collisions {row['collisions']}, "
                  f"epochs {row['epochs']}, false deaths {row['false_deaths']}, re-elect {_fmt(row['reelect_s'])} s, "
                  f"violations {row['violations']}, drop {_fmt(row['drop_fraction'])}, delay "
-                 f"{_fmt(row['delay_realised_ms'])} ms") + f" (wall {row.get('wall_s')} s)", flush=True)
+                 f"{_fmt(row['delay_realised_ms'])} ms") + f" (wall {row.get('wall_s')} s)")
         result = {"loss_pct": list(loss), "delay_ms": list(delay), "seeds": seeds, "scenarios": list(scenarios),
                   "kill_at_s": kill_at, "max_time_s": max_time_s, "complete": k + 1 == len(grid),
                   "wall_s": round(time.monotonic() - started, 1), "cells": summarise(rows), "rows": rows}
-        (out_dir / "chaos.json").write_text(json.dumps(result, indent=1) + "\n")  # after every run: partial results survive
+        out.write_json("chaos.json", result)  # after every run: partial results survive
         if row.get("end_reason") == "interrupted":  # Ctrl-C stopped that run: stop the grid too
             raise KeyboardInterrupt
     print("cells (success, mission s, collisions, epochs, false deaths, re-elect s, violations):")
@@ -303,8 +297,5 @@ def run_chaos(out_dir: Path, loss=DEFAULT_LOSS, delay=DEFAULT_DELAY, seeds: int 
         print(f"  {c['scenario']:9s} loss {c['loss_pct']:>4g}% delay {c['delay_ms']:>4g}ms: "
               f"{c['success_rate']:.2f}  {_fmt(c['mission_time_s_median'])}  {c['collisions']}  "
               f"{_fmt(c['epochs_median'])}  {c['false_deaths']}  {_fmt(c['reelect_s_median'])}  {c['violations']}")
-    try:
-        plot_chaos(result.get("cells", []), out_dir / "chaos.png")
-    except Exception as exc:  # the numbers matter more than the figure
-        print(f"chaos.png not written: {exc}", file=sys.stderr)
+    out.write_figure("chaos.png", lambda path: plot_chaos(result.get("cells", []), path))
     return result
