@@ -7,7 +7,10 @@ re-admitted). ``simworld.process`` drives it on zenoh; the in-process runner dri
 on the in-memory bus.
 
 Inputs: ``on_cmd(key, payload)``, ``on_control(key, payload)`` (stop, partition, fault notes),
-``on_liveliness(key, alive)``. Every payload is validated; a rejected one is counted.
+``on_liveliness(key, alive)``. Every payload is validated; a rejected one is counted. The
+planned partitions come with the header (``partition_schedule``): the world switches each at its
+start and end ticks itself, noting ``partition`` and ``fault``/``fault_end`` as a ``Control``
+would, so both runtimes cut the radio at the same tick.
 
 Per tick ``t``:
 
@@ -114,7 +117,9 @@ class SimworldNode:
         return True
 
     def begin_tick(self) -> Outgoing:
-        """Apply liveliness news, then ``Sense(t)`` for every live robot."""
+        """Switch the partitions due at ``t``, apply liveliness news, then ``Sense(t)`` for every
+        live robot."""
+        self._switch_partitions()
         self.apply_liveliness()
         self._got = {}
         out = []
@@ -190,6 +195,20 @@ class SimworldNode:
                 self.session.kill(rid, "liveliness_lost")
             elif alive and not world.robots[rid].alive:
                 self.session.revive(rid, "liveliness_back")
+
+    def _switch_partitions(self) -> None:
+        """The header's ``partition_schedule`` entries that start or end at this tick, in plan
+        order (each one's start before its end). A resumed simworld replayed the earlier ones."""
+        tick = self.session.tick
+        for p in self.session.header.get("partition_schedule") or ():
+            for phase, at in (("start", p["start_tick"]), ("end", p["end_tick"])):
+                if at != tick:
+                    continue
+                self.session.set_partition(p["rule"], end=phase == "end")
+                self.session.note("partition", rule=p["rule"], **({"op": "end"} if phase == "end" else {}))
+                self.session.note("fault" if phase == "start" else "fault_end", fault_kind="partition",
+                                  target=p["rule"], at_s=float(p["at_s"]), duration_s=p["duration_s"], robots=[],
+                                  spec=p["spec"])
 
     def _note_fault(self, args: dict) -> None:
         robots = [int(r) for r in str(args.pop("robots", "")).split(",") if r != ""]

@@ -216,11 +216,19 @@ def test_paused_pilot_is_replaced_and_steps_down_on_resume(tmp_path):
 
 
 def test_partition_both_sides_keep_foraging_and_merge(tmp_path):
-    m = _run(load_scenario("paper-4.2"), tmp_path / "part", "processes", ["partition:x<35@3+6"])
+    """Two overlapping partitions in lockstep: both sides forage and merge, and the processes run
+    is the in-process one bit for bit (simworld switches each partition at its tick from the
+    header's ``partition_schedule``; a Control from the coordinator landed a tick or two late)."""
+    faults = ["partition:x<35@3+6", "partition:y<20@5+2"]
+    m = _run(load_scenario("paper-4.2"), tmp_path / "part", "processes", faults)
     f = m["faults"][0]
     assert m["all_foraged"]
     assert f["recovered_after_s"] is not None
     assert check_run(tmp_path / "part") == []
+    inproc = _run(load_scenario("paper-4.2"), tmp_path / "inproc", "inproc", faults)
+    assert m["trajectory_sha256"] == inproc["trajectory_sha256"]
+    assert [(r["spec"], r["detected_after_s"]) for r in m["faults"]] == \
+        [(r["spec"], r["detected_after_s"]) for r in inproc["faults"]]
 
 
 def test_ctrl_c_stops_every_child_and_records_how_the_run_ended(tmp_path):

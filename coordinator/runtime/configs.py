@@ -59,9 +59,13 @@ def header_fields(scenario: Scenario, method: str, runtime: str, clock: str,
                   fault_plan: Sequence[str] = ()) -> dict[str, Any]:
     """The tick-log header fields the coordinator contributes (simworld adds the world's);
     ``fault_plan``: the spec of every planned fault, so the log alone tells one that never
-    applied (``coordinator.report.fault_metrics``)."""
+    applied (``coordinator.report.fault_metrics``), and the partitions among them as simworld
+    switches them (``partition_schedule``)."""
+    from coordinator.runtime.faults import FaultPlan, partition_schedule
+
     return {"method": method, "runtime": runtime, "clock": clock, "brain": brain_params(scenario).as_dict(),
-            "fault_plan": list(fault_plan)}
+            "fault_plan": list(fault_plan),
+            "partition_schedule": partition_schedule(FaultPlan.parse(list(fault_plan)), scenario.dt_s)}
 
 
 def params_from_header(header: dict) -> tuple[Physics, BrainParams]:

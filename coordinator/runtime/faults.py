@@ -34,6 +34,7 @@ and derive ``detected_after_s`` and ``recovered_after_s`` from the log.
 
 from __future__ import annotations
 
+import math
 import re
 import time
 from dataclasses import dataclass, field
@@ -249,6 +250,28 @@ class FaultPlan:
         return plan
 
 
+def first_tick_at(time_s: float, dt_s: float) -> int:
+    """The first tick ``t`` whose mission time ``t * dt_s`` reaches ``time_s`` (to 1e-9 s): the
+    tick at which ``FaultInjector.poll`` starts a fault due at ``time_s``."""
+    t = max(0, math.ceil((time_s - 1e-9) / dt_s))
+    while t > 0 and (t - 1) * dt_s + 1e-9 >= time_s:
+        t -= 1
+    while t * dt_s + 1e-9 < time_s:
+        t += 1
+    return t
+
+
+def partition_schedule(plan: FaultPlan, dt_s: float) -> list[dict]:
+    """The plan's partitions as simworld applies them (tick-log header ``partition_schedule``):
+    ``spec``, ``rule``, ``at_s``, ``duration_s``, ``start_tick`` and ``end_tick`` (first ticks at
+    or after start and end, ``first_tick_at``), in plan order. A partition is a property of the
+    world's radio, so the world switches it at its tick itself; a message from the coordinator
+    would land a tick or two late in the processes runtime, and the runtimes would disagree."""
+    return [{"spec": f.spec, "rule": f.target, "at_s": f.at_s, "duration_s": f.duration_s,
+             "start_tick": first_tick_at(f.at_s, dt_s), "end_tick": first_tick_at(f.at_s + f.duration_s, dt_s)}
+            for f in plan.faults if f.kind == "partition"]
+
+
 class Actuator(Protocol):
     """How a runtime carries out the faults that act on robots: signals to processes
     (``coordinator.runtime.processes``) or calls on nodes (``coordinator.runtime.inproc``)."""
@@ -285,10 +308,11 @@ ControlSender = Callable[..., None]  # control(kind, tick, **args): a Control me
 
 class FaultInjector:
     """The one fault injector of both runtimes. ``poll`` starts and ends the faults due at the
-    mission time it is given; robot faults go to the runtime's ``Actuator``, partitions and the
-    fault records (``fault``, ``fault_end`` notes in the tick log) go to simworld as ``Control``
-    messages over the run's bus, the same in both runtimes. ``pilot`` targets resolve from the
-    robots' own claims (``ClaimTracker``), never from anyone's decision."""
+    mission time it is given; robot faults go to the runtime's ``Actuator``, the fault records
+    (``fault``, ``fault_end`` notes in the tick log) go to simworld as ``Control`` messages over
+    the run's bus, the same in both runtimes. Partitions are not the injector's: simworld switches
+    them at their ticks from the header's ``partition_schedule``. ``pilot`` targets resolve from
+    the robots' own claims (``ClaimTracker``), never from anyone's decision."""
 
     def __init__(self, plan: FaultPlan, actuator: Actuator, control: ControlSender,
                  stamp_wall: bool = False):
@@ -303,6 +327,8 @@ class FaultInjector:
     def poll(self, time_s: float, tick: int, claims: "ClaimTracker") -> None:
         now = time_s + 1e-9
         for f in self.plan.faults:
+            if f.kind == "partition":
+                continue  # simworld's (partition_schedule)
             if f.kind == "kill" and f.target in PROCESS_TARGETS:
                 self._outage(f, now, tick)
                 continue
@@ -317,8 +343,6 @@ class FaultInjector:
                 elif f.kind in ("kill", "pause"):
                     for rid in f.robots:
                         (self.actuator.kill if f.kind == "kill" else self.actuator.pause)(rid)
-                elif f.kind == "partition":
-                    self.control("partition", tick, rule=f.target)
                 elif f.kind == "garbage":
                     self.actuator.start_garbage(float(f.duration_s or 0.0))
                 self._note(f, "start")
@@ -328,8 +352,6 @@ class FaultInjector:
                     for rid in f.robots:
                         if self.actuator.running(rid):
                             self.actuator.resume(rid)
-                elif f.kind == "partition":  # removes its own rule only: overlapping ones compose
-                    self.control("partition", tick, rule=f.target, op="end")
                 elif f.network:
                     self.actuator.restore(f)
                 self._note(f, "end")
