@@ -40,6 +40,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional, Protocol
 
+from simworld.radio import parse_partition
 
 PROCESS_TARGETS = ("router", "simworld")  # infrastructure a kill crashes and restarts (processes only)
 NETWORK_KINDS = ("loss", "delay", "cut", "bandwidth")
@@ -164,8 +165,12 @@ def parse_fault(spec: str) -> Fault:
         raise FaultSpecError(f"--fault {spec!r}: target must be rN, pilot or pilot:all")
     if kind == "garbage" and target != "all":
         raise FaultSpecError(f"--fault {spec!r}: garbage targets 'all'")
-    if kind == "partition" and not re.fullmatch(r"[xy]<-?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)", target):
-        raise FaultSpecError(f"--fault {spec!r}: partition target must be x<N or y<N (N a number of metres)")
+    if kind == "partition":
+        try:
+            parse_partition(target)  # the rule simworld's radio will apply: one grammar for both
+        except ValueError:
+            raise FaultSpecError(f"--fault {spec!r}: partition target must be x<N or y<N "
+                                 "(N a number of metres)") from None
     return Fault(kind, target, at, duration)
 
 
