@@ -21,7 +21,8 @@ so the robot is re-parented to the nearest *child subreaper*: the coordinator ma
 (``become_subreaper``), so it is the robot's parent as with ``subprocess``: it reaps it, signals
 it, sees it in ``/proc`` as its child, and the robot's ``watch_parent`` watches it. The robot
 starts a new session (``setsid``), its standard input is ``/dev/null``, its output appends to
-its log, and its command line (``/proc/<pid>/cmdline``, ``ps``) is rewritten to the argv it
+its log, it runs ``ROBOT_NICE`` below the launcher's priority, and its command line
+(``/proc/<pid>/cmdline``, ``ps``) is rewritten to the argv it
 would have had if spawned, ``python -m agent --robot N ...``: the launcher's own command line
 holds the room for it (``TITLE_ROOM``).
 """
@@ -41,6 +42,10 @@ import time  # noqa: E402
 import traceback  # noqa: E402
 
 TITLE_ROOM = 1024  # bytes of command line the launcher reserves for a robot's
+# robots yield to the router, simworld and the coordinator when the machine is overloaded: at
+# 200 robots on 2 cores at equal priority the coordinator's session missed its 1 s lease before
+# tick 0 (simworld then ends the run, coordinator_lost); lockstep waits for simworld anyway
+ROBOT_NICE = 4
 PR_SET_PDEATHSIG, PR_SET_CHILD_SUBREAPER = 1, 36
 
 
@@ -78,13 +83,16 @@ def set_cmdline(argv: list[str]) -> bool:
     return True
 
 
-def _robot(argv: list[str], log_path: str, middle: int, python: str) -> None:
-    """In the forked robot: wait to be re-parented, then become ``python -m agent argv``."""
+def _robot(argv: list[str], log_path: str, middle: int, python: str, ready_fd: int) -> None:
+    """In the forked robot: wait to be re-parented, set up, tell the launcher its pid on
+    ``ready_fd``, then become ``python -m agent argv``."""
     deadline = time.monotonic() + 5.0
     while os.getppid() == middle and time.monotonic() < deadline:
         time.sleep(0.001)
     code = 70
     try:
+        os.setsid()  # a session (and process group) of its own, as start_new_session
+        os.nice(ROBOT_NICE)
         devnull = os.open(os.devnull, os.O_RDONLY)
         log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
         os.dup2(devnull, 0)
@@ -96,6 +104,8 @@ def _robot(argv: list[str], log_path: str, middle: int, python: str) -> None:
         sys.stdout = open(1, "w", buffering=1, closefd=False)
         sys.stderr = open(2, "w", buffering=1, closefd=False)
         set_cmdline([python, "-m", "agent", *argv])
+        os.write(ready_fd, str(os.getpid()).encode())
+        os.close(ready_fd)
         gc.unfreeze()
         from agent.process import main
 
@@ -119,19 +129,16 @@ def _robot(argv: list[str], log_path: str, middle: int, python: str) -> None:
 
 
 def _fork_robot(argv: list[str], log_path: str, python: str) -> int:
-    """Fork a robot (through a middle process, module doc); its pid."""
+    """Fork a robot (through a middle process, module doc); its pid, once it is set up (its
+    command line rewritten, its output on its log)."""
     r, w = os.pipe()
     middle = os.fork()
-    if middle == 0:  # the middle: a new session, fork the robot, tell its pid, go
+    if middle == 0:  # the middle: fork the robot, tell its pid, go
         try:
             os.close(r)
-            os.setsid()
             me = os.getpid()
-            pid = os.fork()
-            if pid == 0:
-                os.close(w)
-                _robot(argv, log_path, me, python)
-            os.write(w, str(pid).encode())
+            if os.fork() == 0:
+                _robot(argv, log_path, me, python, w)
         finally:
             os._exit(0)
     os.close(w)
@@ -144,7 +151,7 @@ def _fork_robot(argv: list[str], log_path: str, python: str) -> int:
     os.close(r)
     os.waitpid(middle, 0)
     if not data:
-        raise OSError("the launcher's middle process died before forking the robot")
+        raise OSError("the robot died before it was set up")
     return int(data)
 
 
