@@ -21,8 +21,7 @@ so the robot is re-parented to the nearest *child subreaper*: the coordinator ma
 (``become_subreaper``), so it is the robot's parent as with ``subprocess``: it reaps it, signals
 it, sees it in ``/proc`` as its child, and the robot's ``watch_parent`` watches it. The robot
 starts a new session (``setsid``), its standard input is ``/dev/null``, its output appends to
-its log, it runs ``ROBOT_NICE`` below the launcher's priority, and its command line
-(``/proc/<pid>/cmdline``, ``ps``) is rewritten to the argv it
+its log, and its command line (``/proc/<pid>/cmdline``, ``ps``) is rewritten to the argv it
 would have had if spawned, ``python -m agent --robot N ...``: the launcher's own command line
 holds the room for it (``TITLE_ROOM``).
 """
@@ -42,10 +41,6 @@ import time  # noqa: E402
 import traceback  # noqa: E402
 
 TITLE_ROOM = 1024  # bytes of command line the launcher reserves for a robot's
-# robots yield to the router, simworld and the coordinator when the machine is overloaded: at
-# 200 robots on 2 cores at equal priority the coordinator's session missed its 1 s lease before
-# tick 0 (simworld then ends the run, coordinator_lost); lockstep waits for simworld anyway
-ROBOT_NICE = 4
 PR_SET_PDEATHSIG, PR_SET_CHILD_SUBREAPER = 1, 36
 
 
@@ -92,7 +87,6 @@ def _robot(argv: list[str], log_path: str, middle: int, python: str, ready_fd: i
     code = 70
     try:
         os.setsid()  # a session (and process group) of its own, as start_new_session
-        os.nice(ROBOT_NICE)
         devnull = os.open(os.devnull, os.O_RDONLY)
         log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
         os.dup2(devnull, 0)

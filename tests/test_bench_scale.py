@@ -8,7 +8,8 @@ import pytest
 
 from agent.core.gossip import quiet_payload_bound_bytes
 from coordinator.bench.reelect import nearest_rank, run_reelect
-from coordinator.bench.scale.bench import run_scale
+from coordinator.bench.scale.bench import broken, run_scale
+from coordinator.bench.scale.breakdown import ThreadSnapshots, breakdown_fields, format_breakdown, thread_kind
 from coordinator.bench.scale.profile_text import summarise_stacks
 from coordinator.bench.scale.scenario import scale_scenario
 from coordinator.bench.scale.table import format_table
@@ -60,6 +61,52 @@ def test_run_scale_small(tmp_path):
     assert (out / "scale.png").stat().st_size > 0
     assert (out / "profile.txt").read_text().startswith("Profile of the scale bench")
     assert result["rows"][0]["robots"] == 4
+
+
+def test_breakdown_splits_a_robot_tick_by_thread_and_phase():
+    assert [thread_kind(t) for t in ("python", "rx-0", "tx-1", "net-0", "app-2", "acc-0", "parent-watch")] == \
+        ["main", "zenoh", "zenoh", "zenoh", "zenoh", "zenoh", "py_threads"]
+    snaps = ThreadSnapshots()
+    robot = {"python": (1.0, 0.1, 100), "rx-0": (0.2, 0.0, 50), "Thread-2 (pyo3-": (0.0, 0.0, 1)}
+    snaps.first = {"tick": 10, "mono": 0.0, "procs": {1: ("robot", robot), 2: ("robot", robot),
+                                                       3: ("router", {"rx-0": (1.0, 0.0, 0)}),
+                                                       4: ("simworld", {"python": (2.0, 0.0, 0)})}}
+    later = {"python": (1.2, 0.12, 120), "rx-0": (0.25, 0.0, 60), "Thread-2 (pyo3-": (0.0, 0.0, 1)}
+    snaps.last = {"tick": 20, "mono": 2.0, "procs": {1: ("robot", later), 2: ("robot", later),
+                                                      3: ("router", {"rx-0": (1.2, 0.0, 0)}),
+                                                      4: ("simworld", {"python": (2.1, 0.0, 0)})}}
+    steady = {"cpu_ms_sense": 1.0, "cpu_ms_begin": 2.0, "cpu_ms_intake": 3.0, "cpu_ms_decide": 10.0,
+              "cpu_ms_publish": 1.0, "driver_wakeups": 2.5}
+    b = breakdown_fields(snaps, steady, 2)
+    assert b["ticks"] == 10 and b["robots"] == 2
+    ms = b["ms"]  # 20 robot ticks: main 0.4 s, zenoh 0.1 s, router 0.2 s, simworld 0.1 s
+    assert (ms["main"], ms["zenoh"], ms["router"], ms["simworld"]) == (20.0, 5.0, 10.0, 5.0)
+    assert ms["total"] == 40.0 and ms["main_decide"] == 10.0 and ms["main_other"] == 3.0
+    assert b["main_switches_per_tick"] == 2.0 and b["main_runq_ms_per_tick"] == 2.0
+    assert b["driver_wakeups_per_tick"] == 2.5
+    table = format_breakdown([{"robots": 2, "delivery": "broadcast", "security": "tls", "breakdown": b}])
+    assert "2 broadcast tls" in table and "40.00" in table
+    assert breakdown_fields(ThreadSnapshots(), steady, 2) == {}
+    assert broken({"ticks_per_s": 9.0}) and broken({"ticks_per_s": 10.0, "late_tick_fraction": 0.06})
+    assert not broken({"ticks_per_s": 9.99, "late_tick_fraction": 0.01, "error": None})
+
+
+@pytest.mark.slow
+def test_run_scale_delivery_and_security_columns(tmp_path):
+    """Neighbour-only cells against broadcast, insecure: every robot hears more with broadcast,
+    and each row has its CPU breakdown and delivery latency."""
+    out = tmp_path / "scale"
+    result = run_scale(out, [8], seconds=4.0, profile=False, deliveries=("cells", "broadcast"),
+                       securities=("insecure",))
+    cells, bcast = result["rows"]
+    assert (cells["delivery"], bcast["delivery"]) == ("cells", "broadcast")
+    assert cells["security"] == bcast["security"] == "insecure"
+    for row in (cells, bcast):
+        assert row["error"] is None and row["ticks"] >= 30
+        assert row["breakdown"]["ms"]["total"] > 0 and row["breakdown"]["ms"]["main_decide"] > 0
+        assert row["steady_pose_delivery_p50_ms"] is not None and row["launcher"] == "warm"
+    assert bcast["pose_received_per_robot_tick"] > cells["pose_received_per_robot_tick"]
+    assert "broadcast" in result["breakdown"] and (out / "scale.png").stat().st_size > 0
 
 
 @pytest.mark.slow

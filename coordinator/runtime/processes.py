@@ -38,6 +38,10 @@ from wire.messages import Cmd, Control, Report, TickEvent
 # a robot's allocator: two malloc arenas, not one per zenoh thread (each thread that allocates
 # would get its own and keep its pages)
 ROBOT_ENV = {"MALLOC_ARENA_MAX": os.environ.get("MALLOC_ARENA_MAX", "2")}
+# forked robots start in ~40 ms of CPU each (session, config, subscriptions): at most ~50 a
+# second on 2 cores. All 200 at once starved the coordinator's session past its 1 s lease
+# before tick 0 (simworld then ends the run: coordinator_lost)
+WARM_START_PACE_S = 0.015
 
 
 def free_port() -> int:
@@ -161,6 +165,7 @@ class Swarm:
                 args = ["--robot", str(rid), *self.common_args(robot_identity(rid), self.robot_endpoint)]
                 if launcher is not None:
                     self.robots[rid] = launcher.spawn(args, logs / f"robot-{rid}.log")
+                    time.sleep(WARM_START_PACE_S)
                     continue
                 netns = self.net.exec_prefix(rid) if self.net is not None else []
                 self.robots[rid] = self._spawn([*netns, sys.executable, "-m", "agent", *args],

@@ -9,7 +9,8 @@ the cells of its hearing disc; "broadcast": to every pose), each security mode o
 real-time series stops after the first N that breaks (``broken``: under 9.5 ticks/s or 5 %
 late ticks or an error): larger swarms would only break harder. One progress line per run,
 then the table (``table``), the per-robot-tick CPU breakdown (``breakdown``), their legends and
-the targets (``summary``). With ``profile``, the largest lockstep cells run is also profiled
+the targets (``summary``). With ``profile``, the lockstep run of 100 robots (else the largest)
+of the first delivery and security is also profiled
 (``py-spy record``, if installed, on simworld and a few robots, niced, plus per-thread CPU),
 summarised in ``profile.txt`` (``profile_text``).
 
@@ -52,6 +53,7 @@ def run_scale(out_dir: Path, robots_list: Sequence[int] = (10, 25, 50, 100), clo
     out = BenchOutput(out_dir)
     clocks = list(clocks) or [clock]
     sizes = sorted(set(robots_list))
+    profiled_n = 100 if 100 in sizes else sizes[-1]  # the size the targets are about
     rows = []
     profiler = prof_row = None
     progress(f"bench scale: clocks {clocks}, deliveries {list(deliveries)}, security {list(securities)}, "
@@ -60,7 +62,7 @@ def run_scale(out_dir: Path, robots_list: Sequence[int] = (10, 25, 50, 100), clo
         for delivery in deliveries:
             for security in securities:
                 for n in sizes:
-                    profiled = (profile and clk == "lockstep" and n == sizes[-1] and delivery == deliveries[0]
+                    profiled = (profile and clk == "lockstep" and n == profiled_n and delivery == deliveries[0]
                                 and security == securities[0])
                     series = f"{clk}-{delivery}-{security}"
                     row, prof = run_one(n, out.path(series) / f"n{n}", clk, seconds,

@@ -101,8 +101,8 @@ def thread_cpu(pid: int) -> dict[str, float]:
 
 
 def thread_sched(pid: int) -> dict[str, tuple[float, float, int]]:
-    """Per thread name (threads of one name summed): (CPU s from stat, run-queue wait s,
-    times scheduled in) of a live process."""
+    """Per thread name (threads of one name summed): (CPU s, run-queue wait s, times scheduled
+    in) of a live process; CPU from ``schedstat`` (exact), else from ``stat``."""
     out: dict[str, tuple[float, float, int]] = {}
     try:
         tids = os.listdir(f"/proc/{pid}/task")
@@ -112,10 +112,12 @@ def thread_sched(pid: int) -> dict[str, tuple[float, float, int]]:
         st = read_stat(pid, int(t))
         if st is None:
             continue
-        ss = read_schedstat(pid, int(t)) or (0.0, 0.0, 0)
+        ss = read_schedstat(pid, int(t))
+        cpu = ss[0] if ss else st[2]  # schedstat's run time is exact (ns); stat's is in clock ticks
+        ss = ss or (0.0, 0.0, 0)
         name = read_comm(pid, int(t))
         c, w, n = out.get(name, (0.0, 0.0, 0))
-        out[name] = (c + st[2], w + ss[1], n + ss[2])
+        out[name] = (c + cpu, w + ss[1], n + ss[2])
     return out
 
 
