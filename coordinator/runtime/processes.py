@@ -41,7 +41,7 @@ ROBOT_ENV = {"MALLOC_ARENA_MAX": os.environ.get("MALLOC_ARENA_MAX", "2")}
 # forked robots start in ~40 ms of CPU each (session, config, subscriptions): at most ~50 a
 # second on 2 cores. All 200 at once starved the coordinator's session past its 1 s lease
 # before tick 0 (simworld then ends the run: coordinator_lost)
-WARM_START_PACE_S = 0.015
+WARM_START_PACE_S = float(os.environ.get("SHOAL_START_PACE_S", "0.015"))
 
 
 def free_port() -> int:
