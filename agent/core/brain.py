@@ -40,6 +40,10 @@ or group changes.
 A source beyond the patch is projected onto the patch border along the robot->source line
 (``Patch.project_source``); if that border cell is a remembered obstacle (or outside the world), the
 nearest free border cell is used instead (ties: first in the ring's fixed order).
+
+The ``tuned`` preset's departures (docs/algorithms.md §9) live in ``agent/core/steering.py``:
+``steering.command`` stands for eq. 12's command neuron and ``steering.tuned_speed`` follows
+eq. 19; with their parameters at the defaults both are exactly the paper's.
 """
 
 from __future__ import annotations
@@ -134,7 +138,8 @@ class ShoalBrain:
             src = self._source_index(patch, role.target_xy_m, obst)
             act = self._advance("target", ("target", role.target_id), patch,
                                 external_input(patch.shape, [src], obst, fp.E))
-            F = fz.attractive_force(self._cell_xy(patch, self._command(act, patch, obst, pos)), pos, fo.C_A)
+            F = fz.attractive_force(self._cell_xy(patch, steering.command(act, patch, obst, pos, fo.sight_cells)),
+                                    pos, fo.C_A)
         else:
             if role.pilot_xy_m is None:
                 return self._hold(obs)
@@ -157,36 +162,15 @@ class ShoalBrain:
             avr = fz.mean_distance_m(pos, mate_xy)
             self._alpha_A = fz.adapt_alpha(self._alpha_A, avr, fz.negative_neighbour_sum(att, centre),
                                            fo.R_d_m, fo.kappa_m, fo.U_per_s * self.dt_s)
-            f_A = fz.attractive_force(self._cell_xy(patch, self._command(att, patch, obst, pos)), pos, fo.C_A)
+            f_A = fz.attractive_force(self._cell_xy(patch, steering.command(att, patch, obst, pos, fo.sight_cells)),
+                                      pos, fo.C_A)
             f_R = fz.repulsive_force(self._cell_xy(patch, fz.repel_command(rep, centre)), pos, fo.C_R,
                                      dists, fo.R_d_m)
             F = fz.resultant_force(self._alpha_A, f_A, f_R)
 
         heading, speed = fz.speed_heading(F, self.physics.V_max_mps, obs.heading_rad)
-        speed = self._tuned_speed(F, speed, role, others, pos)
+        speed = steering.tuned_speed(fo, self._lead, F, speed, self.physics.V_max_mps, role, self.robot_id, others, pos)
         return self._safe(pos, heading, speed)
-
-    def _command(self, act: np.ndarray, patch: Patch, obst: np.ndarray, pos: Tuple[float, float]):
-        """Eq. 12's command neuron, or the tuned preset's sight rule (``agent/core/steering.py``)."""
-        k = self.params.force.sight_cells
-        if k <= 0:
-            return fz.attract_command(act, (patch.r, patch.r))
-        rel = (pos[0] - patch.origin[0], pos[1] - patch.origin[1])
-        return steering.aim_index(act, (patch.r, patch.r), obst, rel, k)
-
-    def _tuned_speed(self, F: np.ndarray, speed: float, role, others, pos: Tuple[float, float]) -> float:
-        """Eq. 19's speed, or the tuned preset's pace and lead rules (``agent/core/steering.py``)."""
-        fo, v_max = self.params.force, self.physics.V_max_mps
-        if speed <= 0:
-            return speed
-        if role.pilot_id == self.robot_id:
-            if fo.pilot_lead_m > 0:
-                self._lead.reset((role.epoch, role.group))
-                heard = {n.robot_id: (n.x_m, n.y_m) for n in others if n.robot_id in role.mates}
-                speed = self._lead.speed(speed, v_max, pos, heard, role.mates, fo.pilot_lead_m)
-        elif fo.full_speed_force > 0:
-            speed = steering.paced_speed(math.hypot(float(F[0]), float(F[1])), v_max, fo.full_speed_force)
-        return speed
 
     # ----------------------------------------------------------------- helpers
     @staticmethod

@@ -27,8 +27,12 @@ from typing import Optional, Sequence, Tuple
 import numpy as np
 
 from agent.core import forces as fz
+from agent.core.params import ForceParams
+from agent.core.patch import Patch
+from agent.core.percept import NeighbourPose, Role
 
-__all__ = ["SIGHT_CLEARANCE_M", "ascent_chain", "in_sight", "aim_index", "Lead", "paced_speed"]
+__all__ = ["SIGHT_CLEARANCE_M", "ascent_chain", "in_sight", "aim_index", "Lead", "paced_speed", "command",
+           "tuned_speed"]
 
 SIGHT_CLEARANCE_M = 0.3  # a sight line keeps this far from obstacle cells (the safe-step filter's job below it)
 _SAMPLE_M = 0.25  # the sight line is tested at this spacing
@@ -110,3 +114,31 @@ def paced_speed(force_magnitude: float, v_max_mps: float, full_speed_force: floa
     if force_magnitude <= 0.0:
         return 0.0
     return min(math.atan(force_magnitude) / math.atan(full_speed_force), 1.0) * v_max_mps
+
+
+def command(activity: np.ndarray, patch: Patch, blocked: np.ndarray, pos_xy_m: Sequence[float],
+            sight_cells: int) -> Optional[Tuple[int, int]]:
+    """The shoal brain's command neuron (patch index): eq. 12's with ``sight_cells`` 0 (the
+    paper), else the sight rule's from the robot's continuous position."""
+    centre = (patch.r, patch.r)
+    if sight_cells <= 0:
+        return fz.attract_command(activity, centre)
+    rel = (float(pos_xy_m[0]) - patch.origin[0], float(pos_xy_m[1]) - patch.origin[1])
+    return aim_index(activity, centre, blocked, rel, sight_cells)
+
+
+def tuned_speed(force: ForceParams, lead: Lead, F: np.ndarray, eq19_speed_mps: float, v_max_mps: float, role: Role,
+                robot_id: int, others: Sequence[NeighbourPose], pos_xy_m: Sequence[float]) -> float:
+    """The shoal brain's speed: eq. 19's with ``pilot_lead_m`` and ``full_speed_force`` 0 (the
+    paper), else the pilot's lead rule (``lead``, its memory) or a forager's pace rule."""
+    if eq19_speed_mps <= 0:
+        return eq19_speed_mps
+    if role.pilot_id == robot_id:
+        if force.pilot_lead_m > 0:
+            lead.reset((role.epoch, role.group))
+            heard = {n.robot_id: (n.x_m, n.y_m) for n in others if n.robot_id in role.mates}
+            return lead.speed(eq19_speed_mps, v_max_mps, pos_xy_m, heard, role.mates, force.pilot_lead_m)
+        return eq19_speed_mps
+    if force.full_speed_force > 0:
+        return paced_speed(math.hypot(float(F[0]), float(F[1])), v_max_mps, force.full_speed_force)
+    return eq19_speed_mps
