@@ -40,10 +40,7 @@ or group changes.
 A source beyond the patch is projected onto the patch border along the robot->source line
 (``Patch.project_source``); if that border cell is a remembered obstacle (or outside the world), the
 nearest free border cell is used instead (ties: first in the ring's fixed order).
-
-The ``tuned`` preset's departures (docs/algorithms.md §9) live in ``agent/core/steering.py``:
-``steering.command`` stands for eq. 12's command neuron and ``steering.tuned_speed`` follows
-eq. 19; with their parameters at the defaults both are exactly the paper's.
+The tuned preset (algorithms.md §9): ``steering.command``/``tuned_speed``, the paper's at defaults.
 """
 
 from __future__ import annotations
@@ -54,8 +51,7 @@ from typing import Dict, Hashable, Optional, Sequence, Tuple
 
 import numpy as np
 
-from agent.core import forces as fz
-from agent.core import steering
+from agent.core import forces as fz, steering
 from agent.core.binn import ShuntingField, external_input
 from agent.core.params import BrainParams
 from wire.physics import Physics
@@ -138,8 +134,7 @@ class ShoalBrain:
             src = self._source_index(patch, role.target_xy_m, obst)
             act = self._advance("target", ("target", role.target_id), patch,
                                 external_input(patch.shape, [src], obst, fp.E))
-            F = fz.attractive_force(self._cell_xy(patch, steering.command(act, patch, obst, pos, fo.sight_cells)),
-                                    pos, fo.C_A)
+            F = fz.attractive_force(self._cell_xy(patch, steering.command(act, patch, obst, pos, fo.sight_cells)), pos, fo.C_A)
         else:
             if role.pilot_xy_m is None:
                 return self._hold(obs)
@@ -162,8 +157,7 @@ class ShoalBrain:
             avr = fz.mean_distance_m(pos, mate_xy)
             self._alpha_A = fz.adapt_alpha(self._alpha_A, avr, fz.negative_neighbour_sum(att, centre),
                                            fo.R_d_m, fo.kappa_m, fo.U_per_s * self.dt_s)
-            f_A = fz.attractive_force(self._cell_xy(patch, steering.command(att, patch, obst, pos, fo.sight_cells)),
-                                      pos, fo.C_A)
+            f_A = fz.attractive_force(self._cell_xy(patch, steering.command(att, patch, obst, pos, fo.sight_cells)), pos, fo.C_A)
             f_R = fz.repulsive_force(self._cell_xy(patch, fz.repel_command(rep, centre)), pos, fo.C_R,
                                      dists, fo.R_d_m)
             F = fz.resultant_force(self._alpha_A, f_A, f_R)
