@@ -297,7 +297,7 @@ def test_count_placement_keeps_clear_of_the_targets():
     ("comm_radius_m = 0", "params.comm_radius_m", "in (0, 10000], got 0.0"),
     ("alpha_A0 = 1.5", "params.alpha_A0", "in [0, 1], got 1.5"),
     ("silence_ticks = 0", "params.silence_ticks", "an integer in [1, 10000], got 0"),
-    ('pilot_choice = "best"', "params.pilot_choice", "one of 'random', 'first_locked', got 'best'"),
+    ('pilot_choice = "best"', "params.pilot_choice", "one of 'random', 'first_locked', 'nearest', got 'best'"),
 ])
 def test_parameters_outside_their_range(tmp_path, override, key, expected):
     msg = error_of(tmp_path, GOOD + f"[params]\n{override}\n")
