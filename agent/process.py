@@ -72,7 +72,7 @@ class RobotDriver:
         self.sense_inbox, self.ctl_inbox = SignalInbox(wake, Wakeup.SENSE), SignalInbox(wake, Wakeup.SENSE)
         self.pose_inbox = SignalInbox(wake, Wakeup.BEACON)
         self.pose_subs = SubscriptionSet(bus, self.pose_inbox, remote_only=True)
-        self.liveliness = StableLiveliness(bus.connected)
+        self.liveliness = StableLiveliness(bus.connected, settle_s=bus.liveliness_settle_s)
         self.cpu_us: dict[str, int] = {}  # main-thread CPU per phase of ``run`` (module doc)
         self.stamp_time = False  # processes stamp beacons with CLOCK_MONOTONIC (latency); in-process: 0
         self._last: dict[str, tuple[str, bytes]] = {}  # "beacon" / "cmd" -> what I published last
@@ -211,7 +211,12 @@ class RobotDriver:
             deadline = world.extend(deadline, now, timeout_s)
             if now >= deadline:
                 return None
-            reasons = wake.wait(min(deadline, next_resend) - now)
+            reasons = wake.wait(self._wait_s(min(deadline, next_resend) - now))
+
+    def _wait_s(self, wait_s: float) -> float:
+        """A wait no longer than ``wait_s`` nor past the moment a held liveliness loss is due."""
+        due = self.liveliness.next_news_in_s()
+        return wait_s if due is None else min(wait_s, due + 0.001)
 
     def _wait_ready(self, beacon_wait_s: float) -> None:
         start = time.monotonic()
@@ -243,7 +248,7 @@ class RobotDriver:
                 wake.stop_expecting()
                 self._finish_counted(timed_out=True)
                 return
-            reasons = wake.wait(min(deadline, next_resend) - now)
+            reasons = wake.wait(self._wait_s(min(deadline, next_resend) - now))
 
     def _finish_counted(self, timed_out: bool = False) -> None:
         clock = time.thread_time_ns

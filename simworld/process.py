@@ -66,7 +66,7 @@ class SimworldDriver:
         self.coordinator_seen = False
         self.coordinator_gone_since: Optional[float] = None  # monotonic time its token vanished
         self.cmd_inbox, self.ctl_inbox = Inbox(), Inbox()
-        self.liveliness = StableLiveliness(bus.connected)
+        self.liveliness = StableLiveliness(bus.connected, settle_s=bus.liveliness_settle_s)
         self._outages_noted = 0
         self._lost = False  # a router outage noted, its end not yet
         self._senses: dict[str, bytes] = {}  # this tick's Sense payloads by key, for resending

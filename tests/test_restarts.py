@@ -81,3 +81,38 @@ def test_a_crash_and_restart_leaves_a_lockstep_trajectory_unchanged(clean, tmp_p
     ticks = _ticks(out / "ticks.log")
     assert ticks == list(range(0, ticks[-1] + 1))  # no gap, no repeated tick
     assert check_run(out) == []
+
+
+def test_a_loss_is_news_only_once_it_lasted_with_the_link_up():
+    """zenoh calls a dying router's token-loss callbacks before the session shows the link down:
+    a loss taken at once would read the outage as deaths. It is held ``settle_s``; if the link
+    is down by then it is no news, and a token back within the hold never was gone."""
+    from wire.liveliness import StableLiveliness
+
+    now, link = [100.0], [True]
+    live = StableLiveliness(lambda: link[0], grace_s=3.0, clock=lambda: now[0], settle_s=0.25)
+    for k in ("a", "b", "c"):
+        live.on_change(k, True)
+    assert live.take() == [("a", True), ("b", True), ("c", True)]
+    live.on_change("a", False)  # a real death
+    assert live.take() == [] and live.next_news_in_s() == 0.25
+    now[0] += 0.3
+    assert live.next_news_in_s() == 0.0 and live.take() == [("a", False)]
+    assert live.next_news_in_s() is None
+    live.on_change("b", False)  # the router dies: callbacks first ...
+    live.on_change("c", False)
+    assert live.take() == []
+    link[0] = False  # ... then the link shows it
+    now[0] += 0.3
+    assert live.take() == []
+    link[0] = True
+    now[0] += 1.0
+    live.on_change("b", True)
+    live.on_change("c", True)
+    now[0] += 3.0
+    assert live.take() == []  # both back: an outage, no deaths
+    live.on_change("c", False)  # a blip shorter than the hold
+    now[0] += 0.1
+    live.on_change("c", True)
+    now[0] += 0.5
+    assert live.take() == [] and live.next_news_in_s() is None

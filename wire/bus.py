@@ -242,6 +242,10 @@ class Bus(abc.ABC):
     def close(self) -> None:
         """Undeclare everything and leave. Idempotent; never hangs."""
 
+    #: How long a liveliness loss must last before it is news (``wire.liveliness``): 0 where
+    #: loss news and the link's state change together (the in-memory bus).
+    liveliness_settle_s: float = 0.0
+
     def connected(self) -> bool:
         """Is the link to the network up now (a zenoh client: to its router)? Cheap to call."""
         return True

@@ -9,6 +9,12 @@ hands the node the *changes* only while the link is up and has been up for ``gra
 enough for the other processes to reconnect and re-declare: ``docs/zenoh.md`` section 4). A
 token that vanished and came back within the hold is no news at all.
 
+A loss is news only once it has lasted ``settle_s`` with the link up (``Bus.liveliness_settle_s``:
+zenoh calls the loss callbacks of a dying router's tokens before the session shows the link
+down, so a loss taken at once, by a driver the callback itself woke, would read an outage as
+deaths). Appearances are news at once. ``next_news_in_s`` tells a waiting driver when a held
+loss comes due.
+
 Thread-safe: ``on_change`` may run on a bus thread; ``take`` runs on the driving thread.
 """
 
@@ -23,17 +29,24 @@ RECONNECT_GRACE_S = 3.0
 
 class StableLiveliness:
     def __init__(self, connected: Callable[[], bool], grace_s: float = RECONNECT_GRACE_S,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, settle_s: float = 0.0):
         self._connected, self.grace_s, self._clock = connected, grace_s, clock
+        self.settle_s = settle_s
         self._lock = threading.Lock()
         self._seen: set[str] = set()  # tokens up now, as the bus says
+        self._lost_at: dict[str, float] = {}  # tokens gone now: since when
         self._told: set[str] = set()  # tokens up as the node was told
         self._up_since: Optional[float] = clock() if connected() else None
         self.outages = 0  # link losses seen
 
     def on_change(self, key: str, alive: bool) -> None:  # bus thread: keep it trivial
         with self._lock:
-            (self._seen.add if alive else self._seen.discard)(key)
+            if alive:
+                self._seen.add(key)
+                self._lost_at.pop(key, None)
+            else:
+                self._seen.discard(key)
+                self._lost_at.setdefault(key, self._clock())
 
     def steady(self) -> bool:
         """The link is up and has been for the grace period: liveliness news can be trusted."""
@@ -48,12 +61,22 @@ class StableLiveliness:
         return now - self._up_since >= self.grace_s or self.outages == 0
 
     def take(self) -> list[tuple[str, bool]]:
-        """The changes since the last call, sorted by key (appearances and losses), or nothing
-        while the link is not steady."""
+        """The changes since the last call, sorted by key (appearances, and losses that have
+        lasted ``settle_s``), or nothing while the link is not steady."""
         if not self.steady():
             return []
         with self._lock:
-            seen = set(self._seen)
-        gone, new = sorted(self._told - seen), sorted(seen - self._told)
-        self._told = seen
+            seen, lost_at = set(self._seen), dict(self._lost_at)
+        now = self._clock()
+        held = {k for k in self._told - seen if now - lost_at.get(k, now) < self.settle_s}
+        gone, new = sorted(self._told - seen - held), sorted(seen - self._told)
+        self._told = seen | held
         return [(k, False) for k in gone] + [(k, True) for k in new]
+
+    def next_news_in_s(self) -> Optional[float]:
+        """Seconds until the oldest held loss is due (0 if one is), None if none is held."""
+        with self._lock:
+            pending = [t for k, t in self._lost_at.items() if k in self._told]
+        if not pending:
+            return None
+        return max(0.0, min(pending) + self.settle_s - self._clock())
