@@ -118,14 +118,14 @@ def _raw(*items):
 
 
 BEACON = m.Beacon(sender=4, tick=10, x_m=1.0, y_m=2.0, heading_rad=0.5, epoch=1, group=0, is_pilot=False, gossip=b"g")
-B_FIELDS = [4, 10, 1.0, 2.0, 0.5, 1, 0, False, -1, -1, -1, 0.0, 0.0, b"g", 0]
+B_FIELDS = [4, 10, 1.0, 2.0, 0.5, 1, 0, False, -1, -1, -1, 0.0, 0.0, b"g", 0, 0.0]
 POSE4 = K.pose(0, 0, 4)
 
 
 def _beacon(**changes):
     f = dict(zip([s.name for s in m.Beacon.WIRE_FIELDS], B_FIELDS))
     f.update(changes)
-    return _raw(1, 1, *f.values())
+    return _raw(1, m.Beacon.WIRE_VERSION, *f.values())
 
 
 CASES = [
@@ -142,11 +142,12 @@ CASES = [
     ("malformed", msgpack.packb([1, 1, msgpack.ExtType(5, b"x")]), POSE4, {}),
     ("unknown_tag", _raw(999, 1, 1, 2), POSE4, {}),
     ("unknown_version", _raw(1, 99, *B_FIELDS), POSE4, {}),
+    ("unknown_version", _raw(1, 1, *B_FIELDS[:-1]), POSE4, {}),  # a version-1 beacon (no speed)
     ("unexpected_kind", encode(BEACON), POSE4, {"expect": m.Cmd}),
     ("bad_key", encode(BEACON), "shoal/v1/t/pose/0/0/x", {}),
     ("wrong_channel", encode(BEACON), K.cmd(4), {}),
-    ("missing_field", _raw(1, 1, *B_FIELDS[:-1]), POSE4, {}),
-    ("extra_field", _raw(1, 1, *B_FIELDS, 0), POSE4, {}),
+    ("missing_field", _raw(1, m.Beacon.WIRE_VERSION, *B_FIELDS[:-1]), POSE4, {}),
+    ("extra_field", _raw(1, m.Beacon.WIRE_VERSION, *B_FIELDS, 0), POSE4, {}),
     ("bad_type", _beacon(x_m=1), POSE4, {}),  # int where float is declared
     ("bad_type", _beacon(tick=10.0), POSE4, {}),
     ("bad_type", _beacon(is_pilot=1), POSE4, {}),

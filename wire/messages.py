@@ -185,10 +185,12 @@ def message(*, tag: int, version: int, channel: str | None, key_id: str | None =
 # messages
 
 
-@message(tag=1, version=1, channel="pose", key_id="sender")
+@message(tag=1, version=2, channel="pose", key_id="sender")
 @dataclass(frozen=True, slots=True)
 class Beacon:
-    """A robot's pose and swarm state, published every tick on its cell key."""
+    """A robot's pose and swarm state, published every tick on its cell key. Version 2 adds
+    ``speed_mps``: with the heading, a receiver extrapolates a beacon of an older tick to its own
+    (the real-time clock, ``agent.core.brain``)."""
 
     sender: Annotated[int, ROBOT_ID]
     tick: Annotated[int, TICK]
@@ -206,6 +208,7 @@ class Beacon:
     pilot_y_m: Annotated[float, COORD_M] = 0.0
     gossip: Annotated[bytes, Bytes(max_len=MAX_GOSSIP_BYTES)] = b""  # validated by agent.core.gossip
     sent_ns: Annotated[int, Int(0, 2**63 - 1)] = 0  # CLOCK_MONOTONIC at publish (same-host latency); not in any decision
+    speed_mps: Annotated[float, SPEED_MPS] = 0.0  # the speed the sender is driving at (its last command's)
 
 
 @record
