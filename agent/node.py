@@ -20,12 +20,19 @@ Per tick ``t``:
    driver's ``SubscriptionSet``);
 3. feed beacons with ``on_beacon`` until ``ready()`` (lockstep: the tick-``t`` beacons of exactly
    the robots ``Sense(t).in_range`` names are in, except robots whose liveliness is gone; real
-   time: at once) or the driver's wait runs out;
+   time: at once, but for tick 0, simworld's boot barrier, which waits as lockstep does so that
+   the first census runs over everyone) or the driver's wait runs out;
 4. ``decide(timed_out)`` -> what to publish (``Cmd(t)`` on ``cmd/<me>``, every 20 ticks a report).
 
 Lockstep determinism: the decision of tick ``t`` reads exactly the beacons of tick ``t`` from the
 robots simworld had in range, whatever order they arrived in (``agent.core.robot`` puts them in
 canonical order), so a run is a function of (scenario, seed) while no wait runs out.
+
+Real time: the decision of tick ``t`` reads each in-range robot's latest beacon younger than
+``hear_ticks`` (the gossip's ``late_ticks``: a late beacon is still heard, with its own tick, and
+the core extrapolates it), each beacon's gossip once (a beacon decided on before is passed again
+for its pose only), and the gossip of the beacons superseded before it was decided on
+(``backlog``).
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ from typing import Optional
 
 from agent.config import RobotConfig
 from agent.core.gossip import GossipFormatError, GossipGrouping, parse_payload
+from agent.core.gossip.epochs import Patience
 from agent.core.robot import RobotAgent
 from wire import codec
 from wire.codec import RejectCounter, WireError
@@ -50,6 +58,9 @@ POSE_TOLERANCE_M = 1e-6
 SENSE_WINDOW_TICKS = 50  # a Sense this far ahead of my tick is hostile (or I was paused that long)
 REPORT_EVERY_TICKS = 20
 BACKLOG_RANGE_TICKS = 8  # real time: whom I had in range is remembered this long
+# real time: the ages (my tick minus the beacon's) of the beacons a decision used, counted in bins
+AGE_BINS = ((0, 0, "age_used_0"), (1, 1, "age_used_1"), (2, 2, "age_used_2"), (3, 4, "age_used_3_4"),
+            (5, math.inf, "age_used_5_plus"))
 
 
 class RobotNode:
@@ -58,11 +69,13 @@ class RobotNode:
         self.robot_id = rid = config.robot_id
         self.keys = keys
         self.clock = config.clock
+        realtime = config.clock == "realtime"
         grouping = None
         if config.method == "shoal":
-            grouping = GossipGrouping(rid, config.brain, config.run_seed, config.dt_s, config.physics)
+            grouping = GossipGrouping(rid, config.brain, config.run_seed, config.dt_s, config.physics, realtime)
         self.agent = RobotAgent(rid, config.brain, config.world_size_m, config.dt_s, config.run_seed,
-                                config.method, grouping, config.physics)
+                                config.method, grouping, config.physics, realtime)
+        self.hear_ticks = Patience.for_realtime(config.brain.gossip).late_ticks  # real time
         radius = config.physics.comm_radius_m
         self.grid = CellGrid.for_comm_radius(radius)
         # hearing disc margin: both robots may move V_max*dt per tick; two ticks of slack
@@ -72,6 +85,9 @@ class RobotNode:
                        "rx_pose_outside_cells": 0, "rx_pose_late": 0, "beacon_timeouts": 0,
                        "beacons_used": 0, "ticks": 0, "gossip_tx_bytes": 0, "waits_cut_by_liveliness": 0,
                        "gossip_backlog_used": 0}
+        if config.clock == "realtime":
+            self.counts.update({k: 0 for *_r, k in AGE_BINS}, age_used_negative=0, decisions_capped=0,
+                               decisions_held=0, ticks_skipped=0)
         self.latency = LatencyHistogram()
         self.stopped = False
         self.tick = -1
@@ -83,6 +99,7 @@ class RobotNode:
         self._early: dict[int, dict[int, Beacon]] = {}  # lockstep: tick -> sender -> beacon
         self._latest: dict[int, Beacon] = {}  # real time: latest beacon per sender
         self._used: dict[int, int] = {}  # real time: sender -> tick of its latest beacon I decided on
+        self._used_tick = -1  # real time: the tick of my last decision
         self._gossip_backlog: list[Beacon] = []  # real time: superseded unused beacons with gossip
         self._in_range_at: dict[int, frozenset[int]] = {}  # real time: tick -> whom simworld had in my range
         self._cells: frozenset[tuple[int, int]] = frozenset()
@@ -222,9 +239,12 @@ class RobotNode:
 
     def ready(self) -> bool:
         """Lockstep: the beacons this tick's decision reads are all in (a robot whose liveliness
-        is gone is not waited for: its beacon will not come). Real time: always."""
+        is gone is not waited for: its beacon will not come). Real time: always, but for tick 0
+        (simworld's boot barrier, a lockstep tick): then every in-range robot's first beacon, so
+        that the first census runs over everyone (a census over the few beacons that happened to
+        be in left robots out, and each of them then started an arrival census)."""
         if self.clock != "lockstep":
-            return True
+            return self.tick != 0 or self._want - self.gone <= self._latest.keys()
         have = self._early.get(self.tick, {})
         return self._want - self.gone <= have.keys()
 
@@ -244,7 +264,7 @@ class RobotNode:
                 self.counts["waits_cut_by_liveliness"] += 1
             heard = [have[s] for s in sorted(want) if s in have]
         else:
-            heard = [b for s, b in sorted(self._latest.items()) if s in want and b.tick >= t - 2]
+            heard = self._heard_realtime(t, want)
         # a superseded beacon counts only if its sender was in my range at its tick: the bus
         # delivers whatever my cells hold, the radio model (range, partitions) is simworld's
         # in_range; a tick I skipped or forgot gives no range, so its beacons do not count
@@ -258,6 +278,10 @@ class RobotNode:
         self.counts["beacons_used"] += len(heard)
         self.counts["gossip_backlog_used"] += len(backlog)
         d = self.agent.decide(sense, heard, backlog, self.gone)
+        if self.clock == "realtime":
+            brain = self.agent.brain
+            self.counts["decisions_capped"] += getattr(brain, "speed_cap", None) is not None
+            self.counts["decisions_held"] += getattr(brain, "hold_ticks", 1) > 1
         cmd = Cmd(sender=self.robot_id, tick=t, heading_rad=wrap_heading_rad(d.command.heading_rad),
                   speed_mps=max(d.command.speed_mps, 0.0), epoch=d.epoch, group=d.group,
                   is_pilot=d.is_pilot, pilot_id=d.pilot_id, followed_epoch=d.followed_epoch)
@@ -267,6 +291,27 @@ class RobotNode:
         if t % REPORT_EVERY_TICKS == 0:
             out.append(self.report())
         return out
+
+    def _heard_realtime(self, t: int, want: frozenset[int]) -> list[Beacon]:
+        """Real time: each in-range robot's latest beacon younger than ``hear_ticks``; one whose
+        gossip an earlier decision took is passed for its pose alone (its gossip was taken once:
+        again it would count a digest mismatch twice and resend what was asked for)."""
+        heard = []
+        for s, b in sorted(self._latest.items()):
+            if s not in want or t - b.tick >= self.hear_ticks:
+                continue
+            if b.tick <= self._used.get(s, -1) and b.gossip:
+                b = dataclasses.replace(b, gossip=b"")
+            heard.append(b)
+            age = t - b.tick
+            if age < 0:
+                self.counts["age_used_negative"] += 1
+            else:
+                self.counts[next(k for lo, hi, k in AGE_BINS if lo <= age <= hi)] += 1
+        if self._used_tick >= 0 and t - self._used_tick > 1:
+            self.counts["ticks_skipped"] += t - self._used_tick - 1
+        self._used_tick = t
+        return heard
 
     def report(self) -> tuple[str, bytes]:
         """My counters as a ``Report`` (key, payload)."""

@@ -30,6 +30,25 @@ Behaviour by ``obs.role`` (``agent/core/percept.Role``):
   two guarded robots never come closer than ``robot_collision_m``. Without it, with U_per_s=0.05 a
   forager arriving from >~10 m with α_A near 1 drives into its pilot (measured: 0.02-0.2 m).
 
+Real time (``ShoalBrain(realtime=True)``; lockstep never reads any of this). A neighbour's
+beacon may be some ticks old (``NeighbourPose.age_ticks``) and my own command may stay in force
+for several ticks (``Observation.hold_ticks``, a loop that falls behind skips ticks), while the
+world may be ahead of my sensing (``Observation.lag_ticks``). So:
+
+* each neighbour's pose is extrapolated from its beacon's tick to mine along its heading at its
+  speed (``Beacon.speed_mps``), for at most ``EXTRAPOLATE_MAX_TICKS`` (a robot whose commands
+  stop drives on that long at most: simworld decays a stale command to a stop), and the forces,
+  eq. 18's Avr and the guard read the extrapolated pose;
+* the guard gives it a berth wider by ``V_max*dt`` for every tick of age (and of my lag), up to
+  ``BERTH_MAX_TICKS``: old information is a wider berth, never ignored;
+* the guard and the safe-step filter check the move over every tick it may stay in force
+  (``hold_ticks``), each tick's end against obstacles, the world's edge and every neighbour;
+* graceful degradation: the speed is limited by the *staleness* of the decision, the ticks my
+  command may lag the world by (its hold beyond one tick, my lag) plus the age of the newest
+  beacon among the neighbours within ``R_d``: above ``FREE_STALENESS_TICKS`` the speed is capped
+  at V_max (1 + free) / (1 + staleness), never below ``MIN_SPEED_FRACTION`` V_max: a late loop
+  costs time, not collisions.
+
 Fields live on a (2r+1)^2 patch centred on the robot's cell (``agent/core/patch.py``); outside-world
 cells are obstacles. They are warm-started: each tick the patch is shifted by the robot's cell
 change and advanced ``substeps_per_tick`` exponential sub-steps; a field is reset and run
@@ -57,7 +76,27 @@ from wire.physics import Physics
 from agent.core.patch import ObstacleMemory, Patch, cell_of
 from agent.core.percept import Command, Observation
 
-__all__ = ["ShoalBrain"]
+__all__ = ["ShoalBrain", "staleness_speed_cap", "EXTRAPOLATE_MAX_TICKS", "STALL_HORIZON_TICKS", "BERTH_MAX_TICKS",
+           "FREE_STALENESS_TICKS", "MIN_SPEED_FRACTION"]
+
+# real time (module doc)
+# simworld applies a robot's latest command; one 5 ticks old (its stale_ticks) is halved each
+# tick after: a command drives at most 6 ticks at full speed plus 1 more in decay
+STALL_HORIZON_TICKS = 7
+STALL_FACTORS = np.arange(1, STALL_HORIZON_TICKS + 1, dtype=np.float64)  # ticks of travel checked
+EXTRAPOLATE_MAX_TICKS = STALL_HORIZON_TICKS
+BERTH_MAX_TICKS = 10  # the berth grows with age up to 10 ticks of V_max (1.4 m at 10 Hz)
+FREE_STALENESS_TICKS = 2  # the jitter of a healthy real-time loop: no slowdown
+MIN_SPEED_FRACTION = 0.2
+
+
+def staleness_speed_cap(staleness_ticks: float, v_max: float) -> float:
+    """The speed limit of a real-time decision whose information is ``staleness_ticks`` old
+    (module doc): V_max up to ``FREE_STALENESS_TICKS``, then V_max (1 + free) / (1 + staleness),
+    never below ``MIN_SPEED_FRACTION`` V_max."""
+    if staleness_ticks <= FREE_STALENESS_TICKS:
+        return v_max
+    return v_max * max((1.0 + FREE_STALENESS_TICKS) / (1.0 + staleness_ticks), MIN_SPEED_FRACTION)
 
 
 @dataclass
@@ -72,7 +111,7 @@ class ShoalBrain:
     tick (s) used for eq. 18's stride U = U_per_s * dt_s and the safe-step look-ahead."""
 
     def __init__(self, robot_id: int, params: BrainParams, world_size_cells: Tuple[int, int], dt_s: float,
-                 *, physics: Physics = Physics(), robot_guard: Optional[bool] = None):
+                 *, physics: Physics = Physics(), robot_guard: Optional[bool] = None, realtime: bool = False):
         if dt_s <= 0:
             raise ValueError("dt_s must be > 0")
         self.robot_id = int(robot_id)
@@ -85,6 +124,12 @@ class ShoalBrain:
         self._clear_m = physics.robot_collision_m + physics.V_max_mps * self.dt_s
         self._nb_xy = np.zeros((0, 2))
         self._nb_next_xy = np.zeros((0, 2))
+        self.realtime = bool(realtime)
+        self.hold_ticks = 1  # real time: ticks the command of this step may stay in force
+        self._nb_heading = np.zeros((0, 2))  # real time: unit heading of each neighbour
+        self._nb_berth = np.zeros(0)  # real time: extra clearance per neighbour (its age, my lag)
+        self.speed_cap: Optional[float] = None  # real time: the staleness limit of the last step (None: none)
+        self.staleness_ticks = 0  # real time: the staleness of the last step
         self._slots: Dict[str, _Slot] = {}
         self._alpha_A = float(params.force.alpha_A0)
         self._alpha_key: Optional[Hashable] = None
@@ -111,10 +156,13 @@ class ShoalBrain:
         p = self.params
         self.memory.update((obs.x_m, obs.y_m), self.physics.sensing_radius_m, obs.obstacle_cells)
         others = [n for n in obs.neighbours if n.robot_id != self.robot_id]
-        self._nb_xy = np.array([(n.x_m, n.y_m) for n in others], dtype=np.float64).reshape(-1, 2)
-        step_m = self.physics.V_max_mps * self.dt_s
-        self._nb_next_xy = self._nb_xy + step_m * np.array(
-            [(math.cos(n.heading_rad), math.sin(n.heading_rad)) for n in others], dtype=np.float64).reshape(-1, 2)
+        if self.realtime:
+            self._aged_neighbours(obs, others)
+        else:
+            self._nb_xy = np.array([(n.x_m, n.y_m) for n in others], dtype=np.float64).reshape(-1, 2)
+            step_m = self.physics.V_max_mps * self.dt_s
+            self._nb_next_xy = self._nb_xy + step_m * np.array(
+                [(math.cos(n.heading_rad), math.sin(n.heading_rad)) for n in others], dtype=np.float64).reshape(-1, 2)
         role = obs.role
         if role is None or role.holding:
             return self._hold(obs)
@@ -161,7 +209,38 @@ class ShoalBrain:
             F = fz.resultant_force(self._alpha_A, f_A, f_R)
 
         heading, speed = fz.speed_heading(F, self.physics.V_max_mps, obs.heading_rad)
+        if self.speed_cap is not None and speed > self.speed_cap:
+            speed = self.speed_cap
         return self._safe(pos, heading, speed)
+
+    def _aged_neighbours(self, obs: Observation, others) -> None:
+        """Real time (module doc): the neighbours' poses extrapolated to my tick, their berths,
+        my command's hold, and the staleness speed cap of this step."""
+        v_max, dt = self.physics.V_max_mps, self.dt_s
+        hold = max(int(obs.hold_ticks), 1)
+        lag = max(int(obs.lag_ticks), 0)
+        xy, heading, berth = [], [], []
+        for n in others:
+            age = max(int(n.age_ticks), 0)
+            c, s = math.cos(n.heading_rad), math.sin(n.heading_rad)
+            x, y = n.x_m, n.y_m
+            ahead = min(max(n.speed_mps, 0.0), v_max) * dt * min(age, EXTRAPOLATE_MAX_TICKS)
+            if ahead > 0.0:
+                x, y = x + ahead * c, y + ahead * s
+            xy.append((x, y))
+            heading.append((c, s))
+            berth.append(v_max * dt * min(age + lag, BERTH_MAX_TICKS))
+        self._nb_xy = np.array(xy, dtype=np.float64).reshape(-1, 2)
+        self._nb_heading = np.array(heading, dtype=np.float64).reshape(-1, 2)
+        self._nb_next_xy = self._nb_xy + v_max * dt * self._nb_heading
+        self._nb_berth = np.array(berth, dtype=np.float64)
+        self.hold_ticks = hold
+        near = [max(int(n.age_ticks), 0) for n, (x, y) in zip(others, xy)
+                if math.hypot(x - obs.x_m, y - obs.y_m) <= self.params.force.R_d_m]
+        staleness = (hold - 1) + lag + (min(near) if near else 0)
+        self.staleness_ticks = staleness
+        cap = staleness_speed_cap(staleness, v_max)
+        self.speed_cap = cap if cap < v_max else None
 
     # ----------------------------------------------------------------- helpers
     @staticmethod
@@ -217,6 +296,8 @@ class ShoalBrain:
         return self.memory.is_blocked(cx, cy)
 
     def _move_ok(self, pos: Tuple[float, float], heading: float, speed: float) -> bool:
+        if self.realtime:
+            return self._move_ok_held(pos, heading, speed)
         W, H = self.world_size
         d = speed * self.dt_s
         ex, ey = pos[0] + d * math.cos(heading), pos[1] + d * math.sin(heading)
@@ -237,8 +318,67 @@ class ShoalBrain:
                 return False
         return True
 
+    def _move_ok_held(self, pos: Tuple[float, float], heading: float, speed: float) -> bool:
+        """Real time (module doc): obstacles and the world's edge at the end point of every tick
+        of ``STALL_HORIZON_TICKS`` (and the midpoints of the ``hold`` ticks), as ``_move_ok``
+        checks one tick; and the worst case over the expected hold: each of its ticks' ends clear
+        of every neighbour by ``robot_collision_m`` + V_max dt k + its berth, where it is at my
+        tick and where it would be after k ticks at V_max on its heading, unless the move opens
+        the gap (``_move_ok`` is k = 1 at age 0). The stall horizon's robot test is the speed
+        limit ``_approach_limit`` puts on the move."""
+        W, H = self.world_size
+        d = speed * self.dt_s
+        c, s = math.cos(heading), math.sin(heading)
+        hold = self.hold_ticks
+        ex, ey = pos[0] + STALL_FACTORS * d * c, pos[1] + STALL_FACTORS * d * s
+        if not (np.all((0.0 <= ex) & (ex <= W - 1)) and np.all((0.0 <= ey) & (ey <= H - 1))):
+            return False
+        start = cell_of(*pos)
+        for x, y in zip(ex.tolist(), ey.tolist()):
+            if self._blocked_xy(x, y):
+                return False
+        for k in range(1, hold + 1):
+            mx, my = pos[0] + (k - 0.5) * d * c, pos[1] + (k - 0.5) * d * s
+            if cell_of(mx, my) != start and self._blocked_xy(mx, my):
+                return False
+        if not (self.robot_guard and self._nb_xy.shape[0]):
+            return True
+        nb, head = self._nb_xy, self._nb_heading
+        step_m = self.physics.V_max_mps * self.dt_s
+        d_now = np.hypot(nb[:, 0] - pos[0], nb[:, 1] - pos[1])[None, :]
+        kh = np.arange(1, hold + 1, dtype=np.float64)[:, None]  # (hold, 1)
+        hx, hy = pos[0] + kh * d * c, pos[1] + kh * d * s
+        clear = self.physics.robot_collision_m + step_m * kh + self._nb_berth[None, :]
+        stay = np.hypot(nb[None, :, 0] - hx, nb[None, :, 1] - hy)
+        ahead = np.hypot(nb[None, :, 0] + step_m * kh * head[None, :, 0] - hx,
+                         nb[None, :, 1] + step_m * kh * head[None, :, 1] - hy)
+        return not (np.any((stay < clear) & (stay < d_now)) or np.any((ahead < clear) & (ahead < d_now)))
+
+    def _approach_limit(self, pos: Tuple[float, float], heading: float) -> float:
+        """Real time: the highest speed on ``heading`` at which, driven for the whole stall
+        horizon (``STALL_HORIZON_TICKS``: my loop may stall right after this step while simworld
+        keeps applying the command), I close at most half of the free gap to any neighbour (its
+        distance less ``robot_collision_m`` and its berth): each of two robots takes half, so
+        they keep apart even if both stall. inf when no neighbour limits it; 0 when I would close
+        on one I am already within the berth of."""
+        if not (self.robot_guard and self._nb_xy.shape[0]):
+            return math.inf
+        r = self._nb_xy - np.array(pos, dtype=np.float64)
+        d0 = np.hypot(r[:, 0], r[:, 1])
+        ur = r[:, 0] * math.cos(heading) + r[:, 1] * math.sin(heading)  # > 0: toward it
+        floor = self.physics.robot_collision_m + self._nb_berth
+        d_min = np.where(d0 > floor, 0.5 * (d0 + floor), d0)
+        perp2 = np.maximum(d0 * d0 - ur * ur, 0.0)
+        limited = (ur > 0.0) & (perp2 < d_min * d_min)
+        if not np.any(limited):
+            return math.inf
+        travel = ur[limited] - np.sqrt(d_min[limited] ** 2 - perp2[limited])
+        return max(float(travel.min()), 0.0) / (STALL_HORIZON_TICKS * self.dt_s)
+
     def _safe(self, pos: Tuple[float, float], heading: float, speed: float) -> Command:
         """Safe-step filter (module doc): the move, else an axis slide, else stop."""
+        if self.realtime and speed > 0.0:
+            return self._safe_held(pos, heading, speed)
         if speed <= 0.0 or self._move_ok(pos, heading, speed):
             return Command(heading_rad=heading, speed_mps=speed)
         c, s = math.cos(heading), math.sin(heading)
@@ -253,9 +393,40 @@ class ShoalBrain:
                 return Command(heading_rad=h, speed_mps=speed)
         # then the heading turned by +-30, +-60, ... +-150 degrees (smallest turn first), so two
         # robots that block each other head-on can still side-step instead of both stopping
-        for k in range(1, 6):
-            for sign in (1.0, -1.0):
-                h = math.atan2(math.sin(heading + sign * k * math.pi / 6), math.cos(heading + sign * k * math.pi / 6))
-                if self._move_ok(pos, h, speed):
-                    return Command(heading_rad=h, speed_mps=speed)
+        for h in self._turns(heading):
+            if self._move_ok(pos, h, speed):
+                return Command(heading_rad=h, speed_mps=speed)
+        return Command(heading_rad=heading, speed_mps=0.0)
+
+    @staticmethod
+    def _slides(heading: float) -> list[float]:
+        c, s = math.cos(heading), math.sin(heading)
+        slides = []
+        if abs(c) > 1e-9:
+            slides.append((abs(c), 0.0 if c > 0 else math.pi))
+        if abs(s) > 1e-9:
+            slides.append((abs(s), math.pi / 2 if s > 0 else -math.pi / 2))
+        slides.sort(key=lambda t: -t[0])  # stable: x first on equal components
+        return [h for _, h in slides]
+
+    @staticmethod
+    def _turns(heading: float) -> list[float]:
+        return [math.atan2(math.sin(heading + sign * k * math.pi / 6), math.cos(heading + sign * k * math.pi / 6))
+                for k in range(1, 6) for sign in (1.0, -1.0)]
+
+    def _safe_held(self, pos: Tuple[float, float], heading: float, speed: float) -> Command:
+        """Real time: the safe-step filter's candidates in its order (the heading, the slides, the
+        turns), each at its ``_approach_limit``: the first that keeps half its speed or more and
+        is safe (``_move_ok_held``), else the fastest safe one, else a stop."""
+        best: Optional[Tuple[float, float]] = None
+        for h in [heading, *self._slides(heading), *self._turns(heading)]:
+            v = min(speed, self._approach_limit(pos, h))
+            if v <= 0.0 or not self._move_ok_held(pos, h, v):
+                continue
+            if v >= 0.5 * speed:
+                return Command(heading_rad=h, speed_mps=v)
+            if best is None or v > best[1]:
+                best = (h, v)
+        if best is not None:
+            return Command(heading_rad=best[0], speed_mps=best[1])
         return Command(heading_rad=heading, speed_mps=0.0)

@@ -20,12 +20,16 @@ from wire.messages import Target
 
 @dataclass(frozen=True)
 class NeighbourPose:
-    """Another robot's pose as heard on the pose keys (its beacon of this tick)."""
+    """Another robot's pose as heard on the pose keys: its beacon, ``age_ticks`` ticks older than
+    the observation (0 in lockstep; in real time a beacon may be late, or newer than my own
+    sensing: negative), and the speed it was driving at then (``Beacon.speed_mps``)."""
 
     robot_id: int
     x_m: float
     y_m: float
     heading_rad: float = 0.0
+    age_ticks: int = 0
+    speed_mps: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -53,7 +57,13 @@ class Observation:
 
     ``obstacle_cells``: int array (k, 2) of the obstacle cells within the sensing radius now;
     every other cell within that radius is sensed free. ``neighbours``: the beacons of this tick
-    from robots in communication range, sorted by robot id.
+    from robots in communication range, sorted by robot id (in real time: each robot's latest,
+    with its age).
+
+    Real time only (lockstep: 0 and 1): ``lag_ticks``, how far the world is ahead of this
+    sensing (the newest beacon heard is that much newer); ``hold_ticks``, how many ticks the
+    command is expected to stay in force (simworld applies each robot's latest command, and a
+    robot whose loop falls behind skips ticks: the largest recent gap between its decisions).
     """
 
     tick: int
@@ -64,6 +74,8 @@ class Observation:
     targets: tuple[Target, ...]  # sorted by id
     neighbours: tuple[NeighbourPose, ...]
     role: Optional[Role] = None  # None for brains without sub-groups (FIRA)
+    lag_ticks: int = 0
+    hold_ticks: int = 1
 
     def __post_init__(self) -> None:
         # canonical order by construction: whatever order a caller built them in, a brain sees

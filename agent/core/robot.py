@@ -33,6 +33,9 @@ from wire.physics import Physics
 
 
 SILENT_BODY_TICKS = 100  # how long a silent robot in range is still treated as a body (10 s at 10 Hz)
+HOLD_WINDOW = 10  # real time: the hold of a command is the largest gap of my last this many decisions
+HOLD_MAX_TICKS = 6  # ... at most this (simworld decays a command older than its stale_ticks, 5, to a stop)
+LAG_MAX_TICKS = 10  # real time: the lag read off the newest beacon heard is at most this
 
 
 @dataclass(frozen=True)
@@ -117,7 +120,10 @@ class RobotAgent:
 
     def __init__(self, robot_id: int, params: BrainParams, world_size_cells: tuple[int, int], dt_s: float,
                  run_seed: int, method: str = "shoal", grouping: Optional[Grouping] = None,
-                 physics: Physics = Physics()):
+                 physics: Physics = Physics(), realtime: bool = False):
+        """``realtime``: the real-time clock (``RobotConfig.clock``): beacons of different ticks
+        are extrapolated to mine and the command knows how long it may stay in force
+        (``agent.core.brain``); lockstep reads none of it."""
         self.robot_id = robot_id
         self.params = params
         self.physics = physics
@@ -128,7 +134,7 @@ class RobotAgent:
         if method == "shoal":
             from agent.core.brain import ShoalBrain
 
-            self.brain = ShoalBrain(robot_id, params, world_size_cells, dt_s, physics=physics)
+            self.brain = ShoalBrain(robot_id, params, world_size_cells, dt_s, physics=physics, realtime=realtime)
         elif method == "fira":
             from agent.core.fira import FiraBrain
 
@@ -139,6 +145,9 @@ class RobotAgent:
         self.assignment: Optional[Assignment] = None
         self.sighting: Optional[PilotSighting] = None
         self._last_heard: dict[int, Beacon] = {}
+        self.realtime = realtime
+        self._speed_mps = 0.0  # my last command's speed: what my next beacon says I drive at
+        self._decided: list[int] = []  # real time: the ticks of my last decisions (HOLD_WINDOW + 1)
         # the epoch in which I last heard a neighbour claim a newer epoch: a pilot of it steps down
         self._superseded_epoch = -1
 
@@ -161,7 +170,7 @@ class RobotAgent:
                       heading_rad=sense.heading_rad, epoch=epoch, group=group, is_pilot=is_pilot,
                       pilot_id=p.pilot_id if p else -1, pilot_epoch=p.epoch if p else -1,
                       pilot_tick=p.tick if p else -1, pilot_x_m=p.x_m if p else 0.0,
-                      pilot_y_m=p.y_m if p else 0.0, gossip=gossip)
+                      pilot_y_m=p.y_m if p else 0.0, gossip=gossip, speed_mps=self._speed_mps)
 
     def decide(self, sense: Sense, beacons: Sequence[Beacon],
                gossip_backlog: Sequence[Beacon] = (), gone: Collection[int] = ()) -> Decision:
@@ -192,27 +201,44 @@ class RobotAgent:
                 mates = tuple(sorted(r for r, g in a.group_of.items() if g == group and r != self.robot_id))
                 role = Role(a.epoch, group, pilot_id, group, (target.x_m, target.y_m),
                             holding=not target.open, pilot_xy_m=pilot_xy, mates=mates)
+        lag, hold = self._lag_and_hold(sense.tick, beacons) if self.realtime else (0, 1)
         obs = Observation(
             tick=sense.tick, x_m=sense.x_m, y_m=sense.y_m, heading_rad=sense.heading_rad,
             obstacle_cells=obstacle_cells_of(sense), targets=targets,
-            neighbours=self._neighbours(sense, beacons), role=role)
+            neighbours=self._neighbours(sense, beacons), role=role, lag_ticks=lag, hold_ticks=hold)
         command = self.brain.step(obs)  # the shoal brain holds still while it has no role
+        self._speed_mps = min(max(float(command.speed_mps), 0.0), self.physics.V_max_mps)
         return Decision(command, epoch, group, is_pilot, pilot_id, followed)
 
     # -- helpers -------------------------------------------------------------------------------
     def _neighbours(self, sense: Sense, beacons: Sequence[Beacon]) -> tuple[NeighbourPose, ...]:
         """This tick's beacons, plus robots in range that fell silent (paused, hung): a silent
         robot is still a body where it was last heard, for repulsion and the robot guard, for up
-        to ``SILENT_BODY_TICKS`` ticks. Sorted by id."""
+        to ``SILENT_BODY_TICKS`` ticks. Each with its beacon's age (my tick minus its tick) and
+        speed. Sorted by id."""
+        t = sense.tick
         for b in beacons:
-            self._last_heard[b.sender] = b
+            old = self._last_heard.get(b.sender)
+            if old is None or b.tick >= old.tick:
+                self._last_heard[b.sender] = b
         fresh = {b.sender for b in beacons}
-        out = [NeighbourPose(b.sender, b.x_m, b.y_m, b.heading_rad) for b in beacons]
+        out = [NeighbourPose(b.sender, b.x_m, b.y_m, b.heading_rad, t - b.tick, b.speed_mps) for b in beacons]
         for rid in sorted(sense.in_range):
             old = self._last_heard.get(rid)
-            if rid not in fresh and old is not None and sense.tick - old.tick <= SILENT_BODY_TICKS:
-                out.append(NeighbourPose(rid, old.x_m, old.y_m, old.heading_rad))
+            if rid not in fresh and old is not None and t - old.tick <= SILENT_BODY_TICKS:
+                out.append(NeighbourPose(rid, old.x_m, old.y_m, old.heading_rad, t - old.tick, old.speed_mps))
         return tuple(sorted(out, key=lambda n: n.robot_id))
+
+    def _lag_and_hold(self, tick: int, beacons: Sequence[Beacon]) -> tuple[int, int]:
+        """Real time: (how many ticks the newest beacon heard is ahead of my sensing, how many
+        ticks my command may stay in force: the largest gap between my last decisions), bounded
+        by ``LAG_MAX_TICKS`` and ``HOLD_MAX_TICKS``."""
+        newest = max((b.tick for b in beacons), default=tick)
+        lag = min(max(newest - tick, 0), LAG_MAX_TICKS)
+        self._decided = (self._decided + [tick])[-(HOLD_WINDOW + 1):]
+        gaps = [b - a for a, b in zip(self._decided, self._decided[1:])]
+        hold = min(max(gaps, default=1), HOLD_MAX_TICKS)
+        return lag, max(hold, 1)
 
     def current_assignment(self) -> Optional[Assignment]:
         if self.grouping is not None:

@@ -73,10 +73,35 @@ class EpochRecord:
         return (self.counter, self.base_size, -self.snapshot_tick, self.initiator, self.targets, self.base)
 
 
-def stay_radius_m(physics: Physics, gossip: GossipParams, dt_s: float) -> float:
+def stay_radius_m(physics: Physics, gossip: GossipParams, dt_s: float, silence_ticks: int | None = None) -> float:
     """A neighbour that fell silent closer than this cannot have driven out of my range: the radio
-    range, less a margin, less what both of us can drive while it is counted silent."""
-    return physics.comm_radius_m - gossip.range_margin_m - 2.0 * physics.V_max_mps * gossip.silence_ticks * dt_s
+    range, less a margin, less what both of us can drive while it is counted silent
+    (``silence_ticks``, default ``gossip.silence_ticks``)."""
+    s = gossip.silence_ticks if silence_ticks is None else silence_ticks
+    return physics.comm_radius_m - gossip.range_margin_m - 2.0 * physics.V_max_mps * s * dt_s
+
+
+@dataclass(frozen=True)
+class Patience:
+    """How long the real-time clock's rules wait for what travels in beacons (docs/gossip.md
+    §10). In lockstep a tick's beacons are all in when a robot decides and the plain rules hold
+    (no ``Patience``). In real time a beacon may come ticks late, so a neighbour is silent only
+    once its newest beacon is ``late_ticks`` old (``patient_ticks`` while its liveliness token
+    is up: a robot whose loop stalls is alive), and the waits for census answers and for an
+    offer to include me grow by as much."""
+
+    late_ticks: int  # a neighbour whose newest beacon is this old is silent ...
+    patient_ticks: int  # ... unless its liveliness token is up: then this old
+    offer_ticks: int  # an epoch offered to me that does not include me after this long: an arrival
+    stall_extra_ticks: int  # added to census_stall_ticks (and to the wait of a robot alone)
+
+    @classmethod
+    def for_realtime(cls, g: GossipParams) -> "Patience":
+        """``late_ticks`` = max(silence_ticks, beat_silence_ticks): a silence is noticed within the
+        same max(s, h) - 1 ticks ``shoal check``'s bound allows for noticing a change."""
+        late = max(g.silence_ticks, g.beat_silence_ticks)
+        return cls(late_ticks=late, patient_ticks=4 * late, offer_ticks=2 + late - g.silence_ticks,
+                   stall_extra_ticks=late)
 
 
 class EpochTriggers:
@@ -100,13 +125,15 @@ class EpochTriggers:
     def cause(self, g: GossipParams, tick: int, x_m: float, y_m: float, targets: Sequence[Target],
               beacons: Sequence[Beacon], lost: Sequence[int], epoch: EpochRecord | None, *, first_tick: int,
               neighbours: Neighbourhood, assigned: bool, census_moved: int, base_held: bool,
-              members: tuple[int, ...], gone_since: Mapping[int, int], heartbeats: Heartbeats) -> str | None:
+              members: tuple[int, ...], gone_since: Mapping[int, int], heartbeats: Heartbeats,
+              patience: Patience | None = None) -> str | None:
         """The cause of an epoch I must start at ``tick``, or None, under the gossip parameters ``g``
         (read at each call: they may be swapped). ``beacons``: this tick's, by
         sender; ``lost``: neighbours I stopped hearing now; ``assigned``: I hold ``epoch``'s
         assignment (of ``members``); ``census_moved``: the tick ``epoch``'s census last grew;
         ``base_held``: I hold the view ``epoch`` is based on; ``gone_since``: robots whose
-        liveliness is lost -> the tick I was told."""
+        liveliness is lost -> the tick I was told; ``patience``: the real-time clock's (None:
+        lockstep's, the plain rules)."""
         e = epoch
         if e is None:
             # not before I could hear anyone: in real time tick-t beacons may arrive after my tick t
@@ -120,13 +147,17 @@ class EpochTriggers:
         # (a lost robot last heard before my epoch's snapshot does not count: that census goes without it)
         if lost and neighbours.lost_within(lost, e.snapshot_tick, x_m, y_m, self.stay_radius_m):
             return "silent"
+        rt = patience is not None
+        extra = patience.stall_extra_ticks if rt else 0
         if not assigned:
-            stall = g.census_stall_ticks
+            stall = g.census_stall_ticks + extra
             if e.base >= 0 and not base_held:
                 stall *= 3  # the base view floods in from the side that holds it, one hop a tick
             return "census_stall" if tick - census_moved >= stall else None
         if any(gone_since.get(r, -1) >= e.snapshot_tick for r in members):
             return "gone"  # my grouping's census may hold a robot that died since
+        if rt:  # a stranger's beacon older than my census's snapshot is late news, not an arrival
+            beacons = [b for b in beacons if b.tick > e.snapshot_tick]
         if beacons and (self.me not in members or any(b.sender not in members for b in beacons)):
             # the epoch the others claim: both sides of a meeting then start the same counter, and
             # the key's base size decides which census the other joins
@@ -136,11 +167,11 @@ class EpochTriggers:
             # alone, I let the others add me to their census over their (larger) view
             if members == (self.me,):
                 self._lone_since = tick if self._lone_since is None else self._lone_since
-                if tick - self._lone_since < g.census_stall_ticks:
+                if tick - self._lone_since < g.census_stall_ticks + extra:
                     return None
             return "arrival"
         self._lone_since = None
-        return "beat" if heartbeats.stopped(tick, g.beat_silence_ticks) else None
+        return "beat" if heartbeats.stopped(tick, g.beat_silence_ticks, neighbours.nbrs if rt else ()) else None
 
     def new_epoch(self, g: GossipParams, tick: int, targets: Collection[Target], cause: str,
                   current: EpochRecord | None, view: View | None) -> EpochRecord:

@@ -16,7 +16,7 @@ from agent.core.gossip.assignment import central_assignment
 from agent.core.gossip.census import FullCensus, MemberRecord, hop_distances
 from agent.core.gossip.delta_census import DeltaBlock, DeltaCensus, DeltaCensuses, DeltaEntry
 from agent.core.gossip.digest import MismatchWatch, census_digest
-from agent.core.gossip.epochs import EVENT_CAUSES, EpochRecord, EpochTriggers, stay_radius_m
+from agent.core.gossip.epochs import EVENT_CAUSES, EpochRecord, EpochTriggers, Patience, stay_radius_m
 from agent.core.gossip.heartbeats import Heartbeats
 from agent.core.gossip.history import History, Neighbourhood
 from agent.core.gossip.payload import MAX_WANT, GossipPayload, encode_payload, parse_payload
@@ -45,8 +45,11 @@ class GossipGrouping:
     position), ``assignment`` any time."""
 
     def __init__(self, robot_id: int, params: BrainParams, run_seed: int, dt_s: float,
-                 physics: Physics = Physics()):  # noqa: B008 (frozen: a shared default is safe)
+                 physics: Physics = Physics(), realtime: bool = False):  # noqa: B008 (frozen: a shared default is safe)
+        """``realtime``: the real-time clock (``RobotConfig.clock``): beacons of different ticks,
+        late ones, and ticks my loop skipped (docs/gossip.md §10); lockstep reads none of it."""
         self.robot_id = robot_id
+        self.realtime = realtime
         self.params = params
         self.physics = physics
         self.run_seed = run_seed
@@ -55,8 +58,9 @@ class GossipGrouping:
         self._census_moved = 0  # tick a record of my current census last arrived (or I adopted it)
         self._pending: tuple[EpochRecord, int] | None = None  # an offered epoch, when offered
         # (a silent neighbour closer than the stay radius cannot have driven out of range)
-        self._triggers = EpochTriggers(robot_id, stay_radius_m(physics, params.gossip, dt_s))
-        self._history = History()
+        late = Patience.for_realtime(params.gossip).late_ticks if realtime else None
+        self._triggers = EpochTriggers(robot_id, stay_radius_m(physics, params.gossip, dt_s, late))
+        self._history = History(realtime)
         self._neighbours = Neighbourhood()
         self._heartbeats = Heartbeats(robot_id)
         self._gone_since: dict[int, int] = {}  # robot whose liveliness is lost -> tick I was told
@@ -118,9 +122,10 @@ class GossipGrouping:
         self._gone_since = {r: self._gone_since.get(r, tick) for r in sorted(gone) if r != self.robot_id}
         my_digest = self.digest()
         brought = _Brought()
+        patience = Patience.for_realtime(self.params.gossip) if self.realtime else None
         for b, current in [(b, False) for b in backlog] + [(b, True) for b in beacons]:
-            if current:
-                self._neighbours.heard(b.sender, tick, b.x_m, b.y_m)
+            if current:  # real time: heard as of its beacon's own tick (lockstep: it is mine)
+                self._neighbours.heard(b.sender, b.tick if patience else tick, b.x_m, b.y_m)
             if not b.gossip:
                 continue
             try:  # validated at the edge already (the node); a parse is cached
@@ -132,13 +137,18 @@ class GossipGrouping:
             if current:
                 self._compare_digests(b.sender, my_digest, payload.digest)
         self._heartbeats.settle(tick)
-        lost = self._neighbours.update(tick, self.params.gossip.silence_ticks)
-        self._history.note(tick, sensed.x_m, sensed.y_m, tuple(sorted(b.sender for b in beacons)))
+        if patience is None:
+            lost = self._neighbours.update(tick, self.params.gossip.silence_ticks)
+            self._history.note(tick, sensed.x_m, sensed.y_m, tuple(sorted(b.sender for b in beacons)))
+        else:  # whom I hear at a tick: my neighbours then, not the beacons that happened to be in
+            lost = self._neighbours.update_realtime(tick, sensed.in_range, self.params.gossip.silence_ticks,
+                                                    patience.late_ticks, patience.patient_ticks, self._gone_since)
+            self._history.note(tick, sensed.x_m, sensed.y_m, self._neighbours.nbrs)
         best = brought.best_epoch
         if best is not None and (self._pending is None or best.key() > self._pending[0].key()):
             self._pending = (best, tick)
         self._take_deltas(tick, brought.blocks, brought.views)
-        cause = self._take_offer(tick)
+        cause = self._take_offer(tick, patience.offer_ticks if patience else 2)
         if self.epoch is not None and self.epoch.snapshot_tick in brought.new_snaps:
             self._census_moved = tick
         st = self._my_delta()
@@ -151,7 +161,7 @@ class GossipGrouping:
             self.params.gossip, tick, sensed.x_m, sensed.y_m, targets, beacons, lost, self.epoch,
             first_tick=self._history.first_tick, neighbours=self._neighbours, assigned=self._assigned_current(),
             census_moved=self._census_moved, base_held=self.epoch is not None and self.epoch.base in self._views,
-            members=self._members, gone_since=self._gone_since, heartbeats=self._heartbeats)
+            members=self._members, gone_since=self._gone_since, heartbeats=self._heartbeats, patience=patience)
         if cause is not None:
             self._start_epoch(tick, targets, cause)
         self._maybe_assign(tick)
@@ -228,9 +238,10 @@ class GossipGrouping:
             self._push_full = True
             self._mismatch.clear()
 
-    def _take_offer(self, tick: int) -> str | None:
+    def _take_offer(self, tick: int, wait_ticks: int = 2) -> str | None:
         """Adopt the best epoch offered to me if it wins and I am in its census; an offer that
-        does not include me after 2 ticks is an arrival (its robots and mine have met since)."""
+        does not include me after ``wait_ticks`` (2; real time: more) is an arrival (its robots
+        and mine have met since)."""
         if self._pending is None:
             return None
         offered, since = self._pending
@@ -239,7 +250,7 @@ class GossipGrouping:
         elif (self.epoch is None and offered.base < 0) or self._in_census(offered):
             self._pending = None
             self._adopt(offered, tick)
-        elif tick - since >= 2:
+        elif tick - since >= wait_ticks:
             self._pending = None
             self._triggers.note_foreign(offered.counter)
             return "arrival"

@@ -50,7 +50,7 @@ class Heartbeats:
         """End of hearing at ``tick``: note when and at what age each advanced beat moved."""
         for s in sorted(self._advanced):
             self._moved[s] = tick
-            self._age[s] = tick - self.latest[s]
+            self._age[s] = max(tick - self.latest[s], 0)  # real time: a beacon newer than my tick
         self._advanced.clear()
 
     def watch(self, sources: tuple[int, ...], tick: int, hops: Mapping[int, int]) -> None:
@@ -66,9 +66,12 @@ class Heartbeats:
                 beating = self._moved.get(s, -1) >= tick - 2
                 self._watch_from[s] = tick if beating else tick + 2 * hops.get(s, 0)
 
-    def stopped(self, tick: int, beat_silence_ticks: int) -> bool:
+    def stopped(self, tick: int, beat_silence_ticks: int, neighbours: Iterable[int] = ()) -> bool:
         """Whether a watched source's beat has stopped: the robots nearest the break notice first;
         farther ones wait their distance more, by which time the census of the nearest has
-        reached them (no redundant census)."""
+        reached them (no redundant census). ``neighbours`` (real time: my neighbours now) are
+        not watched: a source I count as a neighbour has not left my component, its beacons are
+        only late."""
+        skip = set(neighbours)
         return any(tick - max(since, self._moved.get(s, -1)) >= beat_silence_ticks + self._age.get(s, 0)
-                   for s, since in sorted(self._watch_from.items()))
+                   for s, since in sorted(self._watch_from.items()) if s not in skip)

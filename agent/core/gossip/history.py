@@ -3,7 +3,7 @@
 Contract. A census answer is made from this history alone, so it is a pure function of the
 robot's past: ``History`` keeps the last ``HISTORY_TICKS`` ticks (a snapshot older than that is
 answered from the oldest kept); ``Neighbourhood`` says whom I hear now and whom I just lost.
-docs/gossip.md §3.
+docs/gossip.md §3; the real-time clock's reading of both, docs/gossip.md §10.
 """
 
 from __future__ import annotations
@@ -14,9 +14,12 @@ HISTORY_TICKS = 6000  # ticks of history kept (10 min at 10 Hz)
 
 
 class History:
-    """My (x, y, heard) per tick, ``heard`` sorted; ticks only grow (a paused robot skips some)."""
+    """My (x, y, heard) per tick, ``heard`` sorted; ticks only grow (a paused robot skips some).
+    ``realtime``: a tick I skipped (my loop took a newer sensing) is no silence: ``heard_at`` it
+    is what I heard last before it, as ``state_at`` reads it."""
 
-    def __init__(self) -> None:
+    def __init__(self, realtime: bool = False) -> None:
+        self.realtime = realtime
         self.ticks_kept = HISTORY_TICKS
         self.first_tick: int | None = None
         self._at: dict[int, tuple[float, float, tuple[int, ...]]] = {}  # tick -> (x, y, heard), in tick order
@@ -50,8 +53,11 @@ class History:
         return x, y, ()
 
     def heard_at(self, tick: int) -> tuple[int, ...]:
-        """Whom I heard at ``tick`` exactly (nobody if I did not run then: paused, or a skipped tick)."""
+        """Whom I heard at ``tick`` exactly (nobody if I did not run then: paused, or a skipped
+        tick). Real time: a skipped tick reads my latest state before it (``state_at``)."""
         h = self._at.get(tick)
+        if h is None and self.realtime and self._at:
+            return self.state_at(tick)[2]
         return h[2] if h is not None else ()
 
 
@@ -59,11 +65,14 @@ class Neighbourhood:
     """When and where I last heard each robot, and whom I count as a neighbour now."""
 
     def __init__(self) -> None:
-        self.last_heard: dict[int, int] = {}  # robot -> tick
+        self.last_heard: dict[int, int] = {}  # robot -> tick (real time: of its newest beacon)
         self.last_xy: dict[int, tuple[float, float]] = {}  # robot -> where it was then (metres)
+        self.last_in_range: dict[int, int] = {}  # real time: robot -> my last tick the radio had it in range
         self.nbrs: tuple[int, ...] = ()  # sorted
 
     def heard(self, robot: int, tick: int, x_m: float, y_m: float) -> None:
+        if tick < self.last_heard.get(robot, tick):
+            return  # real time: an older beacon than one I had (lockstep ticks only grow)
         self.last_heard[robot] = tick
         self.last_xy[robot] = (x_m, y_m)
 
@@ -71,6 +80,29 @@ class Neighbourhood:
         """Recount my neighbours at ``tick`` (the robots heard within ``silence_ticks``); returns
         those lost since the last count, by id."""
         nbrs = tuple(sorted(j for j, t in self.last_heard.items() if tick - t < silence_ticks))
+        lost = [j for j in self.nbrs if j not in nbrs]
+        self.nbrs = nbrs
+        return lost
+
+    def update_realtime(self, tick: int, in_range: Iterable[int], range_ticks: int, late_ticks: int,
+                        patient_ticks: int, gone: Iterable[int]) -> list[int]:
+        """Real time (docs/gossip.md §10): recount my neighbours at ``tick``. A robot counts while
+        the radio model had it in my range within ``range_ticks`` (``Sense.in_range``: out of
+        range or cut off by a partition, it goes as in lockstep) and its newest beacon is younger
+        than ``late_ticks``, or, while its liveliness token is up (not in ``gone``), younger than
+        ``patient_ticks``: a late beacon, or a robot whose loop stalls, is no silence. Returns
+        those lost since the last count, by id."""
+        for j in in_range:
+            self.last_in_range[j] = tick
+        gone = set(gone)
+
+        def counts(j: int, heard_tick: int) -> bool:
+            if tick - self.last_in_range.get(j, tick - range_ticks) >= range_ticks:
+                return False
+            age = tick - heard_tick
+            return age < late_ticks or (j not in gone and age < patient_ticks)
+
+        nbrs = tuple(sorted(j for j, t in self.last_heard.items() if counts(j, t)))
         lost = [j for j in self.nbrs if j not in nbrs]
         self.nbrs = nbrs
         return lost
