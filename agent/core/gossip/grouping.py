@@ -140,10 +140,12 @@ class GossipGrouping:
         if patience is None:
             lost = self._neighbours.update(tick, self.params.gossip.silence_ticks)
             self._history.note(tick, sensed.x_m, sensed.y_m, tuple(sorted(b.sender for b in beacons)))
-        else:  # whom I hear at a tick: my neighbours then, not the beacons that happened to be in
+        else:  # whom I hear at a tick: my neighbours then that the radio has in range, not the
+            # beacons that happened to be in (a census lists nobody the radio model cuts off now)
             lost = self._neighbours.update_realtime(tick, sensed.in_range, self.params.gossip.silence_ticks,
                                                     patience.late_ticks, patience.patient_ticks, self._gone_since)
-            self._history.note(tick, sensed.x_m, sensed.y_m, self._neighbours.nbrs)
+            in_range = set(sensed.in_range)
+            self._history.note(tick, sensed.x_m, sensed.y_m, tuple(j for j in self._neighbours.nbrs if j in in_range))
         best = brought.best_epoch
         if best is not None and (self._pending is None or best.key() > self._pending[0].key()):
             self._pending = (best, tick)
