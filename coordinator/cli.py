@@ -113,6 +113,12 @@ def cmd_bench(args) -> int:
         from coordinator.bench_reelect import run_reelect
 
         result = run_reelect(out or Path("runs/bench-reelect"), trials=args.trials, runtime=args.runtime)
+    elif args.bench == "realtime":
+        from coordinator.bench_realtime import run_realtime_bench
+
+        result = run_realtime_bench(out or Path("runs/bench-realtime" + ("-hog" if args.hog else "")),
+                                    runs=args.runs, hog=args.hog,
+                                    scenarios=args.scenarios.split(",") if args.scenarios else None)
     else:  # pragma: no cover - argparse restricts choices
         raise SystemExit(f"unknown bench {args.bench}")
     return 0 if result is not None else 1
@@ -187,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     ex.set_defaults(fn=cmd_export)
 
     b = sub.add_parser("bench", help="benchmarks: print numbers and write files")
-    b.add_argument("bench", choices=["compare", "brain", "params", "scale", "gossip", "reelect"])
+    b.add_argument("bench", choices=["compare", "brain", "params", "scale", "gossip", "reelect", "realtime"])
     b.add_argument("--out", default=None)
     b.add_argument("--cases", type=int, default=None)
     b.add_argument("--seed", type=int, default=1)
@@ -200,6 +206,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scale: py-spy profile of the largest size (default: lockstep only; py-spy's "
                         "sampling and write-out load the machine and would count as late real-time ticks)")
     b.add_argument("--trials", type=int, default=20)
+    b.add_argument("--runs", type=int, default=3, help="realtime: real-time runs per scenario")
+    b.add_argument("--hog", action="store_true", help="realtime: a busy-loop process takes one core during each run")
+    b.add_argument("--scenarios", default=None,
+                   help="realtime: a list like paper-4.2,dense25-s1 (default: the paper's three, dense25-s1..s3, dense50-s1)")
     b.add_argument("--runtime", choices=["processes", "inproc"], default="processes")
     b.set_defaults(fn=cmd_bench)
     return p
