@@ -74,9 +74,9 @@ from agent.core.binn import ShuntingField, external_input
 from agent.core.params import BrainParams
 from wire.physics import Physics
 from agent.core.patch import ObstacleMemory, Patch, cell_of
-from agent.core.percept import Command, Observation
+from agent.core.percept import Command, NeighbourPose, Observation
 
-__all__ = ["ShoalBrain", "staleness_speed_cap", "EXTRAPOLATE_MAX_TICKS", "STALL_HORIZON_TICKS", "BERTH_MAX_TICKS",
+__all__ = ["ShoalBrain", "staleness_speed_cap", "extrapolated_xy", "berth_m", "EXTRAPOLATE_MAX_TICKS", "STALL_HORIZON_TICKS", "BERTH_MAX_TICKS",
            "FREE_STALENESS_TICKS", "MIN_SPEED_FRACTION"]
 
 # real time (module doc)
@@ -88,6 +88,24 @@ EXTRAPOLATE_MAX_TICKS = STALL_HORIZON_TICKS
 BERTH_MAX_TICKS = 10  # the berth grows with age up to 10 ticks of V_max (1.4 m at 10 Hz)
 FREE_STALENESS_TICKS = 2  # the jitter of a healthy real-time loop: no slowdown
 MIN_SPEED_FRACTION = 0.2
+
+
+def extrapolated_xy(n: NeighbourPose, dt_s: float, v_max: float) -> Tuple[float, float]:
+    """Real time: where a neighbour is at my tick, from its beacon ``n.age_ticks`` older: driven
+    on along its heading at its speed (at most V_max) for at most ``EXTRAPOLATE_MAX_TICKS``; a
+    beacon of my tick or newer stays where it is."""
+    age = max(int(n.age_ticks), 0)
+    ahead = min(max(n.speed_mps, 0.0), v_max) * dt_s * min(age, EXTRAPOLATE_MAX_TICKS)
+    if ahead > 0.0:
+        return n.x_m + ahead * math.cos(n.heading_rad), n.y_m + ahead * math.sin(n.heading_rad)
+    return n.x_m, n.y_m
+
+
+def berth_m(age_ticks: int, lag_ticks: int, dt_s: float, v_max: float) -> float:
+    """Real time: the clearance the guard adds around a neighbour whose beacon is ``age_ticks``
+    old, while my own sensing lags the world by ``lag_ticks``: V_max dt per tick of either (it
+    may have changed speed since), up to ``BERTH_MAX_TICKS``."""
+    return v_max * dt_s * min(max(int(age_ticks), 0) + max(int(lag_ticks), 0), BERTH_MAX_TICKS)
 
 
 def staleness_speed_cap(staleness_ticks: float, v_max: float) -> float:
@@ -219,17 +237,9 @@ class ShoalBrain:
         v_max, dt = self.physics.V_max_mps, self.dt_s
         hold = max(int(obs.hold_ticks), 1)
         lag = max(int(obs.lag_ticks), 0)
-        xy, heading, berth = [], [], []
-        for n in others:
-            age = max(int(n.age_ticks), 0)
-            c, s = math.cos(n.heading_rad), math.sin(n.heading_rad)
-            x, y = n.x_m, n.y_m
-            ahead = min(max(n.speed_mps, 0.0), v_max) * dt * min(age, EXTRAPOLATE_MAX_TICKS)
-            if ahead > 0.0:
-                x, y = x + ahead * c, y + ahead * s
-            xy.append((x, y))
-            heading.append((c, s))
-            berth.append(v_max * dt * min(age + lag, BERTH_MAX_TICKS))
+        xy = [extrapolated_xy(n, dt, v_max) for n in others]
+        heading = [(math.cos(n.heading_rad), math.sin(n.heading_rad)) for n in others]
+        berth = [berth_m(n.age_ticks, lag, dt, v_max) for n in others]
         self._nb_xy = np.array(xy, dtype=np.float64).reshape(-1, 2)
         self._nb_heading = np.array(heading, dtype=np.float64).reshape(-1, 2)
         self._nb_next_xy = self._nb_xy + v_max * dt * self._nb_heading
