@@ -156,14 +156,14 @@ def test_silence_is_measured_on_the_beacons_own_ticks_and_liveliness_keeps_a_sta
     for t in range(30):
         n.heard(1, min(t, 5), 0.0, 0.0)  # robot 1's newest beacon stays that of tick 5 (its loop stalls)
         n.heard(2, t - 3, 0.0, 0.0)  # robot 2's beacons come 3 ticks late, always
-        lost = n.update_realtime(t, (1, 2), g.silence_ticks, p.late_ticks, p.patient_ticks, gone=())
+        lost = n.update_realtime(t, (1, 2), g.silence_ticks, p.late_ticks, p.patient_ticks, gone={})
         assert 2 in n.nbrs  # late is not silent
         assert 1 in n.nbrs and not lost  # stalled but alive (its liveliness token is up)
-    lost = n.update_realtime(30, (1, 2), g.silence_ticks, p.late_ticks, p.patient_ticks, gone=(1,))
+    lost = n.update_realtime(30, (1, 2), g.silence_ticks, p.late_ticks, p.patient_ticks, gone={1: 30})
     assert lost == [1]  # its token went: silent now
     for t in range(31, 31 + g.silence_ticks):  # out of the radio's range: gone after s ticks, as in lockstep
         n.heard(2, t - 3, 0.0, 0.0)
-        n.update_realtime(t, (), g.silence_ticks, p.late_ticks, p.patient_ticks, gone=())
+        n.update_realtime(t, (), g.silence_ticks, p.late_ticks, p.patient_ticks, gone={})
     assert n.nbrs == ()
 
 
@@ -195,21 +195,31 @@ class JitterNet:
         self.sent: dict[int, list] = {i: [] for i in range(n)}  # sender -> [(arrival tick, beacon)]
         self.used: dict[tuple[int, int], int] = {}  # (receiver, sender) -> tick of the beacon last used
         self.tick = 0
+        self.dead: dict[int, int] = {}  # robot -> the tick its process died
+        self.news: dict[int, int] = {}  # robot -> ticks after a death its liveliness news reaches it
+
+    def _alive(self, j, t):
+        return j not in self.dead or t < self.dead[j]
+
+    def _in_range(self, i, t):  # simworld drops a dead robot a tick after its token vanished
+        return tuple(j for j in self.nodes if j != i and (j not in self.dead or t <= self.dead[j]))
+
+    def _gone(self, i, t):
+        return frozenset(j for j, d in self.dead.items() if t >= d + self.news.get(i, 0))
 
     def round(self):
         t = self.tick
         for i, node in self.nodes.items():
-            if t > 0 and self.rng.random() < self.skip_p:
+            if not self._alive(i, t) or (t > 0 and self.rng.random() < self.skip_p):
                 continue
-            others = tuple(j for j in self.nodes if j != i)
-            s = sense(robot=i, tick=t, xy=self.points[i], targets=self.targets, in_range=others)
+            s = sense(robot=i, tick=t, xy=self.points[i], targets=self.targets, in_range=self._in_range(i, t))
             b = beacon(sender=i, tick=t, xy=self.points[i], gossip=node.outgoing(s))
             barrier = t == 0 and self.realtime
             self.sent[i].append((t + (0 if barrier else int(self.rng.integers(0, self.max_delay + 1))), b))
         for i, node in self.nodes.items():
             if not any(b.sender == i and b.tick == t for _a, b in self.sent[i]):
-                continue  # skipped this tick
-            others = tuple(j for j in self.nodes if j != i)
+                continue  # skipped this tick (or dead)
+            others = self._in_range(i, t)
             heard, backlog = [], []
             for j in others:
                 arrived = sorted((b for a, b in self.sent[j] if a <= t), key=lambda b: b.tick)
@@ -222,11 +232,12 @@ class JitterNet:
                 heard.append(latest if latest.tick > last else dataclasses.replace(latest, gossip=b""))
                 self.used[(i, j)] = latest.tick
             node.incoming(sense(robot=i, tick=t, xy=self.points[i], targets=self.targets, in_range=others),
-                          heard, backlog)
+                          heard, backlog, self._gone(i, t))
         self.tick += 1
 
     def epochs(self):
-        return {i: (n.assignment().epoch if n.assignment() else None) for i, n in self.nodes.items()}
+        return {i: (n.assignment().epoch if n.assignment() else None) for i, n in self.nodes.items()
+                if self._alive(i, self.tick)}
 
     def started(self, cause):
         return sum(n.events[cause] for n in self.nodes.values())
@@ -253,6 +264,33 @@ def test_jitter_cannot_split_a_stable_census():
             assert set(rt.epochs().values()) == {epoch}, f"round {k}: {rt.epochs()}"
     assert agreed_at is not None and agreed_at <= 13  # 2D + max(s, h) + 1 with D = 1
     assert rt.started("silent") == rt.started("arrival") == rt.started("census_stall") == rt.started("beat") == 0
+
+
+def test_a_death_that_some_robots_learn_of_late_does_not_stall_the_census():
+    """Robot 5 dies; its liveliness news reaches robots 0-2 at once and robots 3-4 three ticks
+    later, so 3 and 4 answer the census of the death while still counting 5 a neighbour (its last
+    beacon is younger than late_ticks). Listed, 5 never answers: the census waited for it until
+    its stall. It does not now: a robot dead since before the snapshot, gone long enough that any
+    answer of its would have arrived, is not waited for. Everyone agrees on the new epoch, without
+    5, within the bound."""
+    for seed in range(4):
+        net = JitterNet(6, realtime=True, seed=seed, max_delay=1, skip_p=0.1)
+        for _ in range(15):
+            net.round()
+        before = set(net.epochs().values())
+        assert len(before) == 1
+        net.dead[5] = net.tick
+        net.news = {3: 3, 4: 3}
+        death = net.tick
+        for _ in range(40):
+            net.round()
+            e = set(net.epochs().values())
+            if len(e) == 1 and e != before:
+                break
+        assert len(e) == 1 and e != before, net.epochs()
+        assert net.tick - death <= 13, f"seed {seed}: agreed {net.tick - death} ticks after the death"
+        assert all(5 not in n.members() for i, n in net.nodes.items() if i != 5)
+        assert sum(n.events["census_stall"] for n in net.nodes.values()) == 0
 
 
 def test_a_late_beacon_of_a_stranger_is_no_arrival():

@@ -9,7 +9,7 @@ has answered (``mutual_closure``, shared with the delta census). docs/gossip.md 
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Collection, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -31,10 +31,13 @@ class MemberRecord:
     y_m: Annotated[float, CM]
 
 
-def mutual_closure(initiator: int, adjacency: Mapping[int, Iterable[int]]) -> tuple[tuple[int, ...] | None, set[int]]:
+def mutual_closure(initiator: int, adjacency: Mapping[int, Iterable[int]],
+                   absent: Collection[int] = ()) -> tuple[tuple[int, ...] | None, set[int]]:
     """A census's members: (the robots reachable from ``initiator`` over mutual edges, sorted, if
     the census is complete else None; the robots listed by a reached robot that have no entry in
-    ``adjacency``). Complete means that set is empty. Full and delta censuses both use it."""
+    ``adjacency``). Complete means that set is empty. Full and delta censuses both use it.
+    ``absent``: robots known never to answer (real time, ``GossipGrouping._absent``): listed
+    without an entry, they are no member and not waited for."""
     if initiator not in adjacency:
         return None, {initiator}
     seen, stack, missing = {initiator}, [initiator], set()
@@ -42,7 +45,8 @@ def mutual_closure(initiator: int, adjacency: Mapping[int, Iterable[int]]) -> tu
         a = stack.pop()
         for b in adjacency[a]:
             if b not in adjacency:
-                missing.add(b)  # a listed robot has not answered this census (here) yet
+                if b not in absent:
+                    missing.add(b)  # a listed robot has not answered this census (here) yet
             elif a in adjacency[b] and b not in seen:
                 seen.add(b)
                 stack.append(b)
@@ -112,10 +116,11 @@ class FullCensus:
         """The records I hold of the snapshot ``snap_tick``, by robot id."""
         return {r: rec for r, rec in sorted(self.records.items()) if rec.snap_tick == snap_tick}
 
-    def members(self, initiator: int, snap_tick: int) -> tuple[tuple[int, ...] | None, set[int]]:
+    def members(self, initiator: int, snap_tick: int,
+                absent: Collection[int] = ()) -> tuple[tuple[int, ...] | None, set[int]]:
         """(the members of the census of ``snap_tick`` started by ``initiator`` if it is complete
         here else None, the robots whose records I still lack as far as I can see)."""
-        return mutual_closure(initiator, {r: rec.nbrs for r, rec in self.at(snap_tick).items()})
+        return mutual_closure(initiator, {r: rec.nbrs for r, rec in self.at(snap_tick).items()}, absent)
 
     def lists(self, me: int, heard: Iterable[int], snap_tick: int) -> bool:
         """Whether a robot I heard at ``snap_tick`` answered that census and lists me."""

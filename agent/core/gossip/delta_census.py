@@ -9,7 +9,7 @@ census's (``mutual_closure``); a member of the base view keeps its position ther
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass, field
 from typing import Annotated
 
@@ -122,10 +122,11 @@ class DeltaCensus:
         self._decoded = (len(self.entries), vid, out)
         return out
 
-    def members(self, initiator: int, base: View | None) -> tuple[tuple[int, ...] | None, set[int]]:
+    def members(self, initiator: int, base: View | None,
+                absent: Collection[int] = ()) -> tuple[tuple[int, ...] | None, set[int]]:
         """(the members if the census is complete here else None, the robots whose entries I
         still lack or cannot decode): the closure over mutual edges from ``initiator``."""
-        return mutual_closure(initiator, self.adjacency(base))
+        return mutual_closure(initiator, self.adjacency(base), absent)
 
     def linked(self, me: int, heard: Iterable[int], base: View | None) -> bool:
         """Whether a robot I heard at the snapshot answered and lists me (I am in the census)."""

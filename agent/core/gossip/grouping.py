@@ -293,12 +293,39 @@ class GossipGrouping:
         self._rev += 1
         self._fresh_epoch = True
         x, y, nbrs = self._history.state_at(epoch.snapshot_tick)
+        heard = self._history.heard_at(epoch.snapshot_tick)
+        if self.realtime:  # never list a robot that will not answer (docs/gossip.md §10)
+            nbrs, heard = self._answerable(nbrs, epoch.snapshot_tick), self._answerable(heard, epoch.snapshot_tick)
         if epoch.base >= 0:
             st = self._delta_census((epoch.snapshot_tick, epoch.base))
-            st.add(DeltaEntry.of(self.robot_id, self._history.heard_at(epoch.snapshot_tick),
-                                 self._views.get(epoch.base), (quantise_m(x), quantise_m(y))))
+            st.add(DeltaEntry.of(self.robot_id, heard, self._views.get(epoch.base), (quantise_m(x), quantise_m(y))))
         else:
             self._census.answer(epoch.snapshot_tick, quantise_m(x), quantise_m(y), nbrs)
+
+    def _absent(self, e: EpochRecord, tick: int) -> frozenset[int]:
+        """Real time: the robots ``e``'s census need not wait for: their liveliness token has been
+        lost (as I see it) for long enough that an answer of theirs, had they made one, would have
+        reached me (``census_stall_ticks``, or twice their hops from me in my view and 2 more), and
+        their newest beacon is not newer than the snapshot. A robot that died at a snapshot may
+        be listed by a robot that had not yet heard of its death (news reaches robots up to a few
+        ticks apart); lockstep has no such robot (nobody hears a beacon it never sent)."""
+        if not self.realtime or not self._gone_since:
+            return frozenset()
+        view = self._views.get(self._view_id)
+        hops = hop_distances(self.robot_id, view.nbrs_of(), view.members) if view is not None else {}
+        last = self._neighbours.last_heard
+        return frozenset(r for r, since in self._gone_since.items()
+                         if last.get(r, -1) <= e.snapshot_tick
+                         and tick - since >= max(self.params.gossip.census_stall_ticks, 2 * hops.get(r, 2) + 2))
+
+    def _answerable(self, robots: tuple[int, ...], snapshot_tick: int) -> tuple[int, ...]:
+        """Real time: ``robots`` less those whose liveliness I now see lost and whose newest
+        beacon is not newer than the snapshot: such a robot cannot have answered this census
+        (an answer travels in a beacon after the snapshot) and never will. My history of the
+        snapshot tick may list one whose death I learnt of since, while its last beacon was
+        still younger than ``late_ticks``; listed, the census would wait for it to its stall."""
+        last = self._neighbours.last_heard
+        return tuple(j for j in robots if not (j in self._gone_since and last.get(j, -1) <= snapshot_tick))
 
     def _take_deltas(self, tick: int, blocks: list[DeltaBlock], views: list[View]) -> None:
         """Keep this tick's delta entries (of every census, not only my epoch's: I may adopt one
@@ -356,7 +383,7 @@ class GossipGrouping:
         if e.base >= 0:
             self._maybe_assign_delta(e, tick)
             return
-        members, missing = self._census.members(e.initiator, e.snapshot_tick)
+        members, missing = self._census.members(e.initiator, e.snapshot_tick, self._absent(e, tick))
         if members is None:
             if tick - self._census_moved >= 2:
                 self._want = tuple(sorted(missing))[:MAX_WANT]
@@ -376,7 +403,7 @@ class GossipGrouping:
         if base is None:
             self._want_view = e.base  # no entry in diff form can be read without it
             return
-        members, missing = st.members(e.initiator, base)
+        members, missing = st.members(e.initiator, base, self._absent(e, tick))
         positions = st.positions(members, base) if members is not None else None
         if positions is None:
             if tick - self._census_moved >= 2:

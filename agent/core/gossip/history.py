@@ -8,7 +8,7 @@ docs/gossip.md §3; the real-time clock's reading of both, docs/gossip.md §10.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 
 HISTORY_TICKS = 6000  # ticks of history kept (10 min at 10 Hz)
 
@@ -85,22 +85,24 @@ class Neighbourhood:
         return lost
 
     def update_realtime(self, tick: int, in_range: Iterable[int], range_ticks: int, late_ticks: int,
-                        patient_ticks: int, gone: Iterable[int]) -> list[int]:
+                        patient_ticks: int, gone: Mapping[int, int]) -> list[int]:
         """Real time (docs/gossip.md §10): recount my neighbours at ``tick``. A robot counts while
         the radio model had it in my range within ``range_ticks`` (``Sense.in_range``: out of
         range or cut off by a partition, it goes as in lockstep) and its newest beacon is younger
-        than ``late_ticks``, or, while its liveliness token is up (not in ``gone``), younger than
-        ``patient_ticks``: a late beacon, or a robot whose loop stalls, is no silence. Returns
-        those lost since the last count, by id."""
+        than ``late_ticks``, or, while its liveliness token is up, younger than ``patient_ticks``:
+        a late beacon, or a robot whose loop stalls, is no silence. A robot whose token I saw lost
+        (``gone``: robot -> the tick I was told) counts only by a beacon newer than that news.
+        Returns those lost since the last count, by id."""
         for j in in_range:
             self.last_in_range[j] = tick
-        gone = set(gone)
 
         def counts(j: int, heard_tick: int) -> bool:
             if tick - self.last_in_range.get(j, tick - range_ticks) >= range_ticks:
                 return False
+            if j in gone:
+                return heard_tick > gone[j] and tick - heard_tick < late_ticks
             age = tick - heard_tick
-            return age < late_ticks or (j not in gone and age < patient_ticks)
+            return age < patient_ticks
 
         nbrs = tuple(sorted(j for j, t in self.last_heard.items() if counts(j, t)))
         lost = [j for j in self.nbrs if j not in nbrs]
