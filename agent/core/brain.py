@@ -368,15 +368,17 @@ class ShoalBrain:
         """Real time: the highest speed on ``heading`` at which, driven for the whole stall
         horizon (``STALL_HORIZON_TICKS``: my loop may stall right after this step while simworld
         keeps applying the command), I close at most half of the free gap to any neighbour (its
-        distance less ``robot_collision_m`` and its berth): each of two robots takes half, so
-        they keep apart even if both stall. inf when no neighbour limits it; 0 when I would close
+        distance less ``robot_collision_m``, one tick at V_max and its berth): each of two robots
+        takes half, so they keep apart even if both stall. inf when no neighbour limits it; 0 when I would close
         on one I am already within the berth of."""
         if not (self.robot_guard and self._nb_xy.shape[0]):
             return math.inf
         r = self._nb_xy - np.array(pos, dtype=np.float64)
         d0 = np.hypot(r[:, 0], r[:, 1])
         ur = r[:, 0] * math.cos(heading) + r[:, 1] * math.sin(heading)  # > 0: toward it
-        floor = self.physics.robot_collision_m + self._nb_berth
+        # the floor keeps one tick at V_max in hand (lockstep's guard margin): a command is applied
+        # after the decision (late, under load), when the gap has already closed a little
+        floor = self.physics.robot_collision_m + self.physics.V_max_mps * self.dt_s + self._nb_berth
         d_min = np.where(d0 > floor, 0.5 * (d0 + floor), d0)
         perp2 = np.maximum(d0 * d0 - ur * ur, 0.0)
         limited = (ur > 0.0) & (perp2 < d_min * d_min)
