@@ -60,7 +60,7 @@ def test_the_berth_grows_with_age_and_lag_and_never_vanishes():
     assert berths[0] == 0.0
     assert all(b2 > b1 for b1, b2 in zip(berths[:BERTH_MAX_TICKS], berths[1:BERTH_MAX_TICKS + 1]))
     assert berths[-1] == berths[BERTH_MAX_TICKS] > 0  # capped, not dropped: old information stays a body
-    assert berth_m(2, 3, DT, V) == berth_m(5, 0, DT, V)
+    assert berth_m(2, 3, DT, V) == berth_m(5, 0, DT, V) == berth_m(2, 0, DT, V, hold_ticks=4)
 
 
 def test_the_guard_gives_an_older_beacon_a_wider_berth():

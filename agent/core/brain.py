@@ -39,8 +39,9 @@ world may be ahead of my sensing (``Observation.lag_ticks``). So:
   speed (``Beacon.speed_mps``), for at most ``EXTRAPOLATE_MAX_TICKS`` (a robot whose commands
   stop drives on that long at most: simworld decays a stale command to a stop), and the forces,
   eq. 18's Avr and the guard read the extrapolated pose;
-* the guard gives it a berth wider by ``V_max*dt`` for every tick of age (and of my lag), up to
-  ``BERTH_MAX_TICKS``: old information is a wider berth, never ignored;
+* the guard gives it a berth wider by ``V_max*dt`` for every tick of age (and of my lag, and of
+  my command's hold beyond one tick: it may land that late), up to ``BERTH_MAX_TICKS``: old
+  information is a wider berth, never ignored;
 * the guard and the safe-step filter check the move over every tick it may stay in force
   (``hold_ticks``), each tick's end against obstacles, the world's edge and every neighbour;
 * graceful degradation: the speed is limited by the *staleness* of the decision, the ticks my
@@ -101,11 +102,14 @@ def extrapolated_xy(n: NeighbourPose, dt_s: float, v_max: float) -> Tuple[float,
     return n.x_m, n.y_m
 
 
-def berth_m(age_ticks: int, lag_ticks: int, dt_s: float, v_max: float) -> float:
+def berth_m(age_ticks: int, lag_ticks: int, dt_s: float, v_max: float, hold_ticks: int = 1) -> float:
     """Real time: the clearance the guard adds around a neighbour whose beacon is ``age_ticks``
-    old, while my own sensing lags the world by ``lag_ticks``: V_max dt per tick of either (it
-    may have changed speed since), up to ``BERTH_MAX_TICKS``."""
-    return v_max * dt_s * min(max(int(age_ticks), 0) + max(int(lag_ticks), 0), BERTH_MAX_TICKS)
+    old, while my own sensing lags the world by ``lag_ticks`` and my command may land up to
+    ``hold_ticks - 1`` ticks after this decision (a loop that falls behind): V_max dt for every
+    tick by which the neighbour's pose may be off when the command acts (it may have changed
+    speed), up to ``BERTH_MAX_TICKS``."""
+    ticks = max(int(age_ticks), 0) + max(int(lag_ticks), 0) + max(int(hold_ticks) - 1, 0)
+    return v_max * dt_s * min(ticks, BERTH_MAX_TICKS)
 
 
 def staleness_speed_cap(staleness_ticks: float, v_max: float) -> float:
@@ -239,7 +243,7 @@ class ShoalBrain:
         lag = max(int(obs.lag_ticks), 0)
         xy = [extrapolated_xy(n, dt, v_max) for n in others]
         heading = [(math.cos(n.heading_rad), math.sin(n.heading_rad)) for n in others]
-        berth = [berth_m(n.age_ticks, lag, dt, v_max) for n in others]
+        berth = [berth_m(n.age_ticks, lag, dt, v_max, hold) for n in others]
         self._nb_xy = np.array(xy, dtype=np.float64).reshape(-1, 2)
         self._nb_heading = np.array(heading, dtype=np.float64).reshape(-1, 2)
         self._nb_next_xy = self._nb_xy + v_max * dt * self._nb_heading
@@ -368,17 +372,15 @@ class ShoalBrain:
         """Real time: the highest speed on ``heading`` at which, driven for the whole stall
         horizon (``STALL_HORIZON_TICKS``: my loop may stall right after this step while simworld
         keeps applying the command), I close at most half of the free gap to any neighbour (its
-        distance less ``robot_collision_m``, one tick at V_max and its berth): each of two robots
-        takes half, so they keep apart even if both stall. inf when no neighbour limits it; 0 when I would close
+        distance less ``robot_collision_m`` and its berth): each of two robots takes half, so
+        they keep apart even if both stall. inf when no neighbour limits it; 0 when I would close
         on one I am already within the berth of."""
         if not (self.robot_guard and self._nb_xy.shape[0]):
             return math.inf
         r = self._nb_xy - np.array(pos, dtype=np.float64)
         d0 = np.hypot(r[:, 0], r[:, 1])
         ur = r[:, 0] * math.cos(heading) + r[:, 1] * math.sin(heading)  # > 0: toward it
-        # the floor keeps one tick at V_max in hand (lockstep's guard margin): a command is applied
-        # after the decision (late, under load), when the gap has already closed a little
-        floor = self.physics.robot_collision_m + self.physics.V_max_mps * self.dt_s + self._nb_berth
+        floor = self.physics.robot_collision_m + self._nb_berth
         d_min = np.where(d0 > floor, 0.5 * (d0 + floor), d0)
         perp2 = np.maximum(d0 * d0 - ur * ur, 0.0)
         limited = (ur > 0.0) & (perp2 < d_min * d_min)
