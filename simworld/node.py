@@ -80,10 +80,12 @@ class SimworldNode:
             return
         if msg.kind == "stop":
             self.stop_requested = True
-        elif msg.kind == "partition":
+        elif msg.kind == "partition":  # [edges #13] op "end" removes that rule only: partitions compose
             rule = msg.args.get("rule") or None
-            self.session.set_partition(rule)
-            self.session.note("partition", rule=rule)  # a resumed simworld replays it from the log
+            end = msg.args.get("op") == "end"
+            self.session.set_partition(rule, end=end)
+            # a resumed simworld replays it from the log
+            self.session.note("partition", rule=rule, **({"op": "end"} if end else {}))
         elif msg.kind == "fault":
             self._note_fault(dict(msg.args))
 

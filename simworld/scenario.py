@@ -23,6 +23,13 @@ Format (all lengths in metres, 1 m grid cells; rectangles are inclusive cell bou
     [params]                 # optional overrides by name: the world's physics (wire.physics,
                              # e.g. comm_radius_m) and the robots' brain (agent.core.params, e.g. mu)
 
+Beyond types and shapes the loader checks that the start is a state the world can run from: every
+robot inside the world, off every phase-0 obstacle and at least ``robot_collision_m`` from every
+other robot; every target inside the world, off every obstacle of its phase and of the phases
+before it and, when visible at start (phase 0, no delay), farther than ``capture_radius_m`` from
+every robot; ``count`` placement fails at once when the region cannot hold the robots.
+Parameter values must lie in the ranges declared beside their defaults (``wire.strict_config``).
+
 simworld knows the physics names; brain names are checked by whoever builds the robots' configs,
 through ``load_scenario(..., brain_check=...)`` (the coordinator passes
 ``BrainParams.with_overrides``), so a misspelt name still fails at load time with the file.
@@ -31,6 +38,7 @@ through ``load_scenario(..., brain_check=...)`` (the coordinator passes
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -39,8 +47,10 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
+from simworld.placement import NoRoom, place_robots, start_problem
 from wire.messages import MAX_TARGETS
 from wire.physics import Physics
+from wire.strict_config import ParamError, ParamTypeError
 
 
 class ScenarioError(ValueError):
@@ -264,6 +274,25 @@ def load_scenario_text(text: str, source: str = "<memory>", brain_check: Optiona
         if p not in phases_with_targets:
             raise r.fail("targets", f"at least one target in every phase 0..{max(phases_with_targets)} (phase {p} has none)")
 
+    overrides = data.get("params", {})
+    if not isinstance(overrides, dict):
+        raise r.fail("params", "a table of parameter overrides")
+    physics_part = {k: v for k, v in overrides.items() if k in Physics.names()}
+    brain_part = {k: v for k, v in overrides.items() if k not in Physics.names()}
+    try:
+        physics = Physics().with_overrides(physics_part)
+        if brain_check is not None:
+            brain_check(brain_part)
+    except KeyError as exc:
+        raise ScenarioError(f"{source}: unknown key 'params.{exc.args[0]}'; expected a physics name "
+                            f"({', '.join(sorted(Physics.names()))}) or a brain parameter name of "
+                            "agent.core.params (e.g. A, mu, patch_radius_cells)") from None
+    except (ParamError, ParamTypeError) as exc:
+        got = f", got {exc.got!r}" if isinstance(exc, ParamError) else f", got {exc.got}"
+        raise ScenarioError(f"{source}: key 'params.{exc.name}': expected {exc.expected}{got}") from None
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{source}: key 'params': {exc}") from None
+
     robots_raw = data["robots"]
     if not isinstance(robots_raw, dict):
         raise r.fail("robots", "a table")
@@ -289,47 +318,21 @@ def load_scenario_text(text: str, source: str = "<memory>", brain_check: Optiona
         x0, y0, x1, y1 = r.vector(robots_raw["region"], "robots.region", 4)
         if not (0 <= x0 < x1 <= width - 1 and 0 <= y0 < y1 <= height - 1):
             raise r.fail("robots.region", "[x0, y0, x1, y1] inside the world with x0 < x1, y0 < y1", robots_raw["region"])
-        robots = place_robots(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0x5C,))),
-                              count, (x0, y0, x1, y1), phase0_mask, source)
-
-    overrides = data.get("params", {})
-    if not isinstance(overrides, dict):
-        raise r.fail("params", "a table of parameter overrides")
-    physics_part = {k: v for k, v in overrides.items() if k in Physics.names()}
-    brain_part = {k: v for k, v in overrides.items() if k not in Physics.names()}
-    try:
-        Physics().with_overrides(physics_part)
-        if brain_check is not None:
-            brain_check(brain_part)
-    except KeyError as exc:
-        raise ScenarioError(f"{source}: unknown key 'params.{exc.args[0]}'; expected a physics name "
-                            f"({', '.join(sorted(Physics.names()))}) or a brain parameter name of "
-                            "agent.core.params (e.g. A, mu, patch_radius_cells)") from None
-    except (TypeError, ValueError) as exc:
-        raise ScenarioError(f"{source}: key 'params': {exc}") from None
+        gap = max(1.0, physics.robot_collision_m)
+        try:
+            robots = place_robots(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0x5C,))),
+                                  count, (x0, y0, x1, y1), phase0_mask, min_gap_m=gap,
+                                  keep_out=[(t.x_m, t.y_m, physics.capture_radius_m) for t in targets
+                                            if t.phase == 0 and t.delay_s == 0])
+        except NoRoom as exc:
+            raise r.fail("robots.region", f"room for {count} robots {gap:g} m apart on free cells; {exc}") from None
+    robots_key = "robots.positions" if "positions" in robots_raw else "robots.region"
+    problem = start_problem(robots, robots_key, targets, base.obstacle_mask, physics)
+    if problem is not None:
+        raise r.fail(*problem)
 
     return Scenario(name, seed, width, height, dt_s, max_time_s, tuple(robots), tuple(targets),
                     tuple(obstacles), dict(overrides), source)
-
-
-def place_robots(rng: np.random.Generator, count: int, region: tuple[float, float, float, float],
-                 obstacle_mask: np.ndarray, source: str = "<memory>", min_gap_m: float = 1.0
-                 ) -> list[tuple[float, float]]:
-    """``count`` points in ``region`` on free cells, pairwise >= ``min_gap_m`` apart, from ``rng``."""
-    x0, y0, x1, y1 = region
-    placed: list[tuple[float, float]] = []
-    for _ in range(count * 2000):
-        if len(placed) == count:
-            break
-        x, y = float(round(rng.uniform(x0, x1), 3)), float(round(rng.uniform(y0, y1), 3))
-        if obstacle_mask[int(round(x)), int(round(y))]:
-            continue
-        if all((x - px) ** 2 + (y - py) ** 2 >= min_gap_m**2 for px, py in placed):
-            placed.append((x, y))
-    if len(placed) < count:
-        raise ScenarioError(f"{source}: key 'robots.region': expected room for {count} robots "
-                            f"{min_gap_m} m apart on free cells, placed only {len(placed)}")
-    return placed
 
 
 def builtin_names() -> list[str]:
@@ -337,16 +340,54 @@ def builtin_names() -> list[str]:
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
-def load_scenario(name_or_path: str | Path, brain_check: Optional[BrainCheck] = None) -> Scenario:
+def is_path_spelling(name_or_path: str | Path) -> bool:
+    """Whether a scenario argument means a file: a ``Path``, or a name with a ``/`` (``./x``) or
+    ending in ``.toml``. Anything else is a built-in's name."""
+    if isinstance(name_or_path, Path):
+        return True
+    text = str(name_or_path)
+    return "/" in text or os.sep in text or text.endswith(".toml")
+
+
+def read_scenario_file(path: Path) -> str:
+    """The text of a scenario file; ``ScenarioError`` naming the file for a missing, unreadable,
+    non-UTF-8 file or a directory."""
+    if path.is_dir():
+        raise ScenarioError(f"{path}: is a directory, not a scenario file")
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such scenario file") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read the scenario file: {exc.strerror or exc}") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {exc.start}, line {line}); a scenario "
+                            "file is TOML, which is UTF-8") from None
+
+
+def load_scenario(name_or_path: str | Path, brain_check: Optional[BrainCheck] = None,
+                  on_clash: Optional[Callable[[str], Any]] = None) -> Scenario:
     """A built-in scenario by name (``shoal scenarios`` lists them) or a TOML file by path.
+
+    A ``Path``, or a string with a ``/`` or ending in ``.toml``, is a file (``./paper-4.1`` is the
+    file of that name); a bare name is a built-in, even when a file of that name exists in the
+    current directory: then ``on_clash(message)`` is told (the CLI prints it). A bare name that
+    is no built-in is an error that suggests ``./NAME`` when such a file exists.
     ``brain_check(brain_overrides)`` validates the brain parameters (module docstring)."""
-    path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists():
-        if not path.is_file():
-            raise ScenarioError(f"{path}: no such scenario file")
-        return load_scenario_text(path.read_text(encoding="utf-8"), str(path), brain_check)
+    if is_path_spelling(name_or_path):
+        path = Path(name_or_path)
+        return load_scenario_text(read_scenario_file(path), str(path), brain_check)
     name = str(name_or_path)
-    if name not in builtin_names():
-        raise ScenarioError(f"{name}: not a built-in scenario ({', '.join(builtin_names())}) nor a file")
+    names = builtin_names()
+    local = Path(name)
+    if name not in names:
+        hint = f"; for the file in this directory write ./{name}" if local.exists() else ""
+        raise ScenarioError(f"{name}: not a built-in scenario ({', '.join(names)}){hint}")
+    if on_clash is not None and local.exists():
+        on_clash(f"'{name}' is the built-in scenario; ./{name} in this directory is not used "
+                 f"(write ./{name} to run the file)")
     res = resources.files("simworld") / "scenarios" / f"{name}.toml"
     return load_scenario_text(res.read_text(encoding="utf-8"), f"builtin:{name}", brain_check)

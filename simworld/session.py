@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from typing import Any, Callable, Mapping, Optional, Sequence
 
+from simworld.radio import Partition, parse_partition
 from simworld.scenario import Scenario
 from simworld.world import Event, World
 from wire.messages import Cmd, Sense
@@ -42,6 +43,7 @@ class WorldSession:
         self.trajectory = TrajectoryHash()
         self._pending: list[dict] = []  # events to log with the next tick record
         self.end_reason: Optional[str] = None
+        self._partitions: list[Partition] = []  # the active partition rules, oldest first
         obstacles = [[o.phase, "rect", *o.rect] if o.rect else [o.phase, "disc", *o.disc]
                      for o in scenario.obstacles]
         self.header = {
@@ -77,16 +79,21 @@ class WorldSession:
             self.world.revive(robot_id)
             self.note("revive", robot=robot_id, why=why)
 
-    def set_partition(self, rule: Optional[str]) -> None:
-        """``"x<35"`` / ``"y<20"``: robots on either side cannot hear each other; None heals."""
-        from simworld.world import half_plane_partition
-
+    def set_partition(self, rule: Optional[str], end: bool = False) -> None:
+        """``"x<35"`` / ``"y<20"`` (``simworld.radio.parse_partition``): robots on either side
+        cannot hear each other. The rules are a stack: each one applies until its own end
+        (``end=True`` removes that rule only), so overlapping partitions compose (a pair hears
+        each other when no active rule separates it); None heals every one."""
         if rule is None:
-            self.world.set_hearing(None)
+            self._partitions.clear()
+        elif end:
+            for i, p in enumerate(self._partitions):
+                if p.rule == rule:
+                    del self._partitions[i]
+                    break
         else:
-            axis, threshold = rule.split("<")
-            self.world.set_hearing(half_plane_partition(axis, float(threshold)))
-
+            self._partitions.append(parse_partition(rule))
+        self.world.set_partition(tuple(self._partitions))
     def replay(self, rec: TickRecord) -> None:
         """Redo a logged tick without logging it: the runtime events it records (deaths,
         revivals, partitions) first, then eqs. 1-2 with its commands. The world, the trajectory
@@ -101,7 +108,7 @@ class WorldSession:
             elif kind == "revive":
                 w.revive(int(ev["robot"]))
             elif kind == "partition":
-                self.set_partition(ev.get("rule"))
+                self.set_partition(ev.get("rule"), end=ev.get("op") == "end")
         self.trajectory.add_tick(w.tick, w.poses())
         events = w.step({c.robot: (c.heading_rad, c.speed_mps) for c in sorted(rec.cmds)})
         self._pending = [{"kind": e.kind, "t": e.tick, "s": e.time_s, **e.data} for e in events]

@@ -10,7 +10,7 @@ robot, not simworld: the world keeps time) are drawn from a seeded generator, so
 function of (scenario, seed, load): a real-time run's jitter, reproducible and in one process.
 
 It is a model, not the runtime: no zenoh, no liveliness leases. ``run_rt_sim`` writes a run
-directory (tick log, metrics) that ``coordinator.check.check_run`` reads like any other.
+directory (tick log, metrics) that ``coordinator.check.invariants.check_run`` reads like any other.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from typing import Optional
 import numpy as np
 
 from agent.node import RobotNode
-from coordinator.metrics import compute_metrics, load_run
+from coordinator.report.metrics import compute_metrics
 from coordinator.runtime.configs import header_fields, robot_configs
 from simworld.node import SimworldNode
 from simworld.scenario import Scenario
@@ -32,7 +32,7 @@ from simworld.session import WorldSession
 from wire import codec
 from wire.keys import Keys
 from wire.messages import Cmd
-from wire.ticklog import TickLogWriter
+from wire.ticklog import TickLogWriter, load_run
 
 
 @dataclass(frozen=True)

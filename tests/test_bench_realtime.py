@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from coordinator.bench_realtime import (AGE_LABELS, DEFAULT_SCENARIOS, dense_scenario, format_table, plot,
+from coordinator.bench.realtime import (AGE_LABELS, DEFAULT_SCENARIOS, dense_scenario, format_table, plot,
                                         robot_counters, scenario_by_name, summarise)
 from coordinator.cli import build_parser
 

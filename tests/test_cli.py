@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from coordinator.check import agreement_bound_ticks, check_run
+from coordinator.check.invariants import agreement_bound_ticks, check_run
 from coordinator.cli import main
-from coordinator.field_plot import plot_run_field, plot_run_fields, run_fields
-from coordinator.metrics import compute_metrics, load_run
-from wire.ticklog import TickLogWriter, read_ticklog
+from coordinator.report.field_plot import plot_run_field, plot_run_fields, run_fields
+from coordinator.report.metrics import compute_metrics
+from wire.ticklog import TickLogWriter, TrajectoryHash, load_run, read_ticklog
 
 METRIC_KEYS = {"scenario", "seed", "method", "runtime", "robots", "all_foraged", "mission_time_s",
                "mean_travel_m", "mean_arrival_time_s", "captures", "obstacle_collisions", "robot_collisions",
@@ -34,14 +34,21 @@ def cli_run(tmp_path_factory):
 
 
 def copy_run(src: Path, dst: Path, edit=None) -> Path:
-    """A copy of a run directory whose tick log is rewritten through ``edit(record) -> record``."""
+    """A copy of a run directory whose tick log is rewritten through ``edit(record) -> record``
+    (a whole log: the end record's trajectory hash is the edited poses')."""
     shutil.copytree(src, dst)
     if edit is not None:
         records = list(read_ticklog(src / "ticks.log"))
         (dst / "ticks.log").unlink()
+        traj = TrajectoryHash()
         with TickLogWriter(dst / "ticks.log") as w:
             for rec in records:
-                w.write(edit(rec))
+                rec = edit(rec)
+                if rec["k"] == "tick":
+                    traj.add_tick(rec["t"], rec["poses"])
+                elif rec["k"] == "end":
+                    rec["trajectory_sha256"] = traj.hexdigest()
+                w.write(rec)
     return dst
 
 
@@ -287,7 +294,8 @@ def test_truncated_tick_log_still_loads(cli_run, tmp_path):
         assert t2 == ticks[: len(t2)]
         m = compute_metrics(h2, t2, e2)
         assert m["end_reason"] == "crashed" and m["ticks"] == t2[-1]["t"]
-    assert main(["check", str(d)]) == 0
+    # a cut log loads (metrics say "crashed"), and `shoal check` says it is damaged
+    assert main(["check", str(d)]) == 1
 
 
 # -- shoal bench params ------------------------------------------------------------------------
@@ -312,7 +320,7 @@ def test_bench_params_shows_the_papers_trail_and_saturation(tmp_path, capsys):
 def test_a_split_soon_after_a_grouping_gets_the_protocol_waits():
     """A robot waits up to 2·hops after an assignment for a new source's first beat: a split
     within that long of the previous grouping may be noticed 2·D(previous) later."""
-    from coordinator.check import _Episode, _protocol_waits
+    from coordinator.check.invariants import _Episode, _protocol_waits
 
     before = {frozenset(range(10)): _Episode(t0=0, diameter=9)}  # a chain: bound 29, + 18 of grace
     alive = frozenset(range(10))

@@ -374,7 +374,7 @@ def test_real_time_decision_hears_late_beacons_with_their_age_and_takes_gossip_o
 # -- a jittered real-time run in one process (realtime_sim), and real processes (slow) -----------
 
 def _dense(n, seed, distance, max_time_s):
-    from coordinator.bench_realtime import dense_scenario
+    from coordinator.bench.realtime import dense_scenario
 
     return dense_scenario(n, seed, target_distance_m=distance, max_time_s=max_time_s)
 
@@ -383,7 +383,7 @@ def test_dense_swarm_under_a_loaded_jitter_model_is_safe_and_agrees(tmp_path):
     """16 robots close together, the seeded model of a loaded machine (compute and delivery
     jitter, robots starved for a few hundred milliseconds, machine-wide stalls while simworld
     keeps time): no collision, ``shoal check`` clean, one epoch from the start, foraged."""
-    from coordinator.check import check_run
+    from coordinator.check.invariants import check_run
     from realtime_sim import LOADED, run_rt_sim
 
     m = run_rt_sim(_dense(16, 4, 12.0, 30.0), tmp_path / "rt", LOADED, seed=1)
@@ -398,7 +398,7 @@ def test_dense_swarm_under_a_loaded_jitter_model_is_safe_and_agrees(tmp_path):
 @pytest.mark.slow
 def test_dense_25_robot_processes_in_real_time_collide_never_and_check_clean(tmp_path):
     """25 robot processes starting 1-2 m apart, real-time clock, on this (loaded) machine."""
-    from coordinator.check import check_run
+    from coordinator.check.invariants import check_run
     from coordinator.runtime.run import run_scenario
 
     out = tmp_path / "dense"

@@ -13,7 +13,7 @@ robot N         its own pose (any cell), cmd, report; token     pose cells, its 
                 ``alive/N``                                      control; liveliness
 simworld        sense (every robot), tick, log; token            every cmd, control; liveliness
                 ``alive/simworld``
-coordinator     control                                          tick, every cmd, every report
+coordinator     control; token ``alive/coordinator``             tick, every cmd, every report
 observer        nothing                                          everything of the run
 =============== =============================================== ==============================
 
@@ -49,7 +49,7 @@ def _rights(keys: Keys, identity: str) -> tuple[list[str], list[str], list[str]]
         return ([keys.sense_all(), keys.tick(), keys.log()], [keys.alive_simworld()],
                 [keys.cmd_all(), keys.ctl()])
     if identity == COORDINATOR:
-        return [keys.ctl()], [], [keys.tick(), keys.cmd_all(), keys.report_all(), keys.log()]
+        return [keys.ctl()], [keys.alive_coordinator()], [keys.tick(), keys.cmd_all(), keys.report_all(), keys.log()]
     if identity == OBSERVER:
         return [], [], [keys.run_all()]
     if identity == FAULT_INJECTOR:
@@ -78,6 +78,14 @@ def run_acl(keys: Keys, names: Iterable[str], subject_field: str = "usernames") 
     for name in names:
         puts, tokens, subs = _rights(keys, name)
         mine = []
+        if name == COORDINATOR:  # it serves every robot's config (agent.config) on a queryable
+            rules.append({"id": "serve-configs", "permission": "allow", "flows": ["ingress", "egress"],
+                          "messages": ["declare_queryable", "query", "reply"], "key_exprs": [keys.config_all()]})
+            mine.append("serve-configs")
+        elif name.startswith("r") and name[1:].isdigit():  # a robot asks for its own config only
+            rules.append({"id": f"{name}-config", "permission": "allow", "flows": ["ingress", "egress"],
+                          "messages": ["query", "reply"], "key_exprs": [keys.config(int(name[1:]))]})
+            mine.append(f"{name}-config")
         for kind, messages, flows, exprs in (("put", ["put", "delete"], ["ingress"], puts),
                                               ("token", ["liveliness_token"], ["ingress"], tokens),
                                               ("sub", ["declare_subscriber"], ["ingress"], subs),

@@ -19,7 +19,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 from coordinator.runtime.configs import header_fields, robot_configs
 from coordinator.runtime.faults import ClaimTracker, FaultInjector, FaultPlan
@@ -89,39 +89,66 @@ def reap(procs: list[subprocess.Popen], grace_s: float = 3.0) -> None:
 
 
 class Swarm:
-    """The children of one run."""
+    """The children of one run. With ``network`` (a plan with network faults) every robot runs
+    in its own network namespace and dials the run's relay (``coordinator.runtime.netfaults``);
+    ``net`` is that network layer (None otherwise). If starting fails, what started is stopped."""
 
     def __init__(self, scenario: Scenario, run_dir: Path, method: str, clock: str, run_id: str,
-                 security: str = "usrpwd", fault_injector: bool = False):
+                 security: str = "usrpwd", fault_injector: bool = False, network: bool = False,
+                 fault_plan: Sequence[str] = ()):
         self.run_dir = run_dir
+        self.router: Optional[Router] = None
+        self.simworld: Optional[subprocess.Popen] = None
+        self.robots: dict[int, subprocess.Popen] = {}
+        self.extra: list[subprocess.Popen] = []
+        self._files = []
+        self.trust = None
+        self.net = None
+        try:
+            self._start(scenario, run_dir, method, clock, run_id, security, fault_injector, network, fault_plan)
+        except BaseException:
+            self.stop()
+            raise
+
+    def _start(self, scenario: Scenario, run_dir: Path, method: str, clock: str, run_id: str,
+               security: str, fault_injector: bool, network: bool, fault_plan: Sequence[str] = ()) -> None:
         logs = run_dir / "logs"
         logs.mkdir(exist_ok=True)
-        self.trust = create_trust(run_dir, Keys(run_id), range(len(scenario.robots)), security, free_port(),
-                                  fault_injector)
+        port, robot_endpoint, extra_ips = free_port(), None, []
+        if network:
+            from coordinator.runtime.netfaults import NetworkLayer
+
+            self.net = NetworkLayer(run_dir, range(len(scenario.robots)), scenario.seed)
+            relay = self.net.start_relay(f"127.0.0.1:{port}", logs / "relay.log")
+            self.extra.append(self.net.relay.proc)
+            robot_endpoint = f"{'tls' if security == 'tls' else 'tcp'}/{relay}"
+            extra_ips = [self.net.lab.bridge_ip]
+        self.trust = create_trust(run_dir, Keys(run_id), range(len(scenario.robots)), security, port,
+                                  fault_injector, robot_endpoint, extra_ips)
         self.router = Router(logs / "router.log", self.trust.endpoint, self.trust.router_config)
         self._simworld_argv: list[str] = []
         self.endpoint = self.router.endpoint
+        self.robot_endpoint = robot_endpoint or self.endpoint
         self.run_id = run_id
         # live viewers (``shoal view --live``) find the run here before simworld starts, and the
         # read-only observer identity they connect as (None when insecure)
         observer = self.trust.client_config(OBSERVER)
         (run_dir / "live.json").write_text(json.dumps({"endpoint": self.endpoint, "run_id": run_id,
                                                        "zenoh_config": str(observer) if observer else None}) + "\n")
-        self._files = []
         env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
-        header = header_fields(scenario, method, "processes", clock)
+        header = header_fields(scenario, method, "processes", clock, fault_plan)
         header["security"] = security
         self._simworld_argv = [sys.executable, "-m", "simworld", "--run-dir", str(run_dir), "--clock", clock,
-                               *self.common_args(SIMWORLD)]
+                               "--watch-coordinator", *self.common_args(SIMWORLD)]
         self._header = header
         self.simworld = self._spawn(self._simworld_argv, logs / "simworld.log", env, stdin_json=header)
-        self.robots: dict[int, subprocess.Popen] = {}
-        # a robot reads no file of the run: its RobotConfig comes on its standard input
-        for rid, config in robot_configs(scenario, method, clock).items():
-            self.robots[rid] = self._spawn([sys.executable, "-m", "agent", "--robot", str(rid),
-                                            *self.common_args(robot_identity(rid))],
-                                           logs / f"robot-{rid}.log", env, stdin_json=config.as_dict())
-        self.extra: list[subprocess.Popen] = []
+        # a robot reads no file of the run: it asks the coordinator's queryable for its RobotConfig
+        self.configs = robot_configs(scenario, method, clock)
+        for rid in self.configs:
+            netns = self.net.exec_prefix(rid) if self.net is not None else []
+            self.robots[rid] = self._spawn([*netns, sys.executable, "-m", "agent", "--robot", str(rid),
+                                            *self.common_args(robot_identity(rid), self.robot_endpoint)],
+                                           logs / f"robot-{rid}.log", env)
         self.write_pids()
 
     def restart_router(self) -> None:
@@ -137,10 +164,11 @@ class Swarm:
                                     env, stdin_json=self._header)
         self.write_pids()
 
-    def common_args(self, identity: str) -> list[str]:
-        """The run id, the router and, when secure, the path of the identity's own zenoh config."""
+    def common_args(self, identity: str, endpoint: Optional[str] = None) -> list[str]:
+        """The run id, the router (or ``endpoint``) and, when secure, the path of the identity's
+        own zenoh config."""
         config = self.trust.client_config(identity)
-        return ["--run-id", self.run_id, "--connect", self.endpoint,
+        return ["--run-id", self.run_id, "--connect", endpoint or self.endpoint,
                 *(["--zenoh-config", str(config)] if config is not None else [])]
 
     def write_pids(self) -> None:
@@ -170,14 +198,23 @@ class Swarm:
         return p
 
     def children(self) -> list[subprocess.Popen]:
-        return [self.simworld, *self.robots.values(), *self.extra]
+        return [p for p in (self.simworld, *self.robots.values(), *self.extra) if p is not None]
 
     def stop(self) -> None:
-        reap(self.children(), grace_s=5.0)
-        self.router.stop()
-        for f in self._files:
-            f.close()
-        self.trust.remove()
+        """Reap every child, stop the router, remove the secrets and the network (idempotent)."""
+        try:
+            if self.net is not None:
+                self.net.finish()  # measure the network faults still active while the relay runs
+            reap(self.children(), grace_s=5.0)
+            if self.router is not None:
+                self.router.stop()
+            for f in self._files:
+                f.close()
+        finally:
+            if self.trust is not None:
+                self.trust.remove()
+            if self.net is not None:
+                self.net.close()
 
 
 class SignalActuator:
@@ -217,6 +254,16 @@ class SignalActuator:
                        "--duration-s", str(duration_s),
                        "--robots", str(self.robot_count)], "garbage")
 
+    @property
+    def network(self) -> bool:
+        return self.swarm.net is not None
+
+    def impair(self, fault) -> None:
+        self.swarm.net.impair(fault)
+
+    def restore(self, fault) -> None:
+        self.swarm.net.restore(fault)
+
 
 def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPlan, clock: str,
                   progress: Optional[Callable[[dict], None]], security: str = "usrpwd",
@@ -228,17 +275,22 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
     run_id = f"{scenario.name.replace('.', '-')}-{secrets.token_hex(3)}"
     keys = Keys(run_id)
     swarm = Swarm(scenario, run_dir, method, clock, run_id, security,
-                  fault_injector=any(f.kind == "garbage" for f in plan.faults))
+                  fault_injector=any(f.kind == "garbage" for f in plan.faults), network=plan.network,
+                  fault_plan=[f.spec for f in plan.faults])
     try:
         bus = ZenohBus(swarm.endpoint, name="coordinator", config_path=swarm.trust.client_config(COORDINATOR))
     except BaseException:
         swarm.stop()
         raise
+    # simworld watches this token: it ends the run (coordinator_lost) when the coordinator is gone
+    bus.declare_token(keys.alive_coordinator())
     if on_start is not None:
         on_start({"router": swarm.endpoint, "run_id": run_id, "security": security})
     ticks, cmds, reports = Inbox(), Inbox(), Inbox()
+    served = {keys.config(rid): config.to_bytes() for rid, config in swarm.configs.items()}
     subs = [bus.subscribe(keys.tick(), ticks), bus.subscribe(keys.cmd_all(), cmds),
-            bus.subscribe(keys.report_all(), reports)]
+            bus.subscribe(keys.report_all(), reports),
+            bus.declare_queryable(keys.config_all(), lambda key, _payload: served.get(key))]
     guard = RejectCounter("coordinator")
     claims = ClaimTracker()
     latest_reports: dict[int, dict] = {}
@@ -255,15 +307,15 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
 
     def drain() -> None:
         nonlocal sim_time, last_tick
-        for key, msg in guard.decode_all(ticks.drain(), expect=TickEvent):
+        for _key, msg in guard.decode_all(ticks.drain(), expect=TickEvent):
             sim_time, last_tick = msg.time_s, msg.tick
             stats["alive"] = len(msg.live)
             stats["captures"] = msg.captures
         # claims name the pilot a fault hits: none from a tick simworld has not reached
         window = (0, (last_tick if last_tick is not None else 0) + 1)
-        for key, msg in guard.decode_all(cmds.drain(), expect=Cmd, tick_window=window):
+        for _key, msg in guard.decode_all(cmds.drain(), expect=Cmd, tick_window=window):
             claims.take(msg)
-        for key, msg in guard.decode_all(reports.drain(), expect=Report):
+        for _key, msg in guard.decode_all(reports.drain(), expect=Report):
             latest_reports[msg.sender] = dict(msg.counts)
 
     try:
@@ -291,6 +343,8 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
         except subprocess.TimeoutExpired:
             pass
     finally:
+        if swarm.net is not None:  # the mission is over: the links heal for the final reports
+            swarm.net.end_all()
         control("stop", 0)
         # robots answer stop with a final report; give them a moment
         end = time.monotonic() + 3.0
@@ -305,18 +359,19 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
     reason = _end_reason(run_dir) or ended
     return reason, {"messages": message_metrics(run_dir, latest_reports),
                     "processes": {"robots": len(swarm.robots), "router": swarm.endpoint, "run_id": run_id,
-                                  "security": security, "ended": ended}}
+                                  "security": security, "ended": ended,
+                                  **({"robot_endpoint": swarm.robot_endpoint} if swarm.net is not None else {})}}
 
 
 def _end_reason(run_dir: Path) -> Optional[str]:
-    from coordinator.metrics import load_run
+    from wire.ticklog import load_run
 
     _h, _t, end = load_run(run_dir)
     return end["reason"] if end else None
 
 
 def message_metrics(run_dir: Path, reports: dict[int, dict]) -> dict:
-    from coordinator.metrics import load_run
+    from wire.ticklog import load_run
 
     _h, _t, end = load_run(run_dir)
     end = end or {}
