@@ -414,3 +414,35 @@ def test_dense_25_robot_processes_in_real_time_collide_never_and_check_clean(tmp
     causes = m["messages"]["gossip_epochs_started_by_cause"]
     assert causes.get("silent", 0) == causes.get("arrival", 0) == causes.get("census_stall", 0) == 0
     assert len(m["groups"]) == 1
+
+
+# -- shoal check in real time ----------------------------------------------------------------------
+
+def _paused_log(clock):
+    """Three robots in one component on epoch 8; r2 is paused at tick 30 and the two left move to
+    a new epoch at ticks 41 (r0) and 44 (r1): 14 ticks after the change."""
+    header = {"k": "header", "dt_s": 0.1, "targets": [[0, 60.0, 60.0, 0, 0.0]], "clock": clock,
+              "robots": [0, 1, 2]}
+    xy = {0: (10.0, 10.0), 1: (12.0, 10.0), 2: (10.0, 12.0)}
+    ticks = []
+    for t in range(50):
+        ev = [{"kind": "fault", "fault_kind": "pause", "robots": [2], "spec": "pause:r2@3+9"}] if t == 30 else []
+        epoch = {0: 65544 if t >= 41 else 8, 1: 65544 if t >= 44 else 8, 2: 8}
+        live = (0, 1) if t >= 30 else (0, 1, 2)
+        ticks.append({"k": "tick", "t": t, "s": t * 0.1, "ev": ev, "late": [],
+                      "poses": [[r, *xy[r], 0.0] for r in (0, 1, 2)],
+                      "cmds": [[r, 0.0, 0.0, epoch[r], 0, r == 0, 0, -1] for r in live]})
+    return header, ticks
+
+
+def test_check_gives_a_real_time_departure_its_liveliness_lease():
+    """In real time a robot that stops being heard while its token is up is a stalled loop, not a
+    departure (docs/gossip.md §10): its neighbours learn it left when its lease runs out (1 s, 10
+    ticks) and the liveliness news arrives, 2 ticks after the lockstep bound's max(s, h) - 1."""
+    from coordinator.check.invariants import check_log, realtime_departure_grace
+
+    assert realtime_departure_grace(0.1, 3, 10) == 2
+    assert realtime_departure_grace(0.1, 3, 20) == 0  # a longer silence already covers the lease
+    lockstep = check_log(*_paused_log("lockstep"))
+    assert len(lockstep) == 1 and "bound 13 ticks" in lockstep[0]
+    assert check_log(*_paused_log("realtime")) == []

@@ -19,6 +19,9 @@ import time
 from typing import Callable, Optional
 
 RECONNECT_GRACE_S = 3.0
+# a process's zenoh lease (deploy/*.json5 ``transport.link.tx.lease``: 1000 ms): a paused or
+# cut-off robot's token is lost this long after its last keep-alive (simworld's own is 3 s)
+ROBOT_LEASE_S = 1.0
 
 
 class StableLiveliness:

@@ -50,12 +50,21 @@ its hop distance to the source (at most D) before it starts a census, and a robo
 after an assignment for a new source's first beat before it counts that source's silence, so a
 change within that long of the previous component's grouping (its clock + its bound + 2·its D)
 gets 2·D more.
+Real time (a ``clock = "realtime"`` header; docs/gossip.md §10): a neighbour whose beacons stop
+while its liveliness token is up is a robot whose loop stalls, not one that left, and counts as a
+neighbour for 4·max(s, h) ticks; a robot that leaves the graph altogether (paused, cut off, killed:
+it takes no part) is therefore noticed when its liveliness token is lost, ``ROBOT_LEASE_S`` after
+its last keep-alive (``wire.liveliness``) plus a tick for the news, if that is later than
+max(s, h) - 1. A component that lost such a member gets the difference on top of its bound
+(``realtime_departure_grace``).
 Not covered (docs/gossip.md §9, *limits*): without liveliness, a member that dies unseen at
-the edge of everyone's range, and the census timeout that recovers from it.
+the edge of everyone's range, and the census timeout that recovers from it; in real time, hops
+slower than a tick (a delayed or lossy link: the bound counts one hop per tick).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
@@ -63,15 +72,24 @@ from typing import Optional, Sequence
 from agent.core.epoch import format_epoch
 from coordinator.check.comm_graph import comm_timeline
 from coordinator.runtime.configs import params_from_header
+from wire.liveliness import ROBOT_LEASE_S
 from wire.ticklog import TickRecord
 
-__all__ = ["check_run", "check_log", "agreement_bound_ticks"]
+__all__ = ["check_run", "check_log", "agreement_bound_ticks", "realtime_departure_grace"]
 
 
 def agreement_bound_ticks(diameter: int, silence_ticks: int, beat_silence_ticks: int) -> int:
     """Ticks after a membership change by which a component of hop diameter ``diameter`` must
     report one epoch (module doc): ``2 * diameter + max(silence_ticks, beat_silence_ticks) + 1``."""
     return 2 * int(diameter) + max(int(silence_ticks), int(beat_silence_ticks)) + 1
+
+
+def realtime_departure_grace(dt_s: float, silence_ticks: int, beat_silence_ticks: int,
+                             lease_s: float = ROBOT_LEASE_S) -> int:
+    """Real time: the ticks a departure's notice comes later than the bound's max(s, h) - 1 (the
+    lease in ticks, plus one for the liveliness news; module doc); 0 if it does not."""
+    notice = math.ceil(lease_s / dt_s - 1e-9) + 1
+    return max(0, notice - (max(int(silence_ticks), int(beat_silence_ticks)) - 1))
 
 
 def check_run(run_dir: Path) -> list[str]:
@@ -185,7 +203,7 @@ class _Episode:
 
 
 def _protocol_waits(t: int, members: frozenset, before: dict, silence: int, beat_silence: int,
-                      participants: frozenset = frozenset()) -> int:
+                      participants: frozenset = frozenset(), departure: int = 0) -> int:
     """The protocol's waits that the plain bound leaves out, from the components these robots were
     in: D of one they split off from while the rest of it lives on among ``participants`` (a robot
     that sees a heartbeat stop waits its hop distance to the source, at most that D, so that the
@@ -193,21 +211,26 @@ def _protocol_waits(t: int, members: frozenset, before: dict, silence: int, beat
     grouping may be
     so recent that its new sources' first beats were still awaited at ``t`` (up to ``2 * hops``
     after the assignment, which comes at most ``agreement_bound_ticks`` after that component's
-    clock)."""
+    clock). ``departure``: real time, the ticks added when a member left the graph altogether
+    (``realtime_departure_grace``)."""
     grace = 0
     for old_members, old in before.items():
         if old_members & members:
             recent = t - old.t0 < agreement_bound_ticks(old.diameter, silence, beat_silence) + old.grace + \
                 2 * old.diameter
             split = members < old_members and bool((old_members - members) & participants)
-            grace = max(grace, (old.diameter if split else 0) + (2 * old.diameter if recent else 0))
+            left = departure if (old_members - members) - participants else 0
+            grace = max(grace, (old.diameter if split else 0) + (2 * old.diameter if recent else 0) + left)
     return grace
 
 
 def check_agreement(header: dict, ticks: Sequence[TickRecord]) -> list[str]:
     """(c) of the module doc: the violations of agreement, in order of their first tick."""
     gossip = params_from_header(header)[1].gossip
-    wait = _Waits(int(gossip.silence_ticks), int(gossip.beat_silence_ticks))
+    departure = 0
+    if header.get("clock") == "realtime":
+        departure = realtime_departure_grace(float(header["dt_s"]), gossip.silence_ticks, gossip.beat_silence_ticks)
+    wait = _Waits(int(gossip.silence_ticks), int(gossip.beat_silence_ticks), departure)
     appear = target_appear_ticks(header, ticks)
     episodes: dict[frozenset[int], _Episode] = {}
     closed: list[tuple[frozenset[int], _Episode]] = []
@@ -225,6 +248,7 @@ def check_agreement(header: dict, ticks: Sequence[TickRecord]) -> list[str]:
 class _Waits:
     silence: int  # gossip.silence_ticks
     beat_silence: int  # gossip.beat_silence_ticks
+    departure: int = 0  # real time: realtime_departure_grace
 
     def bound(self, ep: _Episode) -> int:
         return agreement_bound_ticks(ep.diameter, self.silence, self.beat_silence) + ep.grace
@@ -244,7 +268,8 @@ def _next_episodes(t: int, components: list[tuple[frozenset[int], int]], episode
                 closed.append((members, ep))
             ep = _Episode(t, diameter)
             if not target_appeared:
-                ep.grace = _protocol_waits(t, members, episodes, wait.silence, wait.beat_silence, participants)
+                ep.grace = _protocol_waits(t, members, episodes, wait.silence, wait.beat_silence, participants,
+                                           wait.departure)
         ep.diameter = max(ep.diameter, diameter)
         current[members] = ep
     closed += [(members, ep) for members, ep in episodes.items() if members not in current]
