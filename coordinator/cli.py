@@ -211,6 +211,12 @@ def cmd_bench(args) -> int:
                            delay=cli_parser.floats(args.delay) or DEFAULT_DELAY, seeds=args.seeds,
                            scenarios=tuple(args.scenarios.split(",")) if args.scenarios else DEFAULT_SCENARIOS,
                            kill_at=args.kill_at, max_time_s=args.max_time, quick=args.quick)
+    elif args.bench == "realtime":
+        from coordinator.bench.realtime import run_realtime_bench
+
+        result = run_realtime_bench(out or Path("runs/bench-realtime" + ("-hog" if args.hog else "")),
+                                    runs=args.runs, hog=args.hog,
+                                    scenarios=args.scenarios.split(",") if args.scenarios else None)
     elif args.bench == "soak":
         from coordinator.bench.soak import run_soak
 

@@ -198,7 +198,8 @@ def build_parser(handlers: Mapping[str, Callable]) -> argparse.ArgumentParser:
     ex.set_defaults(fn=handlers["export"])
 
     b = sub.add_parser("bench", help="benchmarks: print numbers and write files")
-    b.add_argument("bench", choices=["compare", "brain", "params", "scale", "gossip", "reelect", "chaos", "soak"],
+    b.add_argument("bench", choices=["compare", "brain", "params", "scale", "gossip", "reelect", "chaos", "soak",
+                                    "realtime"],
                    help="which benchmark")
     b.add_argument("--out", default=None, metavar="DIR", help="output directory (default runs/bench-<name>)")
     b.add_argument("--cases", type=_positive_int, default=None,
@@ -222,11 +223,16 @@ def build_parser(handlers: Mapping[str, Callable]) -> argparse.ArgumentParser:
                         "sampling and write-out load the machine and would count as late real-time ticks)")
     b.add_argument("--trials", type=_positive_int, default=20, help="reelect: trials (default 20)")
     b.add_argument("--runtime", choices=["processes", "inproc"], default="processes", help="reelect: the runtime")
+    rt = b.add_argument_group("realtime")
+    rt.add_argument("--runs", type=_positive_int, default=3, help="realtime: real-time runs per scenario")
+    rt.add_argument("--hog", action="store_true", help="realtime: a busy-loop process takes one core during each run")
     ch = b.add_argument_group("chaos (needs root: network faults) and soak")
     ch.add_argument("--loss", default=None, help="chaos: loss percentages, e.g. 0,5,10,20,30 (the default)")
     ch.add_argument("--delay", default=None, help="chaos: one-way delays in ms (jitter half), e.g. 0,20,50,100")
     ch.add_argument("--seeds", type=_positive_int, default=2, help="chaos: seeds per cell")
-    ch.add_argument("--scenarios", default=None, help="chaos: e.g. paper-4.2,chaos-25 (the default)")
+    ch.add_argument("--scenarios", default=None,
+                    help="chaos: e.g. paper-4.2,chaos-25 (the default); realtime: e.g. paper-4.2,dense25-s1 "
+                         "(default: the paper's three, dense25-s1..s3, dense50-s1)")
     ch.add_argument("--kill-at", type=float, default=4.0, help="chaos: kill:pilot at this time (negative: none)")
     ch.add_argument("--max-time", type=_positive_float, default=None,
                     help="chaos: seconds per run (default per scenario)")

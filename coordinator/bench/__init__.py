@@ -4,5 +4,6 @@
   the process pool;
 - ``compare`` (Table 1, with the lower bounds of ``bounds``), ``brain``, ``params`` (fig. 7),
   ``gossip``, ``reelect``; ``chaos`` (real-time runs under loss x delay), ``soak`` (do long runs
-  grow?); ``scale/``: the processes runtime at N robots.
+  grow?); ``scale/``: the processes runtime at N robots; ``realtime/``: the real-time clock
+  against lockstep (safety, consistency, mission time, beacon age at use).
 """
