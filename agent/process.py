@@ -228,6 +228,8 @@ def main(argv=None) -> int:
     # lockstep is deterministic only while no wait runs out (timeouts are counted): generous bounds;
     # garbage:all at 280 KB/robot/tick made 0.5 s run out on 2 cores
     p.add_argument("--beacon-wait-s", type=float, default=2.0)
+    p.add_argument("--start-timeout-s", type=float, default=120.0,
+                   help="wait at most this for the first Sense (robots of other hosts may still be joining)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format=f"r{args.robot} %(levelname)s %(message)s")
     sigterm_as_keyboard_interrupt()
@@ -247,7 +249,7 @@ def main(argv=None) -> int:
     driver = RobotDriver(RobotNode(config, keys), bus)
     driver.stamp_time = True
     try:
-        reason = driver.run(args.beacon_wait_s)
+        reason = driver.run(args.beacon_wait_s, args.start_timeout_s)
     except KeyboardInterrupt:
         reason = "terminated"
     finally:

@@ -59,6 +59,16 @@ def _check_run_options(args) -> None:
         if args.security is not None:
             raise UsageError(f"--{'tls' if args.security == 'tls' else 'insecure'} needs --runtime processes "
                              "(the in-process runtime has no network)")
+        if args.listen is not None or args.remote_robots:
+            raise UsageError("--listen and --remote-robots need --runtime processes (robots on other hosts are "
+                             "processes)")
+    if args.remote_robots and args.listen is None:
+        raise UsageError("--remote-robots needs --listen tcp/ADDR:PORT: the address of this host that the other "
+                         "hosts' routers dial")
+    if args.listen is not None:
+        from coordinator.runtime.join import check_endpoint
+
+        check_endpoint(args.listen)
 
 
 def cmd_run(args) -> int:
@@ -66,9 +76,11 @@ def cmd_run(args) -> int:
 
     _check_run_options(args)
     scenario = _scenario(args)
+    hosts = ({"listen": args.listen, "remote": args.remote_robots or [], "join_timeout_s": args.join_timeout}
+             if args.listen is not None else None)
     run_dir, metrics = run_scenario(scenario, args.runtime, args.method, args.out, args.fault,
                                     args.clock, args.quiet, sys.argv, args.security or "usrpwd", args.view,
-                                    force=args.force)
+                                    force=args.force, hosts=hosts)
     print(run_dir)
     print(summary_line(metrics))
     for f in metrics.get("faults", []):
@@ -79,6 +91,12 @@ def cmd_run(args) -> int:
     if reason == "interrupted":
         return EXIT_INTERRUPTED
     return EXIT_OK if reason in ("foraged", "max_time") else EXIT_PROBLEM
+
+
+def cmd_agents(args) -> int:
+    from coordinator.runtime.agents import run_agents
+
+    return run_agents(args.join, args.robots, args.logs)
 
 
 def cmd_report(args) -> int:
@@ -221,7 +239,7 @@ def cmd_bench(args) -> int:
 def build_parser():
     """The ``shoal`` parser (``coordinator.cli_parser``) wired to the commands of this module."""
     return cli_parser.build_parser({
-        "run": cmd_run, "report": cmd_report, "check": cmd_check, "router": cmd_router, "view": cmd_view,
+        "run": cmd_run, "agents": cmd_agents, "report": cmd_report, "check": cmd_check, "router": cmd_router, "view": cmd_view,
         "export": cmd_export, "bench": cmd_bench, "scenarios": cmd_scenarios, "plot field": cmd_plot_field,
         "plot anim": cmd_plot_anim})
 

@@ -89,6 +89,16 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _robot_ids(text: str) -> list[int]:
+    """argparse type of a robot list: ``4-8``, ``4,6-7``."""
+    from coordinator.runtime.join import JoinError, parse_robot_ids
+
+    try:
+        return parse_robot_ids(text)
+    except JoinError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def floats(text):
     return tuple(float(v) for v in text.split(",")) if text else None
 
@@ -138,7 +148,30 @@ def build_parser(handlers: Mapping[str, Callable]) -> argparse.ArgumentParser:
                           "the default per-identity credentials and ACL")
     sec.add_argument("--insecure", dest="security", action="store_const", const="insecure",
                      help="processes runtime: a plain router, no credentials, no ACL")
+    hosts = r.add_argument_group("several hosts (README \"Several hosts\")")
+    hosts.add_argument("--listen", default=None, metavar="tcp/ADDR:PORT",
+                       help="the router also listens on this address of this host (TLS there with --tls), "
+                            "for the routers of joined hosts")
+    hosts.add_argument("--remote-robots", type=_robot_ids, default=None, metavar="IDS",
+                       help="these robots (e.g. 4-8) run on other hosts: writes RUN_DIR/join.json5 and prints "
+                            "the `shoal agents` command to run there")
+    hosts.add_argument("--join-timeout", type=_positive_float, default=120.0, metavar="S",
+                       help="fail, naming the missing robots, if the remote robots have not joined after S "
+                            "seconds (default %(default)s)")
     r.set_defaults(fn=handlers["run"])
+
+    ag = sub.add_parser("agents", help="run robots of another host's run on this host (a join file)",
+                        formatter_class=_Formatter,
+                        description="Start this host's zenoh router, meshed to the run's router, and the robot "
+                                    "processes as its clients; carry out the run's kill/pause faults for them; "
+                                    "end when the run ends. Exit 2 for a missing, wrong or refused join file.")
+    ag.add_argument("--join", type=Path, required=True, metavar="FILE",
+                    help="the run's join file (RUN_DIR/join.json5 of `shoal run --remote-robots`)")
+    ag.add_argument("--robots", type=_robot_ids, default=None, metavar="IDS",
+                    help="which of the join file's robots run here, e.g. 4-6 (default: all of them)")
+    ag.add_argument("--logs", type=Path, default=None, metavar="DIR",
+                    help="write this host's router and robot logs here (default: robots to standard error)")
+    ag.set_defaults(fn=handlers["agents"])
 
     s = sub.add_parser("scenarios", help="list the built-in scenarios")
     s.set_defaults(fn=handlers["scenarios"])

@@ -12,6 +12,9 @@ Key space (one run = one subtree; the protocol version is in the root)::
     shoal/v1/<run>/ctl                      Control   coordinator -> everyone
     shoal/v1/<run>/report/<robot>           Report    robot -> coordinator
     shoal/v1/<run>/tick                     TickEvent simworld -> coordinator / recorder
+    shoal/v1/<run>/config/<robot>           RobotConfig, the coordinator's queryable -> robot
+    shoal/v1/<run>/signal/<robot>           Signal    coordinator -> the agents launcher on the
+                                            robot's host (a kill or pause fault on a remote robot)
 
 ``<run>`` matches ``[A-Za-z0-9_-]+``; ``<robot>`` is a non-negative decimal integer written
 canonically (no sign, no leading zeros), so one robot has exactly one spelling; ``<cx>``,
@@ -75,8 +78,8 @@ _UINT_RE = re.compile(r"(0|[1-9][0-9]*)\Z")
 _INT_RE = re.compile(r"(0|-?[1-9][0-9]*)\Z")
 
 #: channel names (the chunk after ``shoal/v1/<run>/``)
-POSE, SENSE, CMD, ALIVE, CTL, REPORT, TICK, LOG, CONFIG = (
-    "pose", "sense", "cmd", "alive", "ctl", "report", "tick", "log", "config")
+POSE, SENSE, CMD, ALIVE, CTL, REPORT, TICK, LOG, CONFIG, SIGNAL = (
+    "pose", "sense", "cmd", "alive", "ctl", "report", "tick", "log", "config", "signal")
 SIMWORLD = "simworld"
 COORDINATOR = "coordinator"
 
@@ -153,6 +156,14 @@ class Keys:
     def config_all(self) -> str:
         return f"{self.root}/{CONFIG}/*"
 
+    def signal(self, robot_id: int) -> str:
+        """A process fault (``wire.messages.Signal``) for a robot on another host: the agents
+        launcher there (``coordinator.runtime.agents``) carries it out."""
+        return f"{self.root}/{SIGNAL}/{_check_robot(robot_id)}"
+
+    def signal_all(self) -> str:
+        return f"{self.root}/{SIGNAL}/*"
+
     def log(self) -> str:
         """The tick-log stream: simworld publishes every tick-log record (the msgpack body of a
         ``ticks.log`` frame) here as it writes it, for live viewers and recorders."""
@@ -216,7 +227,7 @@ def parse_key(key: str, run_id: str | None = None) -> tuple:
 
     Returns ``("pose", cx, cy, robot)``, ``("sense", robot)``, ``("cmd", robot)``,
     ``("alive", robot)``, ``("alive", "simworld")`` or ``("alive", "coordinator")``,
-    ``("report", robot)``, ``("ctl",)``,
+    ``("report", robot)``, ``("config", robot)``, ``("signal", robot)``, ``("ctl",)``,
     ``("tick",)``. Raises :class:`MalformedKey` with a readable message otherwise. When
     ``run_id`` is given, the key must belong to that run.
     """
@@ -248,7 +259,7 @@ def _parse_key(key: str, run_id: str | None) -> tuple:
 
     if ch == POSE and len(rest) == 3:
         return (POSE, cell(rest[0]), cell(rest[1]), robot(rest[2]))
-    if ch in (SENSE, CMD, REPORT, CONFIG) and len(rest) == 1:
+    if ch in (SENSE, CMD, REPORT, CONFIG, SIGNAL) and len(rest) == 1:
         return (ch, robot(rest[0]))
     if ch == ALIVE and len(rest) == 1:
         return (ALIVE, rest[0]) if rest[0] in (SIMWORLD, COORDINATOR) else (ALIVE, robot(rest[0]))

@@ -263,6 +263,21 @@ class Control:
     args: Annotated[dict, Dict((Int(-(2**63), 2**63 - 1), Float(-1e18, 1e18), Str(max_len=1024)), max_len=64)]
 
 
+SIGNALS = frozenset({"kill", "pause", "resume"})
+
+
+@message(tag=8, version=1, channel="signal", key_id="robot")
+@dataclass(frozen=True, slots=True)
+class Signal:
+    """Coordinator -> the agents launcher on robot ``robot``'s host: a process fault for a robot
+    of another host (``kill``: SIGKILL, ``pause``: SIGSTOP, ``resume``: SIGCONT), sent at the
+    run's tick ``tick``."""
+
+    robot: Annotated[int, ROBOT_ID]
+    tick: Annotated[int, TICK]
+    signal: Annotated[str, Str(max_len=8, choices=SIGNALS)]
+
+
 @message(tag=5, version=1, channel="report", key_id="sender")
 @dataclass(frozen=True, slots=True)
 class Report:

@@ -70,6 +70,8 @@ log = logging.getLogger("shoal.wire.zenoh")
 DEPLOY_DIR = Path(__file__).resolve().parent.parent / "deploy"
 CLIENT_CONFIG = DEPLOY_DIR / "client.json5"
 ROUTER_CONFIG = DEPLOY_DIR / "router.json5"
+ROUTER_HUB_CONFIG = DEPLOY_DIR / "router-hub.json5"  # a run with robots on other hosts
+ROUTER_JOINED_CONFIG = DEPLOY_DIR / "router-joined.json5"  # a joined host's router
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
@@ -404,8 +406,9 @@ class ZenohBus(Bus):
 # router
 
 
-def run_router(listen_endpoint: str = DEFAULT_ENDPOINT, config_path: str | Path | None = None) -> int:
-    """Run a zenoh router until SIGTERM/SIGINT. Prints ``READY <endpoint>`` once listening.
+def run_router(listen_endpoint: str | Sequence[str] = DEFAULT_ENDPOINT, config_path: str | Path | None = None) -> int:
+    """Run a zenoh router until SIGTERM/SIGINT. Prints ``READY <endpoint>`` once listening
+    (``listen_endpoint``: one endpoint or several, the first printed).
 
     Returns the process exit code (0 on a clean stop, 2 if the router could not start).
     zenoh's own log (RUST_LOG, default level error) also goes to stdout: look for the line
@@ -429,7 +432,7 @@ def run_router(listen_endpoint: str = DEFAULT_ENDPOINT, config_path: str | Path 
         print(f"ERROR cannot start router on {listen_endpoint}: {e}", file=sys.stderr, flush=True)
         return 2
     try:
-        print(f"READY {listen_endpoint}", flush=True)
+        print(f"READY {_endpoints(listen_endpoint)[0]}", flush=True)
         while not stop.wait(0.2):
             pass
     finally:

@@ -23,6 +23,7 @@ from typing import Callable, Optional, Sequence
 
 from coordinator.runtime.configs import header_fields, robot_configs
 from coordinator.runtime.faults import ClaimTracker, FaultInjector, FaultPlan
+from coordinator.runtime.run import RunFailed
 from coordinator.runtime.trust import create_trust
 from wire.acl import COORDINATOR, FAULT_INJECTOR, OBSERVER, SIMWORLD, robot_identity
 from simworld.scenario import Scenario
@@ -30,7 +31,7 @@ from wire import codec
 from wire.bus import Inbox
 from wire.codec import RejectCounter
 from wire.keys import Keys
-from wire.latency import merged, percentile_ms
+from coordinator.report.messages import message_metrics
 from wire.messages import Cmd, Control, Report, TickEvent
 
 
@@ -41,12 +42,15 @@ def free_port() -> int:
 
 
 class Router:
-    """A zenoh router in its own process, on loopback (``python -m wire.router``)."""
+    """A zenoh router in its own process, on loopback ``endpoint`` and the endpoints of
+    ``listen_also`` (``python -m wire.router``)."""
 
-    def __init__(self, log_path: Path, endpoint: str, config: Optional[Path] = None):
+    def __init__(self, log_path: Path, endpoint: str, config: Optional[Path] = None,
+                 listen_also: Sequence[str] = ()):
         self.endpoint = endpoint
         self._log = open(log_path, "ab")  # a restarted router appends
         extra = ["--config", str(config)] if config is not None else []
+        extra += [arg for ep in listen_also for arg in ("--listen", ep)]
         self.proc = subprocess.Popen([sys.executable, "-m", "wire.router", "--listen", self.endpoint, *extra],
                                      stdout=subprocess.PIPE, stderr=self._log, start_new_session=True,
                                      env=dict(os.environ, SHOAL_PARENT_PID=str(os.getpid())))
@@ -91,12 +95,19 @@ def reap(procs: list[subprocess.Popen], grace_s: float = 3.0) -> None:
 class Swarm:
     """The children of one run. With ``network`` (a plan with network faults) every robot runs
     in its own network namespace and dials the run's relay (``coordinator.runtime.netfaults``);
-    ``net`` is that network layer (None otherwise). If starting fails, what started is stopped."""
+    ``net`` is that network layer (None otherwise). With ``remote`` (robot ids) and ``listen``
+    (``tcp/ADDR:PORT``) those robots run on other hosts: the router also listens on ``listen``
+    and ``join_path`` is the join file for them (``coordinator.runtime.join``). If starting
+    fails, what started is stopped."""
 
     def __init__(self, scenario: Scenario, run_dir: Path, method: str, clock: str, run_id: str,
                  security: str = "usrpwd", fault_injector: bool = False, network: bool = False,
-                 fault_plan: Sequence[str] = ()):
+                 fault_plan: Sequence[str] = (), remote: Sequence[int] = (), listen: Optional[str] = None,
+                 join_timeout_s: float = 120.0):
         self.run_dir = run_dir
+        self.remote, self.join_timeout_s = sorted(remote), join_timeout_s
+        self.listen = None if listen is None else ("tls/" if security == "tls" else "tcp/") + listen.split("/", 1)[1]
+        self.join_path: Optional[Path] = None
         self.router: Optional[Router] = None
         self.simworld: Optional[subprocess.Popen] = None
         self.robots: dict[int, subprocess.Popen] = {}
@@ -123,9 +134,10 @@ class Swarm:
             self.extra.append(self.net.relay.proc)
             robot_endpoint = f"{'tls' if security == 'tls' else 'tcp'}/{relay}"
             extra_ips = [self.net.lab.bridge_ip]
-        self.trust = create_trust(run_dir, Keys(run_id), range(len(scenario.robots)), security, port,
-                                  fault_injector, robot_endpoint, extra_ips)
-        self.router = Router(logs / "router.log", self.trust.endpoint, self.trust.router_config)
+        local = [r for r in range(len(scenario.robots)) if r not in self.remote]
+        self.trust = create_trust(run_dir, Keys(run_id), local, security, port, fault_injector, robot_endpoint,
+                                  extra_ips, self.remote, self.listen)
+        self.router = Router(logs / "router.log", self.trust.endpoint, self.trust.router_config, self._listen_also)
         self._simworld_argv: list[str] = []
         self.endpoint = self.router.endpoint
         self.robot_endpoint = robot_endpoint or self.endpoint
@@ -138,23 +150,47 @@ class Swarm:
         env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
         header = header_fields(scenario, method, "processes", clock, fault_plan)
         header["security"] = security
+        # with robots of other hosts, nobody gives up waiting for the first tick before the join does
+        waits = ["--start-timeout-s", f"{self.join_timeout_s + 60:g}"] if self.remote else []
         self._simworld_argv = [sys.executable, "-m", "simworld", "--run-dir", str(run_dir), "--clock", clock,
-                               "--watch-coordinator", *self.common_args(SIMWORLD)]
+                               "--watch-coordinator", *waits, *self.common_args(SIMWORLD)]
         self._header = header
         self.simworld = self._spawn(self._simworld_argv, logs / "simworld.log", env, stdin_json=header)
         # a robot reads no file of the run: it asks the coordinator's queryable for its RobotConfig
         self.configs = robot_configs(scenario, method, clock)
-        for rid in self.configs:
+        for rid in local:
             netns = self.net.exec_prefix(rid) if self.net is not None else []
-            self.robots[rid] = self._spawn([*netns, sys.executable, "-m", "agent", "--robot", str(rid),
+            self.robots[rid] = self._spawn([*netns, sys.executable, "-m", "agent", "--robot", str(rid), *waits,
                                             *self.common_args(robot_identity(rid), self.robot_endpoint)],
                                            logs / f"robot-{rid}.log", env)
         self.write_pids()
+        if self.remote:
+            from coordinator.runtime.join import FILE_NAME, write_join_file
+
+            self.join_path = write_join_file(run_dir / FILE_NAME, self.join_file())
+
+    @property
+    def _listen_also(self) -> list[str]:
+        return [self.listen] if self.listen is not None else []
+
+    def join_file(self):
+        """The ``coordinator.runtime.join.JoinFile`` of this run's remote robots."""
+        from coordinator.runtime.join import JoinFile
+
+        join, tls = self.trust.join, None
+        if join["tls"] is not None:
+            paths = join["tls"]
+            tls = {"ca_certificate": Path(paths["root_ca_certificate"]).read_text(),
+                   "mesh_certificate": Path(paths["connect_certificate"]).read_text(),
+                   "mesh_private_key": Path(paths["connect_private_key"]).read_text()}
+        return JoinFile(self.run_id, self.listen, self.trust.mode, tuple(self.remote), self.join_timeout_s,
+                        self.trust.router_zid, join["passwords"], tls)
 
     def restart_router(self) -> None:
         """A new router on the same endpoint and config (clients reconnect on their own)."""
         self.router.stop()
-        self.router = Router(self.run_dir / "logs" / "router.log", self.endpoint, self.trust.router_config)
+        self.router = Router(self.run_dir / "logs" / "router.log", self.endpoint, self.trust.router_config,
+                             self._listen_also)
         self.write_pids()
 
     def restart_simworld(self) -> None:
@@ -213,6 +249,8 @@ class Swarm:
         finally:
             if self.trust is not None:
                 self.trust.remove()
+            if self.join_path is not None:
+                self.join_path.unlink(missing_ok=True)
             if self.net is not None:
                 self.net.close()
 
@@ -221,21 +259,27 @@ class SignalActuator:
     """Faults on robot processes: the processes side of ``FaultInjector`` (signals; the
     garbage source runs as a process of its own)."""
 
-    def __init__(self, swarm: Swarm, robots: int):
-        self.swarm, self.robot_count = swarm, robots
+    def __init__(self, swarm: Swarm, robots: int, remote=None):
+        """``remote``: the ``coordinator.runtime.remote.RemoteRobots`` of robots on other hosts."""
+        self.swarm, self.robot_count, self.remote = swarm, robots, remote
+
+    def _far(self, robot: int) -> bool:
+        return self.remote is not None and robot in self.remote.ids
 
     def running(self, robot: int) -> bool:
+        if self._far(robot):
+            return self.remote.running(robot)
         p = self.swarm.robots.get(robot)
         return p is not None and p.poll() is None
 
     def kill(self, robot: int) -> None:
-        os.kill(self.swarm.robots[robot].pid, signal.SIGKILL)
+        self.remote.kill(robot) if self._far(robot) else os.kill(self.swarm.robots[robot].pid, signal.SIGKILL)
 
     def pause(self, robot: int) -> None:
-        os.kill(self.swarm.robots[robot].pid, signal.SIGSTOP)
+        self.remote.pause(robot) if self._far(robot) else os.kill(self.swarm.robots[robot].pid, signal.SIGSTOP)
 
     def resume(self, robot: int) -> None:
-        os.kill(self.swarm.robots[robot].pid, signal.SIGCONT)
+        self.remote.resume(robot) if self._far(robot) else os.kill(self.swarm.robots[robot].pid, signal.SIGCONT)
 
     def crash(self, process: str) -> None:
         proc = self.swarm.router.proc if process == "router" else self.swarm.simworld
@@ -265,27 +309,42 @@ class SignalActuator:
         self.swarm.net.restore(fault)
 
 
+class JoinTimeout(RunFailed):
+    """Robots of other hosts did not join in time (the run never ticked)."""
+
+
 def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPlan, clock: str,
                   progress: Optional[Callable[[dict], None]], security: str = "usrpwd",
-                  on_start: Optional[Callable[[dict], None]] = None) -> tuple[str, dict]:
+                  on_start: Optional[Callable[[dict], None]] = None, remote: Sequence[int] = (),
+                  listen: Optional[str] = None, join_timeout_s: float = 120.0) -> tuple[str, dict]:
     """Run to the end; returns (how it ended, extra metrics: ``messages``, ``processes``).
-    ``on_start({"router", "run_id", "security"})`` once the router and the children are up."""
+    ``on_start({"router", "run_id", "security"})`` once the router and the children are up.
+    ``remote``, ``listen``, ``join_timeout_s``: robots of other hosts (``Swarm``); if some have
+    not joined within ``join_timeout_s``, everything stops and ``JoinTimeout`` names them."""
+    from coordinator.runtime.remote import RemoteRobots
     from wire.zenoh_bus import ZenohBus
 
     run_id = f"{scenario.name.replace('.', '-')}-{secrets.token_hex(3)}"
     keys = Keys(run_id)
     swarm = Swarm(scenario, run_dir, method, clock, run_id, security,
                   fault_injector=any(f.kind == "garbage" for f in plan.faults), network=plan.network,
-                  fault_plan=[f.spec for f in plan.faults])
+                  fault_plan=[f.spec for f in plan.faults], remote=remote, listen=listen,
+                  join_timeout_s=join_timeout_s)
     try:
         bus = ZenohBus(swarm.endpoint, name="coordinator", config_path=swarm.trust.client_config(COORDINATOR))
+        far = RemoteRobots(bus, keys, swarm.remote, join_timeout_s) if swarm.remote else None
     except BaseException:
         swarm.stop()
         raise
     # simworld watches this token: it ends the run (coordinator_lost) when the coordinator is gone
     bus.declare_token(keys.alive_coordinator())
     if on_start is not None:
-        on_start({"router": swarm.endpoint, "run_id": run_id, "security": security})
+        on_start({"router": swarm.endpoint, "run_id": run_id, "security": security,
+                  **({"listen": swarm.listen, "remote_robots": swarm.remote} if swarm.remote else {})})
+    if swarm.join_path is not None:
+        from coordinator.runtime.join import join_instructions
+
+        print(join_instructions(swarm.join_path, swarm.join_file()), file=sys.stderr, flush=True)
     ticks, cmds, reports = Inbox(), Inbox(), Inbox()
     served = {keys.config(rid): config.to_bytes() for rid, config in swarm.configs.items()}
     subs = [bus.subscribe(keys.tick(), ticks), bus.subscribe(keys.cmd_all(), cmds),
@@ -303,7 +362,7 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
     def control(kind: str, tick: int, **args) -> None:
         bus.publish(keys.ctl(), codec.encode(Control(kind=kind, tick=tick, args=args)))
 
-    injector = FaultInjector(plan, SignalActuator(swarm, len(scenario.robots)), control, stamp_wall=True)
+    injector = FaultInjector(plan, SignalActuator(swarm, len(scenario.robots), far), control, stamp_wall=True)
 
     def drain() -> None:
         nonlocal sim_time, last_tick
@@ -327,6 +386,9 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
                 break
             if last_tick is not None:
                 injector.poll(sim_time, last_tick, claims)
+            elif far is not None and far.timed_out():
+                ended = "join_timeout"
+                break
             now = time.monotonic()
             if progress is not None and now - last_progress > 0.5 and last_tick is not None:
                 last_progress = now
@@ -354,12 +416,19 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
         drain()
         for s in subs:
             s.undeclare()
+        if far is not None:
+            far.close()
         bus.close()
         swarm.stop()
+    if ended == "join_timeout" and last_tick is None:
+        raise JoinTimeout(f"robots {', '.join(f'r{r}' for r in far.missing())} did not join within "
+                          f"{join_timeout_s:g} s (run `shoal agents --join {swarm.join_path}` on their hosts; "
+                          "see --join-timeout)")
     reason = _end_reason(run_dir) or ended
     return reason, {"messages": message_metrics(run_dir, latest_reports),
                     "processes": {"robots": len(swarm.robots), "router": swarm.endpoint, "run_id": run_id,
                                   "security": security, "ended": ended,
+                                  **({"remote_robots": swarm.remote, "listen": swarm.listen} if swarm.remote else {}),
                                   **({"robot_endpoint": swarm.robot_endpoint} if swarm.net is not None else {})}}
 
 
@@ -368,52 +437,3 @@ def _end_reason(run_dir: Path) -> Optional[str]:
 
     _h, _t, end = load_run(run_dir)
     return end["reason"] if end else None
-
-
-def message_metrics(run_dir: Path, reports: dict[int, dict]) -> dict:
-    from wire.ticklog import load_run
-
-    _h, _t, end = load_run(run_dir)
-    end = end or {}
-    robot_ticks = max(sum(r.get("ticks", 0) for r in reports.values()), 1)
-    sim_robot_ticks = max(end.get("robot_ticks", 0), 1)
-
-    def total(k):
-        return sum(r.get(k, 0) for r in reports.values())
-
-    return {
-        "pose_received_per_robot_tick": total("rx_pose") / robot_ticks,
-        "in_range_per_robot_tick": end.get("in_range_total", 0) / sim_robot_ticks,
-        "pose_from_outside_cells": total("rx_pose_outside_cells"),
-        "rejected_total": total("rx_rejected") + total("gossip_rejected") + end.get("simworld_rejected", 0),
-        "rejected_by_reason": _merge_rejects(reports, end.get("simworld_rejects", {})),
-        "bytes_out_per_robot_tick": total("tx_bytes") / robot_ticks,
-        "msgs_out_per_robot_tick": total("tx_msgs") / robot_ticks,
-        "bytes_in_per_robot_tick": total("rx_bytes") / robot_ticks,
-        "msgs_in_per_robot_tick": total("rx_msgs") / robot_ticks,
-        "gossip_bytes_per_robot_tick": total("gossip_tx_bytes") / robot_ticks,
-        "gossip_quiet_beacon_fraction": total("gossip_quiet_beacons") / robot_ticks,
-        "gossip_quiet_bytes_per_beacon": total("gossip_quiet_bytes") / max(total("gossip_quiet_beacons"), 1),
-        "gossip_epochs_started": total("gossip_epochs_started"),
-        "gossip_epochs_started_by_cause": {k[len("gossip_ev_"):]: total(k) for k in sorted(
-            {k for r in reports.values() for k in r if k.startswith("gossip_ev_")})},
-        "beacon_timeouts": total("beacon_timeouts"),
-        "waits_cut_by_liveliness": total("waits_cut_by_liveliness"),
-        "gossip_backlog_used": total("gossip_backlog_used"),
-        "late_beacons": total("rx_pose_late"),
-        "late_commands": end.get("late_commands", 0),
-        "robots_reporting": len(reports),
-        "pose_latency_p50_ms": percentile_ms(merged(reports.values()), 0.5),
-        "pose_latency_p99_ms": percentile_ms(merged(reports.values()), 0.99),
-    }
-
-
-def _merge_rejects(reports: dict[int, dict], simworld: dict) -> dict:
-    out: dict[str, int] = {}
-    for r in reports.values():
-        for k, v in r.items():
-            if k.startswith("rx_reject_"):
-                out[k[10:]] = out.get(k[10:], 0) + v
-    for k, v in simworld.items():
-        out[k] = out.get(k, 0) + v
-    return out

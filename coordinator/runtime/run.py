@@ -16,7 +16,7 @@ from typing import Optional
 
 from agent.core.epoch import format_epoch
 from coordinator.report.metrics import compute_metrics
-from coordinator.runtime.faults import FaultPlan
+from coordinator.runtime.faults import FaultPlan, FaultUnsupported
 from coordinator.runtime.rundir import RunDir
 from simworld.scenario import Scenario
 from wire.ticklog import load_run
@@ -110,7 +110,7 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
                  out: Optional[Path] = None, faults: Optional[list[str]] = None, clock: str = "lockstep",
                  quiet: bool = False, argv: Optional[list[str]] = None,
                  security: str = "usrpwd", view_port: Optional[int] = None,
-                 force: bool = True) -> tuple[Path, dict]:
+                 force: bool = True, hosts: Optional[dict] = None) -> tuple[Path, dict]:
     """Run ``scenario`` into a fresh run directory (``coordinator.runtime.rundir``: ``out`` or
     ``runs/<time>-<name>``); returns it and the metrics. ``force``: an existing non-empty ``out``
     is replaced once the new run has started (``shoal run`` passes ``--force``, default off;
@@ -118,13 +118,17 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
     interrupted (Ctrl-C) after it writes its metrics and figures with end reason
     ``interrupted``. ``security``: the processes runtime's mode (``coordinator.runtime.trust``);
     the in-process runtime has no network to secure. ``view_port``: serve a live view of a
-    processes run on that port (0: any free one) while it runs (``coordinator.view``)."""
+    processes run on that port (0: any free one) while it runs (``coordinator.view``).
+    ``hosts``: robots on other hosts, ``{"listen": "tcp/ADDR:PORT", "remote": [ids],
+    "join_timeout_s": s}`` (``coordinator.runtime.join``; checked by ``check_hosts``)."""
     if runtime not in ("inproc", "processes"):
         raise ValueError(f"unknown runtime {runtime!r}")
     if runtime == "inproc" and clock != "lockstep":
         raise ValueError(f"the in-process runtime runs lockstep only, not --clock {clock}")
     plan = FaultPlan.parse(faults or [], robot_ids=range(len(scenario.robots)))
     plan.check_runtime(runtime)  # before anything exists: network faults need the processes runtime,
+    if hosts:
+        check_hosts(hosts, runtime, len(scenario.robots), plan)
     if plan.network:             # root, namespaces, iptables and tc
         from coordinator.runtime.netns import preflight
 
@@ -132,14 +136,38 @@ def run_scenario(scenario: Scenario, runtime: str = "inproc", method: str = "sho
     rundir = RunDir.create(out, scenario.name, force)
     try:
         return _run_in(rundir, scenario, runtime, method, plan, faults or [], clock, quiet, argv,
-                       security, view_port)
+                       security, view_port, hosts or {})
     finally:
         rundir.finish()
 
 
+def check_hosts(hosts: dict, runtime: str, robots: int, plan: FaultPlan) -> None:
+    """Raise ``ValueError`` naming the option when ``hosts`` (``run_scenario``) cannot run."""
+    from coordinator.runtime.join import check_endpoint
+
+    remote, listen = list(hosts.get("remote") or ()), hosts.get("listen")
+    if runtime != "processes":
+        raise ValueError("--listen and --remote-robots need --runtime processes (robots on other hosts are "
+                         "processes)")
+    if listen is not None:
+        check_endpoint(listen)
+    if not remote:
+        return
+    if listen is None:
+        raise ValueError("--remote-robots needs --listen tcp/ADDR:PORT: the address of this host the other "
+                         "hosts' routers dial")
+    outside = [r for r in remote if not 0 <= r < robots]
+    if outside:
+        raise ValueError(f"--remote-robots: the scenario has robots 0..{robots - 1}, not {outside}")
+    if plan.network:
+        raise FaultUnsupported(f"--fault {', '.join(f.spec for f in plan.faults if f.network)}: network faults "
+                               "act on this host's robot links (its namespaces); with --remote-robots, cut a "
+                               "host's link on that host instead (README \"Several hosts\")")
+
+
 def _run_in(rundir: RunDir, scenario: Scenario, runtime: str, method: str, plan: FaultPlan, faults: list[str],
             clock: str, quiet: bool, argv: Optional[list[str]], security: str,
-            view_port: Optional[int]) -> tuple[Path, dict]:
+            view_port: Optional[int], hosts: dict) -> tuple[Path, dict]:
     run_dir = rundir.path
     (run_dir / "scenario.toml").write_text(scenario.to_toml())
     shown = None if quiet else print_progress
@@ -180,7 +208,9 @@ def _run_in(rundir: RunDir, scenario: Scenario, runtime: str, method: str, plan:
         from coordinator.runtime.processes import run_processes
 
         try:
-            ended, extra = run_processes(scenario, run_dir, method, plan, clock, progress, security, on_start)
+            ended, extra = run_processes(scenario, run_dir, method, plan, clock, progress, security, on_start,
+                                         hosts.get("remote", ()), hosts.get("listen"),
+                                         hosts.get("join_timeout_s", 120.0))
         finally:
             for stop in stops:
                 stop()
