@@ -1,0 +1,130 @@
+"""Several hosts: a run whose robots 4-8 join from two other hosts over a zenoh router mesh.
+
+The hosts are network namespaces on one bridge (``coordinator.runtime.hostlab``), made and
+deleted by each test: host 0 runs ``shoal run paper-4.2 --listen ... --remote-robots 4-8``
+(router, simworld, coordinator, robots 0-3), hosts 1 and 2 run ``shoal agents --join`` for robots
+4-6 and 7-8 with a copy of the join file, a working directory and a HOME of their own, and host
+0's whole directory hidden under an empty tmpfs: no robot process there can open a file of the
+run. Root and ``ip``/``iptables`` are needed (CI is root); skipped otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from coordinator.runtime.hostlab import HostLab
+from coordinator.runtime.run import run_scenario
+from simworld.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parent.parent
+CAN_HOSTS = (hasattr(os, "geteuid") and os.geteuid() == 0 and all(shutil.which(t) for t in ("ip", "iptables")))
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(not CAN_HOSTS, reason="needs root, ip and iptables")]
+PORT = 7447
+
+
+@pytest.fixture(scope="module")
+def single_host_hash(tmp_path_factory):
+    out = tmp_path_factory.mktemp("single") / "run"
+    return run_scenario(load_scenario("paper-4.2"), "inproc", out=out, quiet=True)[1]["trajectory_sha256"]
+
+
+@pytest.fixture
+def lab():
+    with HostLab.create(3) as lab:
+        yield lab
+
+
+def _env() -> dict:
+    return dict(os.environ, PYTHONPATH=str(REPO))
+
+
+def _start_host_a(lab: HostLab, home: Path, *flags: str) -> subprocess.Popen:
+    run = home / "run"
+    return subprocess.Popen([*lab.exec_prefix(0), sys.executable, "-m", "coordinator", "run", "paper-4.2", "--out",
+                             str(run), "--quiet", "--listen", f"tcp/{lab.address(0)}:{PORT}", "--remote-robots", "4-8",
+                             "--join-timeout", "60", *flags],
+                            cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _join_file(run: Path, proc: subprocess.Popen, timeout_s: float = 60.0) -> Path:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if (run / "join.json5").exists() and (run / "join.json5").stat().st_size > 0:
+            time.sleep(0.2)  # written in one go; let the writer close it
+            return run / "join.json5"
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.1)
+    raise AssertionError("no join file")
+
+
+def _agents(lab: HostLab, k: int, tmp: Path, join: Path, hidden: Path, *args: str) -> subprocess.Popen:
+    """``shoal agents`` on host k, from a copy of the join file, in a home of its own, with
+    ``hidden`` (host 0's directory) under an empty tmpfs: exit 99 if it were still visible."""
+    home = tmp / f"host{k}"
+    home.mkdir(exist_ok=True)
+    if join.exists():
+        shutil.copy(join, home / "join.json5")
+    script = 'mount -t tmpfs tmpfs "$1" && [ -z "$(ls -A "$1")" ] || exit 99; shift; exec "$@"'
+    return subprocess.Popen([*lab.exec_prefix(k), "sh", "-c", script, "sh", str(hidden),
+                             sys.executable, "-m", "coordinator", "agents", "--join", "join.json5", *args],
+                            cwd=home, env=dict(_env(), HOME=str(home)), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+
+
+def _finish(proc: subprocess.Popen, timeout_s: float = 150.0) -> tuple[int, str]:
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+    return proc.returncode, (out or "") + (err or "")
+
+
+def _three_hosts(lab: HostLab, tmp_path: Path, *flags: str) -> tuple[dict, list[str]]:
+    """Host 0 runs paper-4.2 with robots 4-8 remote; hosts 1, 2 join them; returns host 0's
+    metrics and the agents' outputs (every process asserted to end well)."""
+    home_a = tmp_path / "hostA"
+    home_a.mkdir()
+    a = _start_host_a(lab, home_a, *flags)
+    agents = []
+    try:
+        join = _join_file(home_a / "run", a)
+        agents = [_agents(lab, 1, tmp_path, join, home_a, "--robots", "4-6"),
+                  _agents(lab, 2, tmp_path, join, home_a, "--robots", "7-8")]
+        rc, out = _finish(a)
+        assert rc == 0, out
+        results = [_finish(p, 30.0) for p in agents]
+    finally:
+        for p in (a, *agents):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    for rc, out in results:
+        assert rc == 0 and "joined through" in out and "ended" in out, out
+    run = home_a / "run"
+    assert not (run / "join.json5").exists() and not (run / "secrets").exists()  # no secret outlives the run
+    return json.loads((run / "metrics.json").read_text()), [out for _, out in results]
+
+
+def test_robots_of_two_other_hosts_reproduce_the_single_host_run(lab, tmp_path, single_host_hash):
+    metrics, _ = _three_hosts(lab, tmp_path)
+    assert metrics["trajectory_sha256"] == single_host_hash
+    assert metrics["all_foraged"] and metrics["messages"]["robots_reporting"] == 9
+    assert metrics["messages"]["beacon_timeouts"] == 0
+    proc = metrics["processes"]
+    assert proc["robots"] == 4 and proc["remote_robots"] == [4, 5, 6, 7, 8]
+    assert proc["listen"] == f"tcp/{lab.address(0)}:{PORT}"
+
+
+def test_the_same_over_mutual_tls_between_the_routers(lab, tmp_path, single_host_hash):
+    metrics, _ = _three_hosts(lab, tmp_path, "--tls")
+    assert metrics["trajectory_sha256"] == single_host_hash
+    assert metrics["processes"]["security"] == "tls" and metrics["processes"]["listen"].startswith("tls/")
