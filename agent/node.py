@@ -41,13 +41,14 @@ from wire import codec
 from wire.codec import RejectCounter, WireError
 from wire.keys import CellGrid, Keys
 from wire.latency import LatencyHistogram
-from wire.messages import Beacon, Cmd, Control, Report, Sense, wrap_heading_rad
+from wire.messages import MAX_TICK, Beacon, Cmd, Control, Report, Sense, wrap_heading_rad
 
 Outgoing = list[tuple[str, bytes]]  # (key, payload) to publish, in order
 
 POSE_SLACK = 0.01  # relative slack on V_max x ticks x dt for a neighbour's pose jump
 POSE_TOLERANCE_M = 1e-6
 SENSE_WINDOW_TICKS = 50  # a Sense this far ahead of my tick is hostile (or I was paused that long)
+SENSE_RESYNC_COUNT = 10  # ... unless this many come in a row and none within the window: I was away
 REPORT_EVERY_TICKS = 20
 BACKLOG_RANGE_TICKS = 8  # real time: whom I had in range is remembered this long
 
@@ -78,6 +79,8 @@ class RobotNode:
         self.gone: frozenset[int] = frozenset()  # robots whose liveliness token vanished
         self.simworld_alive = False  # simworld's liveliness token is up
         self._senses: dict[int, Sense] = {}  # accepted, not yet acted on: tick -> Sense
+        self._ahead: list[Sense] = []  # Senses beyond the window since the last one within it
+        self._world_back = False  # simworld's token changed since the last Sense I took
         self._sense: Optional[Sense] = None  # the tick in progress (between begin and decide)
         self._want: frozenset[int] = frozenset()
         self._early: dict[int, dict[int, Beacon]] = {}  # lockstep: tick -> sender -> beacon
@@ -104,17 +107,38 @@ class RobotNode:
             self.stopped = True
 
     def on_sense(self, key: str, payload: bytes) -> None:
-        """Keep a ``Sense`` for me of a tick after mine, never far ahead (a far-future tick is
-        hostile: it would make me reject every genuine one)."""
+        """Keep a ``Sense`` for me of a tick after mine, not far ahead: a far-future tick is
+        hostile (it would make me reject every genuine one), unless I was away while the world
+        went on (paused, or my host cut off, in real time; or in lockstep without me). Then I take
+        the first one beyond the window if simworld's token changed since the last Sense I took
+        (my host was cut off and its link is back: the token reappears), else the earliest of
+        ``SENSE_RESYNC_COUNT`` of them in a row with none within the window in between (I was
+        paused and heard nothing). Under the run's ACL only simworld publishes Senses; a forger's
+        far-future ones beside the genuine stream never add up to a row (each genuine one resets
+        the count)."""
         self._received(payload)
         lo = max(self.tick + 1, 0)
         msg = self.guard.decode(payload, key, expect=Sense, tick_window=(lo, lo + SENSE_WINDOW_TICKS))
-        if msg is not None and msg.robot == self.robot_id:
-            self._senses.setdefault(msg.tick, msg)
+        if msg is not None:
+            if msg.robot == self.robot_id:
+                self._ahead, self._world_back = [], False
+                self._senses.setdefault(msg.tick, msg)
+            return
+        try:  # counted as future_tick (or worse) already; is it one?
+            msg = codec.decode(payload, key, expect=Sense, tick_window=(lo + SENSE_WINDOW_TICKS + 1, MAX_TICK))
+        except WireError:
+            return
+        self._ahead.append(msg)
+        if self._world_back or len(self._ahead) >= SENSE_RESYNC_COUNT:
+            first = min(self._ahead, key=lambda m: m.tick)
+            self._ahead, self._world_back = [], False
+            self._senses.setdefault(first.tick, first)
+            self.counts["sense_resyncs"] = self.counts.get("sense_resyncs", 0) + 1
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         if key == self.keys.alive_simworld():
             self.simworld_alive = alive
+            self._world_back = True  # it went, or (re)appeared: a link to the world came back
             return
         try:
             rid = self.keys.robot_of(key)

@@ -128,3 +128,101 @@ def test_the_same_over_mutual_tls_between_the_routers(lab, tmp_path, single_host
     metrics, _ = _three_hosts(lab, tmp_path, "--tls")
     assert metrics["trajectory_sha256"] == single_host_hash
     assert metrics["processes"]["security"] == "tls" and metrics["processes"]["listen"].startswith("tls/")
+
+
+def _events(run: Path, kind: str) -> list[dict]:
+    from wire.ticklog import load_run
+
+    return [e for r in load_run(run)[1] for e in r["ev"] if e["kind"] == kind]
+
+
+def test_a_host_cut_off_for_five_seconds_is_a_partition_the_swarm_survives(lab, tmp_path):
+    """Real time; 2 s into the mission every packet of host 1 (robots 4-6) is dropped for 5 s:
+    its router's link to the run's router expires (lease 1 s), simworld loses robots 4-6 together,
+    and they are back when the link heals and the router reconnects."""
+    from coordinator.check.invariants import check_run
+
+    home_a = tmp_path / "hostA"
+    home_a.mkdir()
+    run = home_a / "run"
+    a = _start_host_a(lab, home_a, "--clock", "realtime")
+    agents = []
+    try:
+        join = _join_file(run, a)
+        agents = [_agents(lab, 1, tmp_path, join, home_a, "--robots", "4-6"),
+                  _agents(lab, 2, tmp_path, join, home_a, "--robots", "7-8")]
+        deadline = time.monotonic() + 90
+        while not ((run / "ticks.log").exists() and (run / "ticks.log").stat().st_size > 20_000):
+            assert time.monotonic() < deadline and a.poll() is None, "the run did not tick"
+            time.sleep(0.1)
+        time.sleep(2.0)
+        lab.cut(1)
+        try:
+            time.sleep(5.0)
+        finally:
+            lab.heal(1)
+        rc, out = _finish(a)
+        assert rc == 0, out
+        results = [_finish(p, 30.0) for p in agents]
+    finally:
+        for p in (a, *agents):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert all(rc == 0 for rc, _ in results), results
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["all_foraged"] and metrics["obstacle_collisions"] == 0 and metrics["robot_collisions"] == 0
+    lost = {e["robot"] for e in _events(run, "death") if e["why"] == "liveliness_lost"}
+    back = {e["robot"] for e in _events(run, "revive")}
+    assert lost == {4, 5, 6} and back == {4, 5, 6}  # the host, and nothing but the host
+    assert check_run(run) == []
+
+
+def test_a_missing_or_damaged_join_file_is_refused_with_a_clear_error(tmp_path):
+    def agents(path: Path, *args: str) -> tuple[int, str]:
+        r = subprocess.run([sys.executable, "-m", "coordinator", "agents", "--join", str(path), *args],
+                           cwd=REPO, env=_env(), capture_output=True, text=True, timeout=60)
+        return r.returncode, r.stderr
+
+    rc, err = agents(tmp_path / "nothere.json5")
+    assert rc == 2 and "nothere.json5: No such file or directory" in err and "Traceback" not in err
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{not json")
+    rc, err = agents(bad)
+    assert rc == 2 and "not a shoal join file" in err
+    bad.write_text(json.dumps({"shoal_join": 1, "run_id": "r1", "endpoint": "tcp/0.0.0.0:7447"}))
+    rc, err = agents(bad)
+    assert rc == 2 and "key 'endpoint'" in err
+
+
+def test_a_join_file_the_run_does_not_accept_is_refused_before_anything_starts(lab, tmp_path):
+    """Host 0 waits for its robots; a host with a tampered mesh password is refused by the run's
+    router, one asking for robots the file does not bring is refused by the file, both exit 2;
+    then nobody joins and the run fails naming every missing robot."""
+    home_a = tmp_path / "hostA"
+    home_a.mkdir()
+    a = subprocess.Popen([*lab.exec_prefix(0), sys.executable, "-m", "coordinator", "run", "paper-4.2", "--out",
+                          str(home_a / "run"), "--quiet", "--listen", f"tcp/{lab.address(0)}:{PORT}",
+                          "--remote-robots", "4-8", "--join-timeout", "25"],
+                         cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        join = tmp_path / "join.json5"
+        shutil.copy(_join_file(home_a / "run", a), join)
+        text = join.read_text()
+        data = json.loads("\n".join(ln for ln in text.splitlines() if not ln.startswith("//")))
+        data["passwords"]["mesh"] += "x"
+        tampered = tmp_path / "tampered.json5"
+        tampered.write_text(json.dumps(data))
+        p = _agents(lab, 1, tmp_path, tampered, home_a)
+        rc, out = _finish(p, 60.0)
+        assert rc == 2 and "refused this join file" in out and "Traceback" not in out, out
+        p = _agents(lab, 2, tmp_path, join, home_a, "--robots", "2-4")
+        rc, out = _finish(p, 60.0)
+        assert rc == 2 and "--robots 2-3: not robots of this join file" in out, out
+        rc, out = _finish(a, 60.0)
+    finally:
+        if a.poll() is None:
+            a.kill()
+            a.wait()
+    assert rc == 1 and "robots r4, r5, r6, r7, r8 did not join within 25 s" in out, out
+    assert not (home_a / "run").exists()  # it never ticked: no directory, no secret left

@@ -39,6 +39,32 @@ def test_realtime_robot_ignores_a_far_future_sense_among_the_newer_ones():
     assert robot.counts["rx_msgs"] == 3  # every message received is counted, dropped ones too
 
 
+def test_a_robot_that_was_away_resynchronises_to_the_world_not_to_a_forger():
+    """Paused or cut off for more than the window while the world went on (real time), a robot
+    receives only far-ahead Senses: after SENSE_RESYNC_COUNT of them in a row it takes the
+    earliest; hostile far-future Senses between genuine ones never add up to that."""
+    from agent.node import SENSE_RESYNC_COUNT, SENSE_WINDOW_TICKS
+
+    robot = _robot()
+    robot.tick = 52
+    key = KEYS.sense(0)
+    for k in range(SENSE_RESYNC_COUNT * 3):  # a forger beside the genuine stream: never taken
+        robot.on_sense(key, _sense(53 + k) if k % 2 else _sense(10_000 + k))
+    while robot.next_sense() is not None:
+        pass
+    assert robot.tick == 52 and "sense_resyncs" not in robot.counts
+    far = 52 + SENSE_WINDOW_TICKS + 60  # back after 11 s: the world is 110 ticks on
+    for k in range(SENSE_RESYNC_COUNT - 1):
+        robot.on_sense(key, _sense(far + k))
+        assert robot.next_sense() is None
+    robot.on_sense(key, _sense(far + SENSE_RESYNC_COUNT))
+    assert robot.next_sense().tick == far and robot.counts["sense_resyncs"] == 1
+    robot.tick = far
+    robot.on_liveliness(KEYS.alive_simworld(), True)  # my host was cut off; its link is back
+    robot.on_sense(key, _sense(far + SENSE_WINDOW_TICKS + 61))
+    assert robot.next_sense().tick == far + SENSE_WINDOW_TICKS + 61 and robot.counts["sense_resyncs"] == 2
+
+
 def test_realtime_simworld_ignores_a_command_for_a_tick_not_yet_sensed():
     sc = load_scenario("paper-4.2")
     records: list[dict] = []

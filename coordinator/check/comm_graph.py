@@ -10,14 +10,18 @@ gave the robots:
   in simworld overlapping partitions compose (a pair is cut when any active rule separates it)
   and an end removes its own rule only;
 - participants are the robots with a pose at the tick, minus robots hit by a ``kill`` fault (from
-  its tick on: a killed process may linger in the world until simworld drops it) and robots hit
-  by a ``pause`` fault (from its tick up to, excluding, its ``fault_end``).
+  its tick on: a killed process may linger in the world until simworld drops it), robots hit
+  by a ``pause`` fault (from its tick up to, excluding, its ``fault_end``), and robots simworld
+  drops for lost liveliness (a ``death`` event, why ``liveliness_lost``) from the first tick of the
+  unbroken run of late commands that led up to it: they were cut off already (a host or a robot
+  whose link went without a fault record: an iptables rule, a real network), simworld learnt it
+  only when the lease ran out.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Iterable, Iterator, Optional
+from typing import Iterable, Iterator, Optional, Sequence
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -103,14 +107,30 @@ class _FaultState:
         return self.killed.union(*self.paused.values())
 
 
+def unheard_before_death(ticks: Sequence[TickRecord]) -> dict[int, set[int]]:
+    """tick -> the robots silent then on their way to a liveliness death (module doc)."""
+    out: dict[int, set[int]] = {}
+    for i, rec in enumerate(ticks):
+        for ev in rec.events:
+            if ev.get("kind") != "death" or ev.get("why") != "liveliness_lost":
+                continue
+            rid, j = ev.get("robot"), i - 1
+            while j >= 0 and rid in ticks[j].late:
+                out.setdefault(ticks[j].tick, set()).add(rid)
+                j -= 1
+    return out
+
+
 def comm_timeline(header: dict, ticks: Iterable[TickRecord]) -> Iterator[tuple[TickRecord, TickGraph]]:
     """(tick record, its communication graph) for every tick record, replaying the faults."""
     radius_m = params_from_header(header)[0].comm_radius_m
     faults = _FaultState()
+    ticks = list(ticks)
+    unheard = unheard_before_death(ticks)
     for rec in ticks:
         for ev in rec.events:
             faults.apply(ev)
-        out = faults.out
+        out = faults.out | unheard.get(rec.tick, set())
         pts = {p.robot: (float(p.x_m), float(p.y_m)) for p in rec.poses}
         ids = sorted(r for r in pts if r not in out)
         xy_m = np.array([pts[r] for r in ids]).reshape(-1, 2)

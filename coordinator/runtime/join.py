@@ -75,7 +75,7 @@ class JoinFile:
             run_id = check_run_id(data.get("run_id"))
         except ValueError as exc:
             raise bad(f"key 'run_id': {exc}") from None
-        endpoint = check_endpoint(data.get("endpoint"), f"{source}: key 'endpoint'", listen=False)
+        endpoint = check_endpoint(data.get("endpoint"), f"{source}: key 'endpoint'")
         security = data.get("security")
         if security not in SECURITY:
             raise bad(f"key 'security': expected one of {', '.join(SECURITY)}, got {security!r}")
@@ -105,7 +105,7 @@ class JoinFile:
                    dict(passwords or {}), dict(tls) if security == "tls" else None)
 
 
-def check_endpoint(text, what: str = "--listen", listen: bool = True) -> str:
+def check_endpoint(text, what: str = "--listen") -> str:
     """``tcp/ADDR:PORT`` (or ``tls/``) with a concrete address other hosts can dial (not 0.0.0.0
     nor ::) and a port in 1..65535; returns it. ``JoinError`` names ``what`` otherwise."""
     m = _ENDPOINT.match(text) if isinstance(text, str) else None
@@ -116,11 +116,12 @@ def check_endpoint(text, what: str = "--listen", listen: bool = True) -> str:
     if not 1 <= port <= 65535:
         raise JoinError(f"{what}: port {port} is not in 1..65535")
     try:
-        if ipaddress.ip_address(host).is_unspecified:
-            raise JoinError(f"{what}: {host} is no address another host can dial: give this host's own address "
-                            "(the router listens on it, and the join file tells the other hosts to dial it)")
+        unspecified = ipaddress.ip_address(host).is_unspecified
     except ValueError:  # a host name
-        pass
+        unspecified = False
+    if unspecified:
+        raise JoinError(f"{what}: {host} is no address another host can dial: give this host's own address "
+                        "(the router listens on it, and the join file tells the other hosts to dial it)")
     return text
 
 
