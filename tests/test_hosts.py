@@ -226,3 +226,85 @@ def test_a_join_file_the_run_does_not_accept_is_refused_before_anything_starts(l
             a.wait()
     assert rc == 1 and "robots r4, r5, r6, r7, r8 did not join within 25 s" in out, out
     assert not (home_a / "run").exists()  # it never ticked: no directory, no secret left
+
+
+_CLIENT = """
+import sys, time
+from wire.bus import Inbox
+from wire.keys import Keys
+from wire.zenoh_bus import ZenohBus
+endpoint, config, run, action = sys.argv[1:5]
+keys, bus = Keys(run), ZenohBus(endpoint, config_path=config, name="t")
+if action == "listen":
+    inbox = Inbox()
+    bus.subscribe(keys.pose_all(), inbox)
+    print("READY", flush=True)
+    time.sleep(float(sys.argv[5]))
+    print(sorted({keys.robot_of(k) for k, _ in inbox.drain()}), flush=True)
+else:
+    time.sleep(1.0)
+    for _ in range(20):
+        for rid in map(int, sys.argv[5].split(",")):
+            bus.publish(keys.pose(1, 1, rid), b"x")
+        time.sleep(0.05)
+bus.close()
+"""
+
+
+def _in(lab: HostLab, k: int, *argv: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen([*lab.exec_prefix(k), sys.executable, *argv], cwd=REPO, env=_env(), text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, **kw)
+
+
+def _router(lab: HostLab, k: int, config: Path, *listen: str) -> subprocess.Popen:
+    p = _in(lab, k, "-m", "wire.router", *(a for ep in listen for a in ("--listen", ep)), "--config", str(config))
+    assert "READY" in p.stdout.readline()
+    return p
+
+
+def test_the_acl_holds_across_the_mesh_on_both_routers(lab, tmp_path):
+    """Measured on real routers built from the run's own configs: robot r4, a client of a joined
+    host's router, puts its own pose and spoofs r5's (another remote robot) and r0's (a robot of
+    the run's host). Through a joined router with its ACL only r4's own reaches a subscriber on the
+    run's router (the joined router drops both spoofs where they enter); through a rogue joined
+    router with its ACL off, r5's gets through too (the mesh may speak for every remote robot) but
+    r0's never does: the run's router holds the mesh to the remote robots' rights."""
+    from coordinator.runtime.agents import JoinedHost
+    from coordinator.runtime.join import JoinFile
+    from coordinator.runtime.trust import create_trust
+    from wire.acl import OBSERVER
+    from wire.keys import Keys
+    from wire.zenoh_bus import load_config
+
+    keys, listen = Keys("acl-mesh"), f"tcp/{lab.address(0)}:{PORT}"
+    trust = create_trust(tmp_path, keys, [0], "usrpwd", 17447, remote_ids=[4, 5], listen=listen)
+    join = JoinFile(keys.run_id, listen, "usrpwd", (4, 5), 60.0, trust.router_zid, trust.join["passwords"])
+    procs = [_router(lab, 0, trust.router_config, trust.endpoint, listen)]
+    try:
+        results = {}
+        for name in ("joined", "rogue"):
+            folder = tmp_path / name
+            folder.mkdir()
+            host = JoinedHost(join, [4, 5], folder, None)
+            config = host.router_config
+            if name == "rogue":
+                rogue = json.loads(str(load_config(config)))
+                rogue["access_control"]["enabled"] = False
+                config.write_text(json.dumps(rogue))
+            router = _router(lab, 1, config, host.endpoint)
+            procs.append(router)
+            observer = _in(lab, 0, "-c", _CLIENT, trust.endpoint, str(trust.client_config(OBSERVER)), keys.run_id,
+                           "listen", "4")
+            procs.append(observer)
+            assert "READY" in observer.stdout.readline()
+            r4 = _in(lab, 1, "-c", _CLIENT, host.endpoint, str(host.configs["r4"]), keys.run_id, "put", "4,5,0")
+            assert r4.wait(timeout=30) == 0, r4.stdout.read()
+            results[name] = observer.communicate(timeout=30)[0].strip().splitlines()[-1]
+            router.terminate()
+            router.wait(timeout=10)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert results == {"joined": "[4]", "rogue": "[4, 5]"}
