@@ -205,6 +205,11 @@ def cmd_bench(args) -> int:
         from coordinator.bench.params import run_params_bench
 
         result = run_params_bench(out or Path("runs/bench-params"))
+    elif args.bench == "scale" and args.hosts > 1:
+        from coordinator.bench.hosts import run_scale_hosts
+
+        result = run_scale_hosts(out or Path("runs/bench-scale-hosts"), [int(n) for n in args.robots_list.split(",")],
+                                 args.hosts, clock=args.clock, seconds=args.seconds)
     elif args.bench == "scale":
         from coordinator.bench.scale.bench import run_scale
 

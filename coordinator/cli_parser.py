@@ -242,6 +242,8 @@ def build_parser(handlers: Mapping[str, Callable]) -> argparse.ArgumentParser:
     b.add_argument("--targets", type=_positive_int, default=2, help="compare: targets per case (default 2)")
     b.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep", help="scale: the clock")
     b.add_argument("--seconds", type=_positive_float, default=10.0, help="scale: seconds per size")
+    b.add_argument("--hosts", type=_positive_int, default=1,
+                   help="scale: spread the robots over K network-namespace hosts, one router each (root)")
     b.add_argument("--profile", action=argparse.BooleanOptionalAction, default=None,
                    help="scale: py-spy profile of the largest size (default: lockstep only; py-spy's "
                         "sampling and write-out load the machine and would count as late real-time ticks)")

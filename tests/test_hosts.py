@@ -308,3 +308,20 @@ def test_the_acl_holds_across_the_mesh_on_both_routers(lab, tmp_path):
                 p.kill()
                 p.wait()
     assert results == {"joined": "[4]", "rogue": "[4, 5]"}
+
+
+def test_bench_scale_over_hosts_measures_each_router_and_link(tmp_path):
+    from coordinator.bench.hosts import run_scale_hosts
+
+    def labs() -> set[str]:
+        out = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+        return {line.split()[0] for line in out.splitlines() if line.startswith(("shh-", "shs-"))}
+
+    before = labs()
+    result = run_scale_hosts(tmp_path / "bench", [6], 2, seconds=2.0)
+    row = result["rows"][0]
+    assert row["error"] is None and row["end_reason"] == "max_time" and row["robots_per_host"] == [3, 3]
+    assert row["ticks_per_s"] > 0 and row["router0_cpu_pct"] > 0 and row["router1_cpu_pct"] > 0
+    assert row["host1_out_kB_s"] > 0 and row["host1_in_kB_s"] > 0  # the routers talk over the link
+    assert (tmp_path / "bench" / "hosts.json").exists()
+    assert labs() <= before  # its hosts are gone

@@ -109,3 +109,15 @@ def test_a_joined_router_checks_its_robots_and_trusts_the_runs_router_by_zid():
     assert _may(acl, "r4", "ingress", "put", KEYS.pose(1, 1, 4)) and not _may(acl, "r4", "ingress", "put", KEYS.pose(1, 1, 5))
     assert _may(acl, "agents", "egress", "put", KEYS.signal(4)) and not _may(acl, "agents", "ingress", "put", KEYS.ctl())
     assert _may(acl, UPSTREAM, "ingress", "put", KEYS.sense(4)) and _may(acl, UPSTREAM, "egress", "put", KEYS.pose(1, 1, 4))
+
+
+def test_bench_hosts_splits_robots_in_blocks_and_measures_rates_over_the_window():
+    from coordinator.bench.hosts import _rates, robot_blocks
+
+    assert robot_blocks(9, 3) == [[0, 1, 2], [3, 4, 5], [6, 7, 8]]
+    assert [len(b) for b in robot_blocks(25, 3)] == [8, 8, 9] and sum(robot_blocks(50, 3), []) == list(range(50))
+    samples = [(0.0, {0: 1.0, 1: 1.0}, {1: (0, 0)}), (1.0, {0: 1.5, 1: 1.1}, {1: (1000, 500)}),
+               (3.0, {0: 2.5, 1: 1.3}, {1: (5000, 2500)}), (4.0, {0: 2.6}, {1: (9000, 9000)})]  # router 1 gone
+    r = _rates(samples, 0.5)
+    assert r == {"window_s": 2.0, "router0_cpu_pct": 50.0, "router1_cpu_pct": 10.0,
+                 "host1_out_kB_s": 2.0, "host1_in_kB_s": 1.0}
