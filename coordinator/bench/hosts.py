@@ -54,6 +54,7 @@ class _Sampler(threading.Thread):
         self.routers: dict[int, int] = {}
         self.samples: list[tuple[float, dict, dict]] = []
         self.first_tick_s: Optional[float] = None
+        self._header_size: Optional[int] = None
         self.stop = threading.Event()
 
     def _find_routers(self) -> None:
@@ -83,8 +84,12 @@ class _Sampler(threading.Thread):
     def run(self) -> None:
         while not self.stop.wait(PERIOD_S):
             self._find_routers()
-            if self.first_tick_s is None and (self.run_dir / "ticks.log").exists():
-                self.first_tick_s = time.monotonic()
+            if self.first_tick_s is None:  # the log holds its header from simworld's start: wait for more
+                size = (self.run_dir / "ticks.log").stat().st_size if (self.run_dir / "ticks.log").exists() else 0
+                if self._header_size is None and size:
+                    self._header_size = size
+                elif self._header_size is not None and size > self._header_size:
+                    self.first_tick_s = time.monotonic()
             cpu = {k: st[2] for k, pid in self.routers.items() if (st := read_stat(pid)) is not None}
             self.samples.append((time.monotonic(), cpu, self._links()))
 
