@@ -318,7 +318,7 @@ def test_bench_scale_over_hosts_measures_each_router_and_link(tmp_path):
         return {line.split()[0] for line in out.splitlines() if line.startswith(("shh-", "shs-"))}
 
     before = labs()
-    result = run_scale_hosts(tmp_path / "bench", [6], 2, seconds=2.0)
+    result = run_scale_hosts(tmp_path / "bench", [6], 2, clock="realtime", seconds=4.0)  # a window to sample
     row = result["rows"][0]
     assert row["error"] is None and row["end_reason"] == "max_time" and row["robots_per_host"] == [3, 3]
     assert row["ticks_per_s"] > 0 and row["router0_cpu_pct"] > 0 and row["router1_cpu_pct"] > 0
