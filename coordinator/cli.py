@@ -213,9 +213,12 @@ def cmd_bench(args) -> int:
     elif args.bench == "scale":
         from coordinator.bench.scale.bench import run_scale
 
+        clocks = ["lockstep", "realtime"] if args.clock == "both" else [args.clock]
         result = run_scale(out or Path("runs/bench-scale"), [int(n) for n in args.robots_list.split(",")],
-                           clock=args.clock, seconds=args.seconds,
-                           profile=args.profile if args.profile is not None else args.clock == "lockstep")
+                           clocks=clocks, seconds=args.seconds,
+                           profile=args.profile if args.profile is not None else "lockstep" in clocks,
+                           deliveries=args.delivery.split(","), securities=args.security.split(","),
+                           launcher=args.launcher)
     elif args.bench == "gossip":
         from coordinator.bench.gossip import run_gossip_bench
 
@@ -231,6 +234,12 @@ def cmd_bench(args) -> int:
                            delay=cli_parser.floats(args.delay) or DEFAULT_DELAY, seeds=args.seeds,
                            scenarios=tuple(args.scenarios.split(",")) if args.scenarios else DEFAULT_SCENARIOS,
                            kill_at=args.kill_at, max_time_s=args.max_time, quick=args.quick)
+    elif args.bench == "realtime":
+        from coordinator.bench.realtime import run_realtime_bench
+
+        result = run_realtime_bench(out or Path("runs/bench-realtime" + ("-hog" if args.hog else "")),
+                                    runs=args.runs, hog=args.hog,
+                                    scenarios=args.scenarios.split(",") if args.scenarios else None)
     elif args.bench == "soak":
         from coordinator.bench.soak import run_soak
 

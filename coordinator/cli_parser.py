@@ -231,7 +231,8 @@ def build_parser(handlers: Mapping[str, Callable]) -> argparse.ArgumentParser:
     ex.set_defaults(fn=handlers["export"])
 
     b = sub.add_parser("bench", help="benchmarks: print numbers and write files")
-    b.add_argument("bench", choices=["compare", "brain", "params", "scale", "gossip", "reelect", "chaos", "soak"],
+    b.add_argument("bench", choices=["compare", "brain", "params", "scale", "gossip", "reelect", "chaos", "soak",
+                                    "realtime"],
                    help="which benchmark")
     b.add_argument("--out", default=None, metavar="DIR", help="output directory (default runs/bench-<name>)")
     b.add_argument("--cases", type=_positive_int, default=None,
@@ -240,7 +241,15 @@ def build_parser(handlers: Mapping[str, Callable]) -> argparse.ArgumentParser:
     b.add_argument("--robots", dest="robots_arg", default=None,
                    help="compare: robots per case (9); scale: a list like 10,25,50,100")
     b.add_argument("--targets", type=_positive_int, default=2, help="compare: targets per case (default 2)")
-    b.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep", help="scale: the clock")
+    b.add_argument("--clock", choices=["lockstep", "realtime", "both"], default="lockstep",
+                   help="scale: the clock (both: lockstep, then real time up to the N where it breaks)")
+    b.add_argument("--delivery", default="cells",
+                   help="scale: pose delivery, 'cells' (neighbour-only cell subscriptions), 'broadcast' (every "
+                        "robot subscribes to every pose) or both, comma-separated")
+    b.add_argument("--security", default="usrpwd",
+                   help="scale: insecure, usrpwd (identities + ACL, the default) or tls, comma-separated for a column")
+    b.add_argument("--launcher", choices=["warm", "spawn"], default="warm",
+                   help="scale: robots forked by the warm launcher (default) or each spawned")
     b.add_argument("--seconds", type=_positive_float, default=10.0, help="scale: seconds per size")
     b.add_argument("--hosts", type=_positive_int, default=1,
                    help="scale: spread the robots over K network-namespace hosts, one router each (root)")
@@ -249,11 +258,16 @@ def build_parser(handlers: Mapping[str, Callable]) -> argparse.ArgumentParser:
                         "sampling and write-out load the machine and would count as late real-time ticks)")
     b.add_argument("--trials", type=_positive_int, default=20, help="reelect: trials (default 20)")
     b.add_argument("--runtime", choices=["processes", "inproc"], default="processes", help="reelect: the runtime")
+    rt = b.add_argument_group("realtime")
+    rt.add_argument("--runs", type=_positive_int, default=3, help="realtime: real-time runs per scenario")
+    rt.add_argument("--hog", action="store_true", help="realtime: a busy-loop process takes one core during each run")
     ch = b.add_argument_group("chaos (needs root: network faults) and soak")
     ch.add_argument("--loss", default=None, help="chaos: loss percentages, e.g. 0,5,10,20,30 (the default)")
     ch.add_argument("--delay", default=None, help="chaos: one-way delays in ms (jitter half), e.g. 0,20,50,100")
     ch.add_argument("--seeds", type=_positive_int, default=2, help="chaos: seeds per cell")
-    ch.add_argument("--scenarios", default=None, help="chaos: e.g. paper-4.2,chaos-25 (the default)")
+    ch.add_argument("--scenarios", default=None,
+                    help="chaos: e.g. paper-4.2,chaos-25 (the default); realtime: e.g. paper-4.2,dense25-s1 "
+                         "(default: the paper's three, dense25-s1..s3, dense50-s1)")
     ch.add_argument("--kill-at", type=float, default=4.0, help="chaos: kill:pilot at this time (negative: none)")
     ch.add_argument("--max-time", type=_positive_float, default=None,
                     help="chaos: seconds per run (default per scenario)")
@@ -280,6 +294,11 @@ def bench_args(parser: argparse.ArgumentParser, args) -> None:
             sizes = []
         if not sizes or min(sizes) < 1:
             parser.error(f"argument --robots: expected a list of robot counts like 10,25,50, got {args.robots_list!r}")
+        for name, allowed in (("delivery", ("cells", "broadcast")), ("security", ("insecure", "usrpwd", "tls"))):
+            values = getattr(args, name).split(",")
+            if not values or any(v not in allowed for v in values):
+                parser.error(f"argument --{name}: expected some of {', '.join(allowed)} (comma-separated), "
+                             f"got {getattr(args, name)!r}")
     else:
         try:
             args.robots = int(args.robots_arg) if args.robots_arg else 9

@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from coordinator.runtime.join import JoinError, JoinFile, format_robot_ids, read_join_file
-from coordinator.runtime.processes import Router, free_port, reap
+from coordinator.runtime.processes import ROBOT_ENV, Router, free_port, reap
 from wire.acl import AGENTS, MESH, joined_acl, robot_identity
 from wire.bus import BusError, Inbox
 from wire.codec import RejectCounter
@@ -155,7 +155,7 @@ class JoinedHost:
     def start(self) -> None:
         log = (self.logs or self.folder) / "router.log"
         self.router = Router(log, self.endpoint, self.router_config)
-        env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
+        env = dict(os.environ, **ROBOT_ENV, SHOAL_PARENT_PID=str(os.getpid()))
         wait = f"{self.join.join_timeout_s + 60:g}"
         for rid in self.ids:
             out = None

@@ -151,6 +151,20 @@ def format_robot_ids(ids: Iterable[int]) -> str:
     return ",".join(out)
 
 
+def join_file_of(trust, run_id: str, listen: str, robots: Iterable[int], join_timeout_s: float) -> JoinFile:
+    """The join file of a run's remote ``robots`` from its ``coordinator.runtime.trust.RunTrust``
+    (made with ``listen``): the passwords it holds for them and the mesh, the PEM texts of its CA
+    and of the mesh's certificate and key with TLS."""
+    tls = None
+    if trust.join["tls"] is not None:
+        paths = trust.join["tls"]
+        tls = {"ca_certificate": Path(paths["root_ca_certificate"]).read_text(),
+               "mesh_certificate": Path(paths["connect_certificate"]).read_text(),
+               "mesh_private_key": Path(paths["connect_private_key"]).read_text()}
+    return JoinFile(run_id, listen, trust.mode, tuple(sorted(robots)), float(join_timeout_s), trust.router_zid,
+                    dict(trust.join["passwords"]), tls)
+
+
 def write_join_file(path: Path, join: JoinFile) -> Path:
     """Write ``join`` to ``path``, created 0600 (it holds secrets)."""
     text = ("// shoal join file: copy it privately to the hosts that run robots "

@@ -25,6 +25,7 @@ from coordinator.runtime.configs import header_fields, robot_configs
 from coordinator.runtime.faults import ClaimTracker, FaultInjector, FaultPlan
 from coordinator.runtime.run import RunFailed
 from coordinator.runtime.trust import create_trust
+from coordinator.runtime.warm import WarmLauncher
 from wire.acl import COORDINATOR, FAULT_INJECTOR, OBSERVER, SIMWORLD, robot_identity
 from simworld.scenario import Scenario
 from wire import codec
@@ -33,6 +34,15 @@ from wire.codec import RejectCounter
 from wire.keys import Keys
 from coordinator.report.messages import message_metrics
 from wire.messages import Cmd, Control, Report, TickEvent
+
+
+# a robot's allocator: two malloc arenas, not one per zenoh thread (each thread that allocates
+# would get its own and keep its pages)
+ROBOT_ENV = {"MALLOC_ARENA_MAX": os.environ.get("MALLOC_ARENA_MAX", "2")}
+# forked robots start in ~40 ms of CPU each (session, config, subscriptions): at most ~50 a
+# second on 2 cores. All 200 at once starved the coordinator's session past its 1 s lease
+# before tick 0 (simworld then ends the run: coordinator_lost)
+WARM_START_PACE_S = float(os.environ.get("SHOAL_START_PACE_S", "0.015"))
 
 
 def free_port() -> int:
@@ -107,6 +117,7 @@ class Swarm:
         self.run_dir = run_dir
         self.remote, self.join_timeout_s = sorted(remote), join_timeout_s
         self.listen = None if listen is None else ("tls/" if security == "tls" else "tcp/") + listen.split("/", 1)[1]
+        self._listen_also = [self.listen] if self.listen is not None else []
         self.join_path: Optional[Path] = None
         self.router: Optional[Router] = None
         self.simworld: Optional[subprocess.Popen] = None
@@ -158,33 +169,31 @@ class Swarm:
         self.simworld = self._spawn(self._simworld_argv, logs / "simworld.log", env, stdin_json=header)
         # a robot reads no file of the run: it asks the coordinator's queryable for its RobotConfig
         self.configs = robot_configs(scenario, method, clock)
-        for rid in local:
-            netns = self.net.exec_prefix(rid) if self.net is not None else []
-            self.robots[rid] = self._spawn([*netns, sys.executable, "-m", "agent", "--robot", str(rid), *waits,
-                                            *self.common_args(robot_identity(rid), self.robot_endpoint)],
-                                           logs / f"robot-{rid}.log", env)
+        robot_env = dict(env, **ROBOT_ENV)
+        # robots are forked by a warm launcher (imports done once, pages shared); in network
+        # namespaces (``ip netns exec``), or with SHOAL_LAUNCHER=spawn, each is spawned
+        launcher = None
+        if self.net is None and os.environ.get("SHOAL_LAUNCHER", "warm") != "spawn":
+            launcher = WarmLauncher.start(robot_env, logs / "launcher.log")
+        try:
+            for rid in local:
+                args = ["--robot", str(rid), *waits, *self.common_args(robot_identity(rid), self.robot_endpoint)]
+                if launcher is not None:
+                    self.robots[rid] = launcher.spawn(args, logs / f"robot-{rid}.log")
+                    time.sleep(WARM_START_PACE_S)
+                    continue
+                netns = self.net.exec_prefix(rid) if self.net is not None else []
+                self.robots[rid] = self._spawn([*netns, sys.executable, "-m", "agent", *args],
+                                               logs / f"robot-{rid}.log", robot_env)
+        finally:
+            if launcher is not None:
+                launcher.close()
         self.write_pids()
         if self.remote:
-            from coordinator.runtime.join import FILE_NAME, write_join_file
+            from coordinator.runtime.join import FILE_NAME, join_file_of, write_join_file
 
-            self.join_path = write_join_file(run_dir / FILE_NAME, self.join_file())
-
-    @property
-    def _listen_also(self) -> list[str]:
-        return [self.listen] if self.listen is not None else []
-
-    def join_file(self):
-        """The ``coordinator.runtime.join.JoinFile`` of this run's remote robots."""
-        from coordinator.runtime.join import JoinFile
-
-        join, tls = self.trust.join, None
-        if join["tls"] is not None:
-            paths = join["tls"]
-            tls = {"ca_certificate": Path(paths["root_ca_certificate"]).read_text(),
-                   "mesh_certificate": Path(paths["connect_certificate"]).read_text(),
-                   "mesh_private_key": Path(paths["connect_private_key"]).read_text()}
-        return JoinFile(self.run_id, self.listen, self.trust.mode, tuple(self.remote), self.join_timeout_s,
-                        self.trust.router_zid, join["passwords"], tls)
+            self.join = join_file_of(self.trust, run_id, self.listen, self.remote, self.join_timeout_s)
+            self.join_path = write_join_file(run_dir / FILE_NAME, self.join)
 
     def restart_router(self) -> None:
         """A new router on the same endpoint and config (clients reconnect on their own)."""
@@ -344,7 +353,7 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
     if swarm.join_path is not None:
         from coordinator.runtime.join import join_instructions
 
-        print(join_instructions(swarm.join_path, swarm.join_file()), file=sys.stderr, flush=True)
+        print(join_instructions(swarm.join_path, swarm.join), file=sys.stderr, flush=True)
     ticks, cmds, reports = Inbox(), Inbox(), Inbox()
     served = {keys.config(rid): config.to_bytes() for rid, config in swarm.configs.items()}
     subs = [bus.subscribe(keys.tick(), ticks), bus.subscribe(keys.cmd_all(), cmds),
