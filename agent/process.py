@@ -315,6 +315,8 @@ def main(argv=None) -> int:
     # lockstep is deterministic only while no wait runs out (timeouts are counted): generous bounds;
     # garbage:all at 280 KB/robot/tick made 0.5 s run out on 2 cores
     p.add_argument("--beacon-wait-s", type=float, default=2.0)
+    p.add_argument("--start-timeout-s", type=float, default=120.0,
+                   help="wait at most this for the first Sense (robots of other hosts may still be joining)")
     p.add_argument("--delivery", choices=["cells", "broadcast"], default=os.environ.get("SHOAL_DELIVERY", "cells"),
                    help="pose subscriptions: the cells of my hearing disc (default) or every pose "
                         "(broadcast: shoal bench scale's comparison; default from SHOAL_DELIVERY)")
@@ -337,7 +339,7 @@ def main(argv=None) -> int:
     driver = RobotDriver(RobotNode(config, keys), bus, args.delivery)
     driver.stamp_time = True
     try:
-        reason = driver.run(args.beacon_wait_s)
+        reason = driver.run(args.beacon_wait_s, args.start_timeout_s)
     except KeyboardInterrupt:
         reason = "terminated"
     finally:
