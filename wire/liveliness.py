@@ -28,6 +28,8 @@ RECONNECT_GRACE_S = 3.0
 # a process's zenoh lease (deploy/*.json5 ``transport.link.tx.lease``: 1000 ms): a paused or
 # cut-off robot's token is lost this long after its last keep-alive (simworld's own is 3 s)
 ROBOT_LEASE_S = 1.0
+# how long a loss must last, link up, before it is news on zenoh (``Bus.liveliness_settle_s``)
+LOSS_SETTLE_S = 0.25
 
 
 class StableLiveliness:

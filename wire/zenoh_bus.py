@@ -50,6 +50,7 @@ from typing import Any, Sequence
 
 import zenoh
 
+from .liveliness import LOSS_SETTLE_S
 from .bus import (
     BadKeyExpr,
     Bus,
@@ -213,7 +214,7 @@ class _ZToken(_ZDecl, Token):
 class ZenohBus(Bus):
     # when the router dies, zenoh calls the token-loss callbacks before ``routers_zid`` is empty:
     # a loss is news only once it has lasted this long with the link still up
-    liveliness_settle_s = 0.25
+    liveliness_settle_s = LOSS_SETTLE_S
     """A zenoh client session behind the bus port.
 
     connect: router endpoint(s), e.g. ``"tcp/127.0.0.1:7447"``.

@@ -72,7 +72,7 @@ from typing import Optional, Sequence
 from agent.core.epoch import format_epoch
 from coordinator.check.comm_graph import comm_timeline
 from coordinator.runtime.configs import params_from_header
-from wire.liveliness import ROBOT_LEASE_S
+from wire.liveliness import LOSS_SETTLE_S, ROBOT_LEASE_S
 from wire.ticklog import TickRecord
 
 __all__ = ["check_run", "check_log", "agreement_bound_ticks", "realtime_departure_grace"]
@@ -85,9 +85,10 @@ def agreement_bound_ticks(diameter: int, silence_ticks: int, beat_silence_ticks:
 
 
 def realtime_departure_grace(dt_s: float, silence_ticks: int, beat_silence_ticks: int,
-                             lease_s: float = ROBOT_LEASE_S) -> int:
+                             lease_s: float = ROBOT_LEASE_S + LOSS_SETTLE_S) -> int:
     """Real time: the ticks a departure's notice comes later than the bound's max(s, h) - 1 (the
-    lease in ticks, plus one for the liveliness news; module doc); 0 if it does not."""
+    lease and the loss's settle time in ticks, plus one for the liveliness news; module doc); 0
+    if it does not."""
     notice = math.ceil(lease_s / dt_s - 1e-9) + 1
     return max(0, notice - (max(int(silence_ticks), int(beat_silence_ticks)) - 1))
 
