@@ -188,7 +188,8 @@ def run_one_on_hosts(lab: HostLab, n: int, out_dir: Path, clock: str, seconds: f
                 p.kill()
                 p.wait()
     first = sampler.first_tick_s
-    last = sampler.samples[-1][0] if sampler.samples else None
+    alive = [t for t, cpu, _links in sampler.samples if 0 in cpu]  # the run's router: until the run ends
+    last = alive[-1] if alive else None
     if first is not None and last is not None:
         row.update(_rates(sampler.samples, first + STEADY_FROM * (last - first)))
     if (run_dir / "ticks.log").exists():
