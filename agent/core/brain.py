@@ -60,6 +60,7 @@ or group changes.
 A source beyond the patch is projected onto the patch border along the robot->source line
 (``Patch.project_source``); if that border cell is a remembered obstacle (or outside the world), the
 nearest free border cell is used instead (ties: first in the ring's fixed order).
+The tuned preset (algorithms.md §9): ``steering.command``/``tuned_speed``, the paper's at defaults.
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ from typing import Dict, Hashable, Optional, Sequence, Tuple
 
 import numpy as np
 
-from agent.core import forces as fz
+from agent.core import forces as fz, steering
 from agent.core.binn import ShuntingField, external_input
 from agent.core.params import BrainParams
 from wire.physics import Physics
@@ -153,6 +154,7 @@ class ShoalBrain:
         self.speed_cap: Optional[float] = None  # real time: the staleness limit of the last step (None: none)
         self.staleness_ticks = 0  # real time: the staleness of the last step
         self._slots: Dict[str, _Slot] = {}
+        self._lead = steering.Lead()  # the tuned preset's lead rule (off by default)
         self._alpha_A = float(params.force.alpha_A0)
         self._alpha_key: Optional[Hashable] = None
         r = params.field.patch_radius_cells
@@ -202,7 +204,7 @@ class ShoalBrain:
             src = self._source_index(patch, role.target_xy_m, obst)
             act = self._advance("target", ("target", role.target_id), patch,
                                 external_input(patch.shape, [src], obst, fp.E))
-            F = fz.attractive_force(self._cell_xy(patch, fz.attract_command(act, centre)), pos, fo.C_A)
+            F = fz.attractive_force(self._cell_xy(patch, steering.command(act, patch, obst, pos, fo.sight_cells)), pos, fo.C_A)
         else:
             if role.pilot_xy_m is None:
                 return self._hold(obs)
@@ -225,12 +227,13 @@ class ShoalBrain:
             avr = fz.mean_distance_m(pos, mate_xy)
             self._alpha_A = fz.adapt_alpha(self._alpha_A, avr, fz.negative_neighbour_sum(att, centre),
                                            fo.R_d_m, fo.kappa_m, fo.U_per_s * self.dt_s)
-            f_A = fz.attractive_force(self._cell_xy(patch, fz.attract_command(att, centre)), pos, fo.C_A)
+            f_A = fz.attractive_force(self._cell_xy(patch, steering.command(att, patch, obst, pos, fo.sight_cells)), pos, fo.C_A)
             f_R = fz.repulsive_force(self._cell_xy(patch, fz.repel_command(rep, centre)), pos, fo.C_R,
                                      dists, fo.R_d_m)
             F = fz.resultant_force(self._alpha_A, f_A, f_R)
 
         heading, speed = fz.speed_heading(F, self.physics.V_max_mps, obs.heading_rad)
+        speed = steering.tuned_speed(fo, self._lead, F, speed, self.physics.V_max_mps, role, self.robot_id, others, pos)
         if self.speed_cap is not None and speed > self.speed_cap:
             speed = self.speed_cap
         return self._safe(pos, heading, speed)
