@@ -112,8 +112,10 @@ class RobotDriver:
         """My router link is steady and simworld's token is up: the world is there to wait for."""
         return self.liveliness.steady() and self.node.simworld_alive
 
-    def take_control_and_senses(self) -> None:
-        self.take_liveliness()
+    def take_control_and_senses(self, liveliness: bool = True) -> None:
+        """Liveliness news (unless ``liveliness`` is False), then control, then senses."""
+        if liveliness:
+            self.take_liveliness()
         for key, payload in self.ctl_inbox.drain():
             self.node.on_control(key, payload)
         for key, payload in self.sense_inbox.drain():
@@ -191,12 +193,7 @@ class RobotDriver:
         while True:
             t0 = clock()
             wake.begin_round()
-            if reasons & Wakeup.LIVELINESS or not reasons:
-                self.take_liveliness()
-            for key, payload in self.ctl_inbox.drain():
-                self.node.on_control(key, payload)
-            for key, payload in self.sense_inbox.drain():
-                self.node.on_sense(key, payload)
+            self.take_control_and_senses(liveliness=bool(reasons & Wakeup.LIVELINESS or not reasons))
             sense = None if self.node.stopped else self.node.next_sense()
             self._count("sense", clock() - t0)
             if self.node.stopped:

@@ -6,11 +6,11 @@ tokens in (a robot whose token vanished is dropped from the world, one whose tok
 re-admitted). ``simworld.process`` drives it on zenoh; the in-process runner drives the same class
 on the in-memory bus.
 
-Inputs: ``on_cmd(key, payload)``, ``on_control(key, payload)`` (stop, partition, fault notes),
+Inputs: ``on_cmd(key, payload)``, ``on_control(key, payload)`` (stop, fault notes),
 ``on_liveliness(key, alive)``. Every payload is validated; a rejected one is counted. The
 planned partitions come with the header (``partition_schedule``): the world switches each at its
-start and end ticks itself, noting ``partition`` and ``fault``/``fault_end`` as a ``Control``
-would, so both runtimes cut the radio at the same tick.
+start and end ticks itself and notes ``partition`` and ``fault``/``fault_end``,
+so both runtimes cut the radio at the same tick.
 
 Per tick ``t``:
 
@@ -83,12 +83,6 @@ class SimworldNode:
             return
         if msg.kind == "stop":
             self.stop_requested = True
-        elif msg.kind == "partition":  # [edges #13] op "end" removes that rule only: partitions compose
-            rule = msg.args.get("rule") or None
-            end = msg.args.get("op") == "end"
-            self.session.set_partition(rule, end=end)
-            # a resumed simworld replays it from the log
-            self.session.note("partition", rule=rule, **({"op": "end"} if end else {}))
         elif msg.kind == "fault":
             self._note_fault(dict(msg.args))
 

@@ -398,14 +398,7 @@ class ShoalBrain:
             return self._safe_held(pos, heading, speed)
         if speed <= 0.0 or self._move_ok(pos, heading, speed):
             return Command(heading_rad=heading, speed_mps=speed)
-        c, s = math.cos(heading), math.sin(heading)
-        slides = []
-        if abs(c) > 1e-9:
-            slides.append((abs(c), 0.0 if c > 0 else math.pi))
-        if abs(s) > 1e-9:
-            slides.append((abs(s), math.pi / 2 if s > 0 else -math.pi / 2))
-        slides.sort(key=lambda t: -t[0])  # stable: x first on equal components
-        for _, h in slides:
+        for h in self._slides(heading):
             if self._move_ok(pos, h, speed):
                 return Command(heading_rad=h, speed_mps=speed)
         # then the heading turned by +-30, +-60, ... +-150 degrees (smallest turn first), so two

@@ -142,38 +142,19 @@ def coverage_min_sum_travel_m(robot_xy, targets, dist: Optional[np.ndarray], cap
 def bottleneck_time_s(robot_xy, targets, dist: Optional[np.ndarray], capture_radius_m: float,
                       v_max_mps: float) -> float:
     """Mission-time lower bound (s), algorithms.md §4.3 item 3: min over injective maps targets -> robots of
-    max_h max(d_{pi(h),h} - d_f, 0), divided by V_max. Binary search over the sorted distinct costs with
-    ``maximum_bipartite_matching``. Raises ValueError if m < q or q = 0; ``inf`` if infeasible."""
+    max_h max(d_{pi(h),h} - d_f, 0), divided by V_max (``bottleneck_assignment``'s cost). Raises
+    ValueError if m < q or q = 0; ``inf`` if infeasible."""
     C = np.maximum(robot_target_distances(robot_xy, targets, dist) - float(capture_radius_m), 0.0).T  # (q, m)
-    q, m = C.shape
-    if q == 0 or m < q:
-        raise ValueError(f"need m >= q >= 1 (m={m}, q={q})")
-    vals = np.unique(C[np.isfinite(C)])
-
-    def feasible(thr: float) -> bool:
-        A = csr_matrix((C <= thr).astype(np.int8))
-        match = maximum_bipartite_matching(A, perm_type="column")
-        return bool(np.all(match >= 0))
-
-    if vals.size == 0 or not feasible(float(vals[-1])):
-        return math.inf
-    lo, hi = 0, vals.size - 1
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if feasible(float(vals[mid])):
-            hi = mid
-        else:
-            lo = mid + 1
-    return float(vals[lo]) / float(v_max_mps)
+    return bottleneck_assignment(C)[0] / float(v_max_mps)
 
 
 def bottleneck_assignment(cost: np.ndarray) -> tuple[float, dict[int, int]]:
     """The bottleneck-optimal assignment of a (q targets, m robots) cost matrix (q <= m): the
     injective map target -> robot whose largest cost is least, as (that cost, {target index: robot
-    index}); (inf, {}) when no map has a finite cost. A threshold search over the sorted distinct
-    costs: a threshold is feasible when ``linear_sum_assignment`` of the indicator "cost above it"
-    costs 0; of the maps at the least threshold, the one of least total cost (a second
-    ``linear_sum_assignment``). Raises ValueError if q > m or q = 0."""
+    index}); (inf, {}) when no map has a finite cost. A binary search over the sorted distinct
+    costs: a threshold is feasible when ``maximum_bipartite_matching`` of "cost at most it" matches
+    every target; of the maps at the least threshold, the one of least total cost
+    (``linear_sum_assignment``). Raises ValueError if q > m or q = 0."""
     C = np.asarray(cost, dtype=np.float64)
     q, m = C.shape
     if q == 0 or m < q:
@@ -181,9 +162,8 @@ def bottleneck_assignment(cost: np.ndarray) -> tuple[float, dict[int, int]]:
     vals = np.unique(C[np.isfinite(C)])
 
     def feasible(thr: float) -> bool:
-        over = (~(C <= thr)).astype(np.float64)
-        r, c = linear_sum_assignment(over)
-        return float(over[r, c].sum()) == 0.0
+        match = maximum_bipartite_matching(csr_matrix((C <= thr).astype(np.int8)), perm_type="column")
+        return bool(np.all(match >= 0))
 
     if vals.size == 0 or not feasible(float(vals[-1])):
         return math.inf, {}
