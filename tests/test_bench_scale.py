@@ -96,7 +96,7 @@ def test_run_scale_delivery_and_security_columns(tmp_path):
     """Neighbour-only cells against broadcast, insecure: every robot hears more with broadcast,
     and each row has its CPU breakdown and delivery latency."""
     out = tmp_path / "scale"
-    result = run_scale(out, [8], seconds=4.0, profile=False, deliveries=("cells", "broadcast"),
+    result = run_scale(out, [8], seconds=10.0, profile=False, deliveries=("cells", "broadcast"),
                        securities=("insecure",))
     cells, bcast = result["rows"]
     assert (cells["delivery"], bcast["delivery"]) == ("cells", "broadcast")

@@ -31,6 +31,7 @@ from coordinator.runtime.configs import PROCESSES_MAX_ROBOTS, load_run_scenario
 from simworld.scenario import ScenarioError, load_scenario
 from wire.logcheck import scan_ticklog
 from wire.ticklog import TickRecord, read_ticklog
+from pid_state import running
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -529,11 +530,7 @@ def test_a_sigkilled_coordinator_ends_the_run_in_seconds(tmp_path):
     p.wait()
     killed_at = time.monotonic()
     pids = json.loads((out / "logs" / "pids.json").read_text())
-    while time.monotonic() - killed_at < 15:
-        try:
-            os.kill(pids["simworld"], 0)
-        except ProcessLookupError:
-            break
+    while time.monotonic() - killed_at < 15 and running(pids["simworld"]):
         time.sleep(0.1)
     assert time.monotonic() - killed_at < 10, "simworld outlived its coordinator"
     scan = scan_ticklog(out / "ticks.log")

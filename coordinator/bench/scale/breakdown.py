@@ -62,8 +62,9 @@ class ThreadSnapshots:
                 self.first = snap
             elif len(snap["procs"]) >= 0.9 * len(self.first["procs"]):  # not while the run ends
                 self.last = snap
-            # often enough for a short run, rarely enough to cost little at N = 200
-            if self._stop.wait(max(SNAPSHOT_S * len(snap["procs"]) / 200, 0.3)):
+            # often enough for a short run (a few at N = 8 even when 40 ticks take half a second),
+            # rarely enough to cost little at N = 200
+            if self._stop.wait(max(SNAPSHOT_S * len(snap["procs"]) / 200, 0.1)):
                 return
 
 
