@@ -532,7 +532,12 @@ def test_a_sigkilled_coordinator_ends_the_run_in_seconds(tmp_path):
     pids = json.loads((out / "logs" / "pids.json").read_text())
     while time.monotonic() - killed_at < 15 and running(pids["simworld"]):
         time.sleep(0.1)
-    assert time.monotonic() - killed_at < 10, "simworld outlived its coordinator"
+    if time.monotonic() - killed_at >= 10:
+        status = Path(f"/proc/{pids['simworld']}/status")
+        state = next((l for l in status.read_text().splitlines() if l.startswith("State:")), "?") \
+            if status.exists() else "gone"
+        log_tail = (out / "logs" / "simworld.log").read_text(errors="replace")[-1500:]
+        pytest.fail(f"simworld outlived its coordinator ({state}); its log ends:\n{log_tail}")
     scan = scan_ticklog(out / "ticks.log")
     assert scan.damage is None and scan.end["reason"] == "coordinator_lost"
     # no empty world ticking on: once robots drop out (they die with the coordinator), a tick or two
