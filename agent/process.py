@@ -76,9 +76,11 @@ class RobotDriver:
         self.cpu_us: dict[str, int] = {}  # main-thread CPU per phase of ``run`` (module doc)
         self.stamp_time = False  # processes stamp beacons with CLOCK_MONOTONIC (latency); in-process: 0
         self._last: dict[str, tuple[str, bytes]] = {}  # "beacon" / "cmd" -> what I published last
+        # liveliness with history: a loss is news only of a token I was told of (StableLiveliness),
+        # and simworld's and the earlier robots' tokens were declared before I subscribed
         self._subs = [bus.subscribe(keys.sense(node.robot_id), self.sense_inbox),
                       bus.subscribe(keys.ctl(), self.ctl_inbox),
-                      bus.watch_liveliness(keys.alive_all(), self._on_liveliness, history=False)]
+                      bus.watch_liveliness(keys.alive_all(), self._on_liveliness, history=True)]
         # hear the start neighbourhood before announcing myself: simworld starts tick 0 only once
         # every robot's token is up, and the bus has these subscriptions by then
         self.pose_subs.update((keys.pose_cells(),) if self.broadcast else node.pose_exprs)

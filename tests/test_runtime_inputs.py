@@ -125,3 +125,27 @@ def test_realtime_backlog_never_holds_a_beacon_sent_out_of_range(back_at):
             robot.on_beacon(key5, codec.encode(dataclasses.replace(b3, tick=t, gossip=b"")))
         robot.decide()
     assert seen[back_at] == []
+
+
+def test_a_robot_learns_the_tokens_declared_before_it_started_and_their_loss():
+    """simworld's and the earlier robots' tokens exist before a robot subscribes: the robot is told
+    of them (liveliness history), so the world counts as present (its waits keep their bound) and
+    an earlier robot's lost token is news (``RobotNode.gone``: its beacon is not waited for).
+    Without history a pause of such a robot left its neighbours waiting for its beacon, and
+    simworld for them, for OUTAGE_CAP_S."""
+    from agent.process import RobotDriver
+    from wire.memory_bus import MemoryNetwork
+
+    net = MemoryNetwork(0)
+    world = net.endpoint("simworld").declare_token(KEYS.alive_simworld())
+    early = net.endpoint("r5").declare_token(KEYS.alive(5))
+    driver = RobotDriver(_robot("lockstep", robot=0), net.endpoint("r0"))
+    driver.take_liveliness()
+    assert driver.world_present() and 5 not in driver.node.gone
+    early.undeclare()
+    driver.take_liveliness()
+    assert 5 in driver.node.gone
+    world.undeclare()
+    driver.take_liveliness()
+    assert not driver.world_present()
+    driver.close()
