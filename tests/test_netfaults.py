@@ -366,9 +366,14 @@ def test_paper_4_2_cut_pilot_is_replaced_and_steps_down_when_its_link_returns(tm
 @pytest.mark.slow
 def test_paper_4_2_under_ten_percent_loss_and_50ms_delay(tmp_path):
     """The network layer acts on the real traffic (hard asserts); the swarm's criterion (forages,
-    no collision, ``shoal check``) is an expected failure until the robots tolerate TCP's loss
-    recovery (README "Chaos": gossip silence 300 ms < TCP's 200 ms minimum RTO plus the delay;
-    a robot's own senses and commands cross the same impaired link)."""
+    no collision, ``shoal check``) is still an expected failure. The real-time rules of issue #15
+    removed the cause named before (a neighbour heard only through a beacon at most 2 ticks old,
+    silent after 3: now each in-range robot's latest beacon younger than max(s, h) = 10 ticks,
+    silence by the beacon's own tick, a stalled robot with its token up is no silence): 4 of 4
+    runs foraged within 60 s with 0 collisions (0 of 5 before), but 2 of 4 had ``shoal check``
+    violations: robots falsely dead while TCP retransmits (their 1 s lease) rejoin later than
+    two ticks per hop allow for the bound, and once a revived robot stayed on its old epoch while
+    two robots claimed one pilot for a tick (README "Real time", what is left)."""
     from coordinator.check.invariants import check_run
 
     out, m, faults = _run(tmp_path, "lossdelay", ["loss:all@0+999=10%", "delay:all@0+999=50,25"], 60.0)

@@ -438,7 +438,8 @@ def _paused_log(clock):
 def test_check_gives_a_real_time_departure_its_liveliness_lease():
     """In real time a robot that stops being heard while its token is up is a stalled loop, not a
     departure (docs/gossip.md §10): its neighbours learn it left when its lease runs out (1 s, 10
-    ticks) and the liveliness news arrives, 2 ticks after the lockstep bound's max(s, h) - 1."""
+    ticks) and the liveliness news arrives, 2 ticks after the lockstep bound's max(s, h) - 1; and
+    a gossip hop takes up to 2 ticks (a decision reads the beacons that have arrived)."""
     from coordinator.check.invariants import check_log, realtime_departure_grace
 
     assert realtime_departure_grace(0.1, 3, 10) == 2

@@ -56,7 +56,11 @@ neighbour for 4·max(s, h) ticks; a robot that leaves the graph altogether (paus
 it takes no part) is therefore noticed when its liveliness token is lost, ``ROBOT_LEASE_S`` after
 its last keep-alive (``wire.liveliness``) plus a tick for the news, if that is later than
 max(s, h) - 1. A component that lost such a member gets the difference on top of its bound
-(``realtime_departure_grace``).
+(``realtime_departure_grace``). And a hop takes up to two ticks: a decision does not wait for
+the beacons of its own tick, it reads what has arrived, mostly the tick before's (``shoal bench
+realtime``: 78 % of the beacons used are 1 tick old at 9 robots on an idle link), so a record
+made while deciding tick t reaches hop k while deciding tick t + 2k: the bound's 2D is 4D
+(``REALTIME_HOP_TICKS``).
 Not covered (docs/gossip.md §9, *limits*): without liveliness, a member that dies unseen at
 the edge of everyone's range, and the census timeout that recovers from it; in real time, hops
 slower than a tick (a delayed or lossy link: the bound counts one hop per tick).
@@ -75,13 +79,16 @@ from coordinator.runtime.configs import params_from_header
 from wire.liveliness import ROBOT_LEASE_S
 from wire.ticklog import TickRecord
 
-__all__ = ["check_run", "check_log", "agreement_bound_ticks", "realtime_departure_grace"]
+__all__ = ["REALTIME_HOP_TICKS", "check_run", "check_log", "agreement_bound_ticks", "realtime_departure_grace"]
 
 
 def agreement_bound_ticks(diameter: int, silence_ticks: int, beat_silence_ticks: int) -> int:
     """Ticks after a membership change by which a component of hop diameter ``diameter`` must
     report one epoch (module doc): ``2 * diameter + max(silence_ticks, beat_silence_ticks) + 1``."""
     return 2 * int(diameter) + max(int(silence_ticks), int(beat_silence_ticks)) + 1
+
+
+REALTIME_HOP_TICKS = 2  # ticks a gossip hop may take in real time (module doc)
 
 
 def realtime_departure_grace(dt_s: float, silence_ticks: int, beat_silence_ticks: int,
@@ -230,7 +237,8 @@ def check_agreement(header: dict, ticks: Sequence[TickRecord]) -> list[str]:
     departure = 0
     if header.get("clock") == "realtime":
         departure = realtime_departure_grace(float(header["dt_s"]), gossip.silence_ticks, gossip.beat_silence_ticks)
-    wait = _Waits(int(gossip.silence_ticks), int(gossip.beat_silence_ticks), departure)
+    hop = REALTIME_HOP_TICKS if header.get("clock") == "realtime" else 1
+    wait = _Waits(int(gossip.silence_ticks), int(gossip.beat_silence_ticks), departure, hop)
     appear = target_appear_ticks(header, ticks)
     episodes: dict[frozenset[int], _Episode] = {}
     closed: list[tuple[frozenset[int], _Episode]] = []
@@ -249,9 +257,10 @@ class _Waits:
     silence: int  # gossip.silence_ticks
     beat_silence: int  # gossip.beat_silence_ticks
     departure: int = 0  # real time: realtime_departure_grace
+    hop: int = 1  # ticks per gossip hop (real time: REALTIME_HOP_TICKS)
 
     def bound(self, ep: _Episode) -> int:
-        return agreement_bound_ticks(ep.diameter, self.silence, self.beat_silence) + ep.grace
+        return agreement_bound_ticks(self.hop * ep.diameter, self.silence, self.beat_silence) + ep.grace
 
 
 def _next_episodes(t: int, components: list[tuple[frozenset[int], int]], episodes: dict, target_appeared: bool,
