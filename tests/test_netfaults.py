@@ -369,8 +369,8 @@ def test_paper_4_2_under_ten_percent_loss_and_50ms_delay(tmp_path):
     no collision, ``shoal check``) is still an expected failure. The real-time rules of issue #15
     removed the cause named before (a neighbour heard only through a beacon at most 2 ticks old,
     silent after 3: now each in-range robot's latest beacon younger than max(s, h) = 10 ticks,
-    silence by the beacon's own tick, a stalled robot with its token up is no silence): 4 of 4
-    runs foraged within 60 s with 0 collisions (0 of 5 before), but 2 of 4 had ``shoal check``
+    silence by the beacon's own tick, a stalled robot with its token up is no silence): 4 of 5
+    runs foraged within 60 s (0 of 5 before), 5 of 5 with 0 collisions, but 2 of 5 had ``shoal check``
     violations: robots falsely dead while TCP retransmits (their 1 s lease) rejoin later than
     two ticks per hop allow for the bound, and once a revived robot stayed on its old epoch while
     two robots claimed one pilot for a tick (README "Real time", what is left)."""
