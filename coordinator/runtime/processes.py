@@ -375,13 +375,17 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
 
     def drain() -> None:
         nonlocal sim_time, last_tick
+        # commands before ticks: a Cmd(t + 1) follows Sense(t + 1), which simworld publishes after
+        # TickEvent(t), and the router hands me that TickEvent first; taken the other way round,
+        # a tick and the next command arriving between the two drains read as a future tick
+        cmd_items = cmds.drain()
         for _key, msg in guard.decode_all(ticks.drain(), expect=TickEvent):
             sim_time, last_tick = msg.time_s, msg.tick
             stats["alive"] = len(msg.live)
             stats["captures"] = msg.captures
         # claims name the pilot a fault hits: none from a tick simworld has not reached
         window = (0, (last_tick if last_tick is not None else 0) + 1)
-        for _key, msg in guard.decode_all(cmds.drain(), expect=Cmd, tick_window=window):
+        for _key, msg in guard.decode_all(cmd_items, expect=Cmd, tick_window=window):
             claims.take(msg)
         for _key, msg in guard.decode_all(reports.drain(), expect=Report):
             latest_reports[msg.sender] = dict(msg.counts)
