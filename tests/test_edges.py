@@ -534,7 +534,7 @@ def test_a_sigkilled_coordinator_ends_the_run_in_seconds(tmp_path):
         time.sleep(0.1)
     if time.monotonic() - killed_at >= 10:
         status = Path(f"/proc/{pids['simworld']}/status")
-        state = next((l for l in status.read_text().splitlines() if l.startswith("State:")), "?") \
+        state = next((line for line in status.read_text().splitlines() if line.startswith("State:")), "?") \
             if status.exists() else "gone"
         log_tail = (out / "logs" / "simworld.log").read_text(errors="replace")[-1500:]
         pytest.fail(f"simworld outlived its coordinator ({state}); its log ends:\n{log_tail}")
