@@ -2,8 +2,9 @@
 
 It owns a ``WorldSession`` (ground truth, tick order, tick-log records to a sink) and speaks to
 robots in payloads: ``Sense`` out, ``Cmd`` in, ``TickEvent`` out, liveliness of the robots'
-tokens in (a robot whose token vanished is dropped from the world, one whose token is back is
-re-admitted). ``simworld.process`` drives it on zenoh; the in-process runner drives the same class
+tokens in (a robot whose token vanished is dropped from the run, its body left standing in the
+world, one whose token is back is re-admitted; a robot a kill fault hit leaves the field once
+dropped: ``simworld.world``). ``simworld.process`` drives it on zenoh; the in-process runner drives the same class
 on the in-memory bus.
 
 Inputs: ``on_cmd(key, payload)``, ``on_control(key, payload)`` (stop, fault notes),
@@ -211,8 +212,12 @@ class SimworldNode:
         if self.wall_clock is not None and isinstance(injected, float):
             extra["wall_s"] = round(injected - self.t0_monotonic, 4)
         duration = args.get("duration_s", -1)
-        self.session.note("fault" if args.pop("phase", "start") == "start" else "fault_end", **extra,
+        start = args.pop("phase", "start") == "start"
+        self.session.note("fault" if start else "fault_end", **extra,
                           fault_kind=args.get("fault_kind"), target=args.get("target"),
                           at_s=float(args.get("at_s", 0.0)),
                           duration_s=duration if isinstance(duration, (int, float)) and duration >= 0 else None,
                           robots=robots, spec=args.get("spec"))
+        if start and args.get("fault_kind") == "kill":
+            for rid in robots:  # a killed robot's body leaves the field once it is dropped
+                self.session.leave(rid)

@@ -44,6 +44,7 @@ class WorldSession:
         self._pending: list[dict] = []  # events to log with the next tick record
         self.end_reason: Optional[str] = None
         self._partitions: list[Partition] = []  # the active partition rules, oldest first
+        self._leaving: set[int] = set()  # robots a kill fault hit: off the field once dropped
         obstacles = [[o.phase, "rect", *o.rect] if o.rect else [o.phase, "disc", *o.disc]
                      for o in scenario.obstacles]
         self.header = {
@@ -70,9 +71,25 @@ class WorldSession:
         self._pending.append({"kind": kind, "t": self.world.tick, "s": self.world.time_s, **data})
 
     def kill(self, robot_id: int, why: str) -> None:
+        """Drop a live robot from the run (event ``death``); its body stays on the field
+        (``simworld.world``) unless a kill fault hit it (``leave``)."""
         if self.world.robots[robot_id].alive:
-            self.world.kill(robot_id)
+            self.world.drop(robot_id)
             self.note("death", robot=robot_id, why=why)
+        self._leave_if_dropped(robot_id)
+
+    def leave(self, robot_id: int) -> None:
+        """A kill fault hit the robot (its process was killed): once dropped (now, or when its
+        liveliness loss comes), its body is taken off the field (event ``removed``)."""
+        if robot_id in self.world.robots:
+            self._leaving.add(robot_id)
+            self._leave_if_dropped(robot_id)
+
+    def _leave_if_dropped(self, robot_id: int) -> None:
+        r = self.world.robots[robot_id]
+        if robot_id in self._leaving and not r.alive and r.present:
+            self.world.remove(robot_id)
+            self.note("removed", robot=robot_id)
 
     def revive(self, robot_id: int, why: str) -> None:
         if not self.world.robots[robot_id].alive:
@@ -96,15 +113,20 @@ class WorldSession:
         self.world.set_partition(tuple(self._partitions))
     def replay(self, rec: TickRecord) -> None:
         """Redo a logged tick without logging it: the runtime events it records (deaths,
-        revivals, partitions) first, then eqs. 1-2 with its commands. The world, the trajectory
-        hash and the pending events end exactly as when the tick was first run."""
+        removals, revivals, partitions, kill faults) first, then eqs. 1-2 with its commands. The
+        world, the trajectory hash and the pending events end exactly as when the tick was first
+        run."""
         w = self.world
         if rec.tick != w.tick:
             raise ValueError(f"tick log has tick {rec.tick} where tick {w.tick} was due")
         for ev in rec.events:
             kind = ev.get("kind")
             if kind == "death":
-                w.kill(int(ev["robot"]))
+                w.drop(int(ev["robot"]))
+            elif kind == "removed":
+                w.remove(int(ev["robot"]))
+            elif kind == "fault" and ev.get("fault_kind") == "kill":
+                self._leaving.update(int(r) for r in ev.get("robots") or () if int(r) in w.robots)
             elif kind == "revive":
                 w.revive(int(ev["robot"]))
             elif kind == "partition":
@@ -127,6 +149,9 @@ class WorldSession:
                                c.followed_epoch)) for rid, c in sorted(commands.items())]
         record = {"k": "tick", "t": w.tick, "s": w.time_s, "poses": [list(p) for p in poses],
                   "cmds": cmds, "ev": self._pending, "late": list(late)}
+        bodies = w.dropped_bodies()
+        if bodies:
+            record["bodies"] = [list(b) for b in bodies]
         if self.wall_clock is not None:
             record["wall_s"] = round(self.wall_clock(), 4)
         self.sink(record)
@@ -154,8 +179,12 @@ class WorldSession:
         w = self.world
         poses = w.poses()
         self.trajectory.add_tick(w.tick, poses)
-        self.sink({"k": "tick", "t": w.tick, "s": w.time_s, "poses": [list(p) for p in poses],
-                   "cmds": [], "ev": self._pending, "late": []})
+        record = {"k": "tick", "t": w.tick, "s": w.time_s, "poses": [list(p) for p in poses],
+                  "cmds": [], "ev": self._pending, "late": []}
+        bodies = w.dropped_bodies()
+        if bodies:
+            record["bodies"] = [list(b) for b in bodies]
+        self.sink(record)
         self._pending = []
         self.sink({"k": "end", "reason": reason, "t": w.tick, "s": w.time_s,
                    "trajectory_sha256": self.trajectory.hexdigest(), **extra})

@@ -3,20 +3,29 @@ phases and scheduled obstacles/targets. No clock, no I/O: ``step`` is called onc
 
 Conventions: 1 m cells, cell (i, j) is the square centred on (i, j), grids indexed [x, y];
 positions live in [0, W-1] x [0, H-1].
+
+A robot is *live* (it is sensed, heard, commanded and may capture) or *dropped* (its liveliness
+was lost: its process is paused, hung or cut off from the router, or dead): a dropped robot is
+no longer part of the run, but its body still stands where it stopped. The world holds it still
+(no command moves it), keeps it in the collision and separation counts (a robot that drives into
+it collides then, not when it comes back) and reports it to the live robots within the sensing
+radius (``Sense.bodies``, the robots' proximity sensing: they cannot hear it). It is live again
+where it stands on ``revive``. A robot hit by a kill fault is taken off the field (``remove``):
+its body no longer exists, so a dead robot cannot block the others, or a capture, for good.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Mapping, Optional
+from typing import Collection, Mapping, Optional
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from simworld import radio
 from simworld.scenario import Scenario
-from wire.messages import Sense, Target
+from wire.messages import Body, Sense, Target
 from wire.physics import Physics
 
 
@@ -41,7 +50,8 @@ class RobotState:
     x_m: float
     y_m: float
     heading_rad: float = math.pi / 2
-    alive: bool = True
+    alive: bool = True  # live: sensed, heard, commanded (``World`` module doc)
+    present: bool = True  # its body is on the field (False only once removed)
     travel_m: float = 0.0  # path length so far (metrics recompute it from the tick log)
 
 
@@ -108,18 +118,42 @@ class World:
     def live_ids(self) -> list[int]:
         return sorted(i for i, r in self.robots.items() if r.alive)
 
+    @property
+    def body_ids(self) -> list[int]:
+        """The robots whose bodies are on the field: the live ones and the dropped ones not
+        removed (module doc), sorted."""
+        return sorted(i for i, r in self.robots.items() if r.present)
+
     # -- sensing ------------------------------------------------------------------------------
     def sense(self, robot_id: int) -> Sense:
         """What robot ``robot_id``'s sensors report now: its pose, the obstacle cells within the
-        sensing radius (flat x, y pairs in row order of the grid), the visible targets (by id)
-        and the live robots whose beacons it hears (sorted ids)."""
+        sensing radius (flat x, y pairs in row order of the grid), the visible targets (by id),
+        the live robots whose beacons it hears (sorted ids) and the bodies it does not hear
+        (``sensed_bodies``)."""
         r = self.robots[robot_id]
-        cells = sensed_cells(self.obstacles, r.x_m, r.y_m, self.physics.sensing_radius_m).reshape(-1).tolist()
+        radius = self.physics.sensing_radius_m
+        cells = sensed_cells(self.obstacles, r.x_m, r.y_m, radius).reshape(-1).tolist()
         targets = tuple(Target(id=t.target_id, x_m=t.x_m, y_m=t.y_m, open=t.open)
                         for t in sorted(self.targets, key=lambda t: t.target_id) if t.appear_s is not None)
+        in_range = self.in_range(robot_id)
         return Sense(robot=robot_id, tick=self.tick, time_s=self.time_s, x_m=r.x_m, y_m=r.y_m,
                      heading_rad=r.heading_rad, obstacle_cells=tuple(cells), targets=targets,
-                     in_range=tuple(self.in_range(robot_id)), alive=True)
+                     in_range=tuple(in_range), alive=True, bodies=self.sensed_bodies(robot_id, in_range))
+
+    def sensed_bodies(self, robot_id: int, heard: Collection[int]) -> tuple[Body, ...]:
+        """The bodies on the field within the sensing radius of ``robot_id`` (inclusive), other
+        than its own and those of the robots it hears (``heard``: their beacons say where they
+        are), sorted by id: its proximity sensing. Empty whenever every robot is live and heard
+        (no fault, the radio reaching past the sensing radius), so such a run senses what it did
+        before bodies were sensed."""
+        r = self.robots[robot_id]
+        radius = self.physics.sensing_radius_m
+        out = []
+        for i in self.body_ids:
+            o = self.robots[i]
+            if i != robot_id and i not in heard and math.hypot(o.x_m - r.x_m, o.y_m - r.y_m) <= radius:
+                out.append(Body(id=i, x_m=o.x_m, y_m=o.y_m, heading_rad=o.heading_rad))
+        return tuple(out)
 
     def in_range(self, robot_id: int) -> list[int]:
         """Live robots whose beacons ``robot_id`` hears (``simworld.radio``: within the
@@ -170,12 +204,22 @@ class World:
         events += self._update_separation(count=True)
         return events
 
-    def kill(self, robot_id: int) -> None:
-        """The robot stops existing for the world (its process died or was dropped)."""
+    def drop(self, robot_id: int) -> None:
+        """The robot is no longer live (its liveliness was lost); its body stays where it stands
+        (module doc)."""
         r = self.robots[robot_id]
         if r.alive:
             r.alive = False
             self._nbr_tick = None
+
+    def remove(self, robot_id: int) -> None:
+        """A dropped robot's body is taken off the field (a kill fault hit it): it no longer
+        collides and is no longer sensed. A live robot is dropped first."""
+        self.drop(robot_id)
+        r = self.robots[robot_id]
+        if r.present:
+            r.present = False
+            self._touching = {p for p in self._touching if robot_id not in p}
 
     def set_partition(self, partition: radio.Partitions) -> None:
         """Install a partition rule, or several that compose, on top of the range (None or ():
@@ -184,10 +228,12 @@ class World:
         self._nbr_tick = None
 
     def revive(self, robot_id: int) -> None:
-        """A dropped robot is back (its process resumed): it exists again where it stood."""
+        """A dropped robot is back (its process resumed): it is live again where its body stands
+        (a removed one is put back where it was taken off)."""
         r = self.robots[robot_id]
         if not r.alive:
             r.alive = True
+            r.present = True
             self._nbr_tick = None
 
     def _captures(self) -> list[Event]:
@@ -227,8 +273,10 @@ class World:
                 t.appear_s = self.time_s
 
     def _update_separation(self, count: bool) -> list[Event]:
+        """The smallest separation and the new touching pairs (robot collisions) among the bodies
+        on the field, live or dropped (module doc)."""
         out = []
-        ids = self.live_ids
+        ids = self.body_ids
         if len(ids) < 2:
             return out
         pts = np.array([[self.robots[i].x_m, self.robots[i].y_m] for i in ids])
@@ -246,4 +294,8 @@ class World:
     def poses(self) -> list[tuple[int, float, float, float]]:
         """(id, x, y, heading) of every live robot, sorted by id."""
         return [(i, self.robots[i].x_m, self.robots[i].y_m, self.robots[i].heading_rad) for i in self.live_ids]
+
+    def dropped_bodies(self) -> list[tuple[int, float, float, float]]:
+        """(id, x, y, heading) of every dropped robot whose body is on the field, sorted by id."""
+        return [(i, r.x_m, r.y_m, r.heading_rad) for i, r in sorted(self.robots.items()) if r.present and not r.alive]
 

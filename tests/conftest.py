@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Any, Iterable, Optional, Sequence
 
 from simworld.scenario import Scenario, load_scenario_text
-from wire.messages import Beacon, Sense, Target
+from wire.messages import Beacon, Body, Sense, Target
 
 
 def target(id: int, x_m: float, y_m: float, open: bool = True) -> Target:
@@ -25,12 +25,13 @@ def targets_of(points: Iterable[Sequence[float]]) -> tuple[Target, ...]:
 
 def sense(*, robot: int = 0, tick: int = 0, xy: Optional[Sequence[float]] = None, x_m: float = 0.0,
           y_m: float = 0.0, heading_rad: float = 0.0, obstacle_cells: Sequence[int] = (),
-          targets: Sequence[Target] = (), in_range: Sequence[int] = (), dt_s: float = 0.1) -> Sense:
+          targets: Sequence[Target] = (), in_range: Sequence[int] = (), dt_s: float = 0.1,
+          bodies: Sequence[Body] = ()) -> Sense:
     if xy is not None:
         x_m, y_m = xy
     return Sense(robot=robot, tick=tick, time_s=tick * dt_s, x_m=float(x_m), y_m=float(y_m),
                  heading_rad=heading_rad, obstacle_cells=tuple(obstacle_cells), targets=tuple(targets),
-                 in_range=tuple(in_range), alive=True)
+                 in_range=tuple(in_range), alive=True, bodies=tuple(bodies))
 
 
 def beacon(*, sender: int, tick: int, xy: Optional[Sequence[float]] = None, x_m: float = 0.0,

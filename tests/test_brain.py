@@ -220,3 +220,32 @@ def test_pilot_never_leaves_world_nor_enters_obstacles(x0, y0, tx, ty, wall_y):
         return
     params = dataclasses.replace(PARAMS, field=dataclasses.replace(PARAMS.field, patch_radius_cells=8))
     run_pilot(world, (x0, y0), (tx, ty), 150, params)  # asserts inside
+
+
+# -- a body the robot does not hear (a robot dropped from the run, or cut off by a partition) -----
+
+
+@pytest.mark.parametrize("sensed_body", [True, False])
+def test_a_pilot_keeps_off_a_body_its_proximity_sensing_reports(sensed_body):
+    """A pilot drives at its target through where a robot it does not hear stands (not in its
+    ``in_range``, no beacon). With the body in ``Sense.bodies`` the robot guard keeps it at least
+    ``robot_collision_m`` off; without it (as before bodies were sensed) it drives into it."""
+    from agent.core.robot import Assignment, RobotAgent
+    from conftest import sense, targets_of
+    from wire.messages import Body
+
+    agent = RobotAgent(0, PARAMS, (40, 20), DT, run_seed=1, physics=PHYSICS)
+    agent.assign(Assignment(0, {0: 0}, {0: 0}))
+    body = Body(id=6, x_m=14.0, y_m=10.0, heading_rad=0.0)
+    x, y, th = 10.0, 10.0, 0.0
+    closest = math.inf
+    for t in range(60):
+        s = sense(tick=t, xy=(x, y), heading_rad=th, targets=targets_of([(30.0, 10.0)]),
+                  bodies=[body] if sensed_body else [])
+        cmd = agent.decide(s, []).command
+        th = cmd.heading_rad
+        x += cmd.speed_mps * DT * math.cos(th)
+        y += cmd.speed_mps * DT * math.sin(th)
+        closest = min(closest, math.hypot(x - body.x_m, y - body.y_m))
+    assert (closest >= PHYSICS.robot_collision_m) == sensed_body
+    assert x > body.x_m  # past it either way: it went round, or through

@@ -101,6 +101,9 @@ def test_lists_accepted_on_construction_and_decoded_as_tuples():
     back = decode(encode(s), K.sense(3))
     assert back.obstacle_cells == (1, 2, 3, 4) and back.in_range == (1, 2)
     assert back.targets == (m.Target(1, 2.0, 3.0, True),)
+    assert back.bodies == ()  # none sensed: the default
+    s = m.Sense(3, 1, 0.5, 1.0, 2.0, 0.0, [], [], [], True, [m.Body(5, 4.0, 2.5, -1.0)])
+    assert decode(encode(s), K.sense(3)).bodies == (m.Body(5, 4.0, 2.5, -1.0),)
 
 
 def test_every_message_type_has_unique_tag_and_a_tick():
@@ -162,7 +165,10 @@ CASES = [
     ("range", _raw(3, 1, 4, 1, 0.0, -0.5, 0, 0, False, -1, -1), K.cmd(4), {}),  # negative speed
     ("range", _raw(4, 1, "explode", 0, {}), K.ctl(), {}),  # kind outside the fixed set
     ("range", _raw(5, 1, 4, 1, {"rx": -1}), K.report(4), {}),
-    ("shape", _raw(2, 1, 4, 1, 0.0, 0.0, 0.0, 0.0, (1, 2, 3), (), (), True), K.sense(4), {}),
+    ("shape", _raw(2, m.Sense.WIRE_VERSION, 4, 1, 0.0, 0.0, 0.0, 0.0, (1, 2, 3), (), (), True, ()), K.sense(4), {}),
+    ("missing_field", _raw(2, m.Sense.WIRE_VERSION, 4, 1, 0.0, 0.0, 0.0, 0.0, (), (), (), True, ((1, 2.0, 3.0),)),
+     K.sense(4), {}),  # a body without its heading
+    ("unknown_version", _raw(2, 1, 4, 1, 0.0, 0.0, 0.0, 0.0, (), (), (), True), K.sense(4), {}),  # no bodies
     ("spoofed_sender", encode(BEACON), K.pose(0, 0, 5), {}),
     ("spoofed_sender", encode(m.Cmd(4, 1, 0.0, 1.0, 0, 0, False, -1, -1)), K.cmd(3), {}),
     ("spoofed_sender", encode(m.Sense(4, 1, 0.0, 0.0, 0.0, 0.0, (), (), (), True)), K.sense(3), {}),

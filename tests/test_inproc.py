@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 
 import pytest
 
@@ -156,3 +157,44 @@ def test_partition_still_forages_and_passes_check(partitioned):
     (fault,) = m["faults"]
     assert fault["kind"] == "partition" and fault["one_grouping_after_heal_s"] is not None
     assert check_run(run_dir) == []
+
+
+def test_no_robot_drives_into_robots_paused_for_five_seconds(tmp_path):
+    """paper-4.2 with robots 4-6 paused at 5.5 s for 5 s. In-process a pause withdraws the robot's
+    liveliness token, so simworld drops it from the run, as when a host is cut off or a lease
+    runs out; its body stands where it stopped. Robot 8's way ran through robot 6's spot: before
+    bodies were sensed it heard nothing of robot 6, had no body for it and drove to 0.16 m of it
+    (the world counted nothing: the collision showed only once robot 6 came back). Now the world
+    reports a dropped robot's body to the robots near it (``Sense.bodies``): no live robot comes
+    within ``robot_collision_m`` of one, the three resume where they stood, and the run forages."""
+    from coordinator.report.metrics import compute_metrics
+    from coordinator.runtime.faults import FaultInjector, FaultPlan
+    from coordinator.runtime.inproc import InprocRun, NodeActuator
+
+    scenario = load_scenario("paper-4.2")
+    specs = ["pause:r4@5.5+5", "pause:r5@5.5+5", "pause:r6@5.5+5"]
+    plan = FaultPlan.parse(specs, range(len(scenario.robots)))
+    run = InprocRun(scenario, tmp_path, "shoal", specs)
+    injector = FaultInjector(plan, NodeActuator(run), run.control)
+    world = run.session.world
+    closest_m, stood = math.inf, {}
+    while run.session.finished is None:
+        injector.poll(world.time_s, world.tick, run.claims)
+        run.step()
+        dropped = [r for r in world.robots.values() if not r.alive]
+        for d in dropped:
+            stood.setdefault(d.robot_id, (d.x_m, d.y_m))
+            assert (d.x_m, d.y_m) == stood[d.robot_id]  # held still
+            for rid in world.live_ids:
+                r = world.robots[rid]
+                closest_m = min(closest_m, math.hypot(r.x_m - d.x_m, r.y_m - d.y_m))
+    run.close()
+    assert sorted(stood) == [4, 5, 6]
+    assert closest_m >= Physics().robot_collision_m
+    header, ticks, end = load_run(tmp_path)
+    revived = sorted(e["robot"] for r in ticks for e in r["ev"] if e["kind"] == "revive")
+    assert revived == [4, 5, 6]  # the pause ended: each robot is live again
+    m = compute_metrics(header, ticks, end)
+    assert m["all_foraged"] and m["robot_collisions"] == 0 and m["obstacle_collisions"] == 0
+    assert m["min_robot_separation_m"] >= Physics().robot_collision_m
+    assert check_run(tmp_path) == []

@@ -112,6 +112,98 @@ def test_robot_collision_counted_once_per_contact():
     assert w.min_separation_m == pytest.approx(0.38)
 
 
+# -- dropped robots' bodies (a robot cut off, paused or hung is still there) --------------------
+
+
+def test_a_dropped_robot_is_a_body_held_still_and_a_collision_counts_when_it_happens():
+    """Robot 1 is dropped (its liveliness lost): no command moves it, it is heard by nobody, and
+    robot 0 driving into where it stands collides at that tick; its revival adds no collision."""
+    w = World(scenario([(10.0, 10.0), (11.0, 10.0)]))
+    w.drop(1)
+    w.step({0: (0.0, 0.0), 1: (0.0, 1.4)})  # a dropped robot's command (a stale one) is not applied
+    assert (w.robots[1].x_m, w.robots[1].y_m) == (11.0, 10.0)
+    assert w.live_ids == [0] and w.body_ids == [0, 1] and w.in_range(0) == []
+    assert [p[0] for p in w.poses()] == [0]  # the trajectory is of live robots, as before
+    w.step({0: (0.0, 1.4)})  # gap 0.86
+    events = w.step({0: (0.0, 1.4)})  # gap 0.72
+    assert w.robot_collisions == 0 and not events
+    w.step({0: (0.0, 1.4)})
+    events = w.step({0: (0.0, 1.4)})  # gap 0.44 < 0.5: it drove into the body
+    assert w.robot_collisions == 1 and [e.data["robots"] for e in events] == [[0, 1]]
+    assert w.min_separation_m == pytest.approx(0.44)
+    w.revive(1)
+    assert w.step({}) == [] and w.robot_collisions == 1  # counted once, when it happened
+    assert w.live_ids == [0, 1] and (w.robots[1].x_m, w.robots[1].y_m) == (11.0, 10.0)
+
+
+def test_a_live_robot_senses_the_bodies_it_does_not_hear_within_the_sensing_radius():
+    w = World(scenario([(10.0, 10.0), (11.0, 10.0), (18.0, 10.0), (18.0, 10.6), (4.0, 10.0)]))
+    assert all(w.sense(i).bodies == () for i in w.live_ids)  # everyone live and heard: nothing
+    w.drop(1)
+    w.drop(2)
+    w.drop(3)
+    sense = w.sense(0)
+    assert 1 not in sense.in_range
+    assert [(b.id, b.x_m, b.y_m) for b in sense.bodies] == [(1, 11.0, 10.0), (2, 18.0, 10.0)]  # 8 m: in; 8.02 m: out
+    assert [b.id for b in w.sense(4).bodies] == [1]  # 7 m; 14 m to 2 and 3 is out of sensing
+    w.revive(2)
+    assert [b.id for b in w.sense(0).bodies] == [1]  # heard again: its beacon says where it is
+
+
+def test_a_robot_cut_off_by_a_partition_is_sensed_as_a_body():
+    w = World(scenario([(9.0, 10.0), (11.0, 10.0), (2.0, 10.0)]))
+    w.set_partition(parse_partition("x<10"))
+    assert [(b.id, b.x_m) for b in w.sense(0).bodies] == [(1, 11.0)]
+    assert [b.id for b in w.sense(1).bodies] == [0]  # 9 m to robot 2: beyond sensing
+    assert w.sense(2).bodies == ()  # it hears robot 0; robot 1 is 9 m away
+
+
+def test_a_removed_robot_is_off_the_field():
+    """A kill fault's robot: once removed its body neither collides nor is sensed."""
+    w = World(scenario([(10.0, 10.0), (11.0, 10.0)]))
+    w.remove(1)
+    assert w.live_ids == [0] and w.body_ids == [0] and w.sense(0).bodies == ()
+    for _ in range(8):
+        w.step({0: (0.0, 1.4)})
+    assert w.robots[0].x_m > 11.0 and w.robot_collisions == 0
+
+
+@pytest.mark.parametrize("note_first", [True, False])
+def test_a_killed_robot_leaves_the_field_once_dropped_and_a_replay_agrees(note_first):
+    """A kill fault's note and the robot's liveliness loss reach simworld in either order (the
+    processes runtime); the body leaves the field once both are in, and a resumed simworld's
+    replay of the tick log (``WorldSession.replay``) ends with the same bodies."""
+    from simworld.session import WorldSession
+    from wire.ticklog import TickRecord
+
+    records: list[dict] = []
+    sc = scenario([(10.0, 10.0), (11.0, 10.0), (14.0, 10.0)])
+    session = WorldSession(sc, records.append, {})
+    session.advance({})
+    session.kill(2, "liveliness_lost")  # dropped, never killed: its body stays
+    if note_first:
+        session.note("fault", fault_kind="kill", robots=[1])
+        session.leave(1)
+        assert session.world.body_ids == [0, 1, 2]  # still live: the world has not dropped it yet
+        session.advance({})
+        session.kill(1, "liveliness_lost")
+    else:
+        session.kill(1, "liveliness_lost")
+        assert session.world.body_ids == [0, 1, 2]  # dropped: a body until the kill's note comes
+        session.advance({})
+        session.note("fault", fault_kind="kill", robots=[1])
+        session.leave(1)
+    assert session.world.body_ids == [0, 2] and session.world.live_ids == [0]
+    session.advance({})
+    session.advance({})
+    assert records[-1]["bodies"] == [[2, 14.0, 10.0, math.pi / 2]]  # logged: not a pose, not hashed
+    again = WorldSession(sc, lambda rec: None, {}, write_header=False)
+    for rec in records[1:]:
+        again.replay(TickRecord.of(rec))
+    assert again.world.body_ids == [0, 2] and again.world.live_ids == [0]
+    assert again.trajectory.hexdigest() == session.trajectory.hexdigest()
+
+
 # -- phases ------------------------------------------------------------------------------------
 
 PHASED = dict(
@@ -204,7 +296,7 @@ def test_in_range_respects_the_comm_radius():
     assert w.in_range(1) == [0, 2]  # exactly 6 m to robot 2 is in
     assert w.in_range(3) == []
     assert w.sense(1).in_range == (0, 2)
-    w.kill(0)
+    w.drop(0)
     assert w.in_range(1) == [2] and w.live_ids == [1, 2, 3]
     assert 0 not in [p[0] for p in w.poses()]
 

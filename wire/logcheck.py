@@ -7,7 +7,8 @@ the first ``Damage`` found (None: the log is whole). A whole log is:
 - a sequence of complete frames (``u32`` length + a msgpack body) with no byte after the last;
 - every body a record: a map with ``k`` = ``header`` | ``tick`` | ``end`` and that kind's fields
   of the right types (``TickRecord`` for ticks: ``t``, ``s``, ``poses`` [[id, x, y, heading]],
-  ``cmds`` of ``CmdRecord``'s eight fields, ``ev`` maps with a ``kind``, ``late`` ids);
+  ``cmds`` of ``CmdRecord``'s eight fields, ``ev`` maps with a ``kind``, ``late`` ids, ``bodies``
+  when present [[id, x, y, heading]] of robots without a pose);
 - the header first and only there; ticks contiguous from 0 (``t`` = previous + 1), each at
   ``s = t * dt_s``, every robot id one of the header's; one end record, last, at the last tick's
   ``t``, whose ``trajectory_sha256`` is the poses' (``TrajectoryHash``);
@@ -126,6 +127,13 @@ def _check_tick(rec: dict, robots: set) -> None:
     _need(isinstance(ev, list) and all(isinstance(e, dict) and isinstance(e.get("kind"), str) for e in ev),
           f"tick {t}: 'ev' is not a list of events with a 'kind'")
     _need(isinstance(late, list) and all(_is_int(r) for r in late), f"tick {t}: 'late' is not a list of ids")
+    bodies = rec.get("bodies", [])
+    _need(isinstance(bodies, list), f"tick {t}: 'bodies' is not a list")
+    for b in bodies:
+        _need(isinstance(b, list) and len(b) == 4 and _is_int(b[0]) and all(_is_num(v) for v in b[1:]),
+              f"tick {t}: a body that is not [id, x, y, heading]: {b!r:.80}")
+        _need(b[0] in robots and b[0] not in seen, f"tick {t}: a body of robot {b[0]}, not a dropped robot of the header")
+        seen.add(b[0])
     _need("wall_s" not in rec or _is_num(rec["wall_s"]), f"tick {t}: 'wall_s' is not a number")
 
 

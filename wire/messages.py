@@ -220,10 +220,25 @@ class Target:
     open: Annotated[bool, Bool()]
 
 
-@message(tag=2, version=1, channel="sense", key_id="robot")
+@record
+@dataclass(frozen=True, slots=True)
+class Body:
+    """A robot body a robot's proximity sensing reports (``Sense.bodies``): where another robot
+    is, by ground truth, at the Sense's tick."""
+
+    id: Annotated[int, ROBOT_ID]
+    x_m: Annotated[float, COORD_M]
+    y_m: Annotated[float, COORD_M]
+    heading_rad: Annotated[float, HEADING_RAD]
+
+
+@message(tag=2, version=2, channel="sense", key_id="robot")
 @dataclass(frozen=True, slots=True)
 class Sense:
-    """What robot ``robot``'s sensors report at ``tick`` (simworld -> robot)."""
+    """What robot ``robot``'s sensors report at ``tick`` (simworld -> robot). Version 2 adds
+    ``bodies``: the robots within the sensing radius that the robot does not hear (not in
+    ``in_range``: dropped from the run while their bodies stand in the world, or cut off by a
+    partition), sorted by id (``simworld.world.World.sense``)."""
 
     robot: Annotated[int, ROBOT_ID]
     tick: Annotated[int, TICK]
@@ -235,6 +250,7 @@ class Sense:
     targets: Annotated[tuple[Target, ...], RecordList(Target, max_len=MAX_TARGETS)]
     in_range: Annotated[tuple[int, ...], ROBOT_IDS]  # robots within comm range (simworld's range model)
     alive: Annotated[bool, Bool()]
+    bodies: Annotated[tuple[Body, ...], RecordList(Body, max_len=MAX_ROBOT_ID + 1)] = ()
 
 
 @message(tag=3, version=1, channel="cmd", key_id="sender")

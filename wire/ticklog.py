@@ -11,7 +11,9 @@ Records (key ``k``):
 - ``tick``: ``t`` (tick), ``s`` (time_s), ``poses`` [[id, x, y, heading]] of every live robot at
   tick ``t`` before it moves, ``cmds`` [[id, heading, speed, epoch, group, is_pilot, pilot_id,
   followed_epoch]] decided at tick ``t``, ``ev`` the events that happened on arriving at tick ``t``
-  (captures, phases, collisions, deaths, faults, epochs), ``late`` commands missed at tick ``t``
+  (captures, phases, collisions, deaths, faults, epochs), ``late`` commands missed at tick ``t``;
+  ``bodies`` [[id, x, y, heading]] (only when there is one) the dropped robots whose bodies stand
+  on the field at tick ``t`` (``simworld.world``: not in ``poses`` nor in the trajectory hash)
 - ``end``: ``reason`` (foraged | max_time | interrupted | coordinator_lost | no_robots | error),
   ``t``, ``s``, ``trajectory_sha256`` and free extras.
 
@@ -201,12 +203,14 @@ class TickRecord:
     events: tuple[dict, ...]
     late: tuple[int, ...]
     wall_s: float | None = None
+    bodies: tuple[PoseRecord, ...] = ()  # dropped robots' bodies on the field (module doc)
 
     @classmethod
     def of(cls, rec: dict[str, Any]) -> "TickRecord":
         return cls(rec["t"], rec["s"], tuple(PoseRecord(*p) for p in rec["poses"]),
                    tuple(CmdRecord(*c) for c in rec["cmds"]), tuple(rec.get("ev", ())),
-                   tuple(rec.get("late", ())), rec.get("wall_s"))
+                   tuple(rec.get("late", ())), rec.get("wall_s"),
+                   tuple(PoseRecord(*p) for p in rec.get("bodies", ())))
 
 
 class TrajectoryHash:

@@ -22,7 +22,8 @@ from wire.messages import Target
 class NeighbourPose:
     """Another robot's pose as heard on the pose keys: its beacon, ``age_ticks`` ticks older than
     the observation (0 in lockstep; in real time a beacon may be late, or newer than my own
-    sensing: negative), and the speed it was driving at then (``Beacon.speed_mps``)."""
+    sensing: negative), and the speed it was driving at then (``Beacon.speed_mps``). Or a body
+    my proximity sensing reports (``wire.messages.Body``): age 0, speed 0."""
 
     robot_id: int
     x_m: float

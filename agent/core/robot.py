@@ -215,7 +215,9 @@ class RobotAgent:
         """This tick's beacons, plus robots in range that fell silent (paused, hung): a silent
         robot is still a body where it was last heard, for repulsion and the robot guard, for up
         to ``SILENT_BODY_TICKS`` ticks. Each with its beacon's age (my tick minus its tick) and
-        speed. Sorted by id."""
+        speed. Plus the bodies my proximity sensing reports (``Sense.bodies``: robots I do not
+        hear, dropped from the run or cut off by a partition): where they are at my Sense's tick
+        (age 0), speed unknown (0), whatever I last heard of them. Sorted by id."""
         t = sense.tick
         for b in beacons:
             old = self._last_heard.get(b.sender)
@@ -227,6 +229,9 @@ class RobotAgent:
             old = self._last_heard.get(rid)
             if rid not in fresh and old is not None and t - old.tick <= SILENT_BODY_TICKS:
                 out.append(NeighbourPose(rid, old.x_m, old.y_m, old.heading_rad, t - old.tick, old.speed_mps))
+        listed = {n.robot_id for n in out}
+        out += [NeighbourPose(b.id, b.x_m, b.y_m, b.heading_rad, 0, 0.0) for b in sense.bodies
+                if b.id not in listed and b.id != self.robot_id]
         return tuple(sorted(out, key=lambda n: n.robot_id))
 
     def _lag_and_hold(self, tick: int, beacons: Sequence[Beacon]) -> tuple[int, int]:

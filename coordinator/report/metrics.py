@@ -58,7 +58,8 @@ def compute_metrics(header: dict, ticks: list[dict], end: Optional[dict]) -> dic
 
 
 class _Motion:
-    """Path length per robot, the smallest separation and the trajectory hash, tick by tick."""
+    """Path length per robot, the smallest separation (among live robots and dropped robots'
+    bodies) and the trajectory hash, tick by tick."""
 
     def __init__(self, robots: list[int]) -> None:
         self.travel = {r: 0.0 for r in robots}
@@ -75,6 +76,7 @@ class _Motion:
                 self.travel[p.robot] += math.hypot(p.x_m - px, p.y_m - py)
             self._last[p.robot] = (p.x_m, p.y_m)
             pts.append((p.x_m, p.y_m))
+        pts += [(b.x_m, b.y_m) for b in rec.bodies]  # dropped robots' bodies stand on the field
         if len(pts) > 1:
             dist, _ = cKDTree(pts).query(pts, k=2)
             self.min_sep_m = min(self.min_sep_m, float(dist[:, 1].min()))

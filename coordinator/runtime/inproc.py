@@ -116,7 +116,9 @@ class NodeActuator:
         self.run = run
 
     def running(self, robot: int) -> bool:
-        return robot in self.run.robots and robot not in self.run.paused
+        """Not killed: a paused robot still runs (as a SIGSTOPped process does for the processes
+        runtime's actuator), so its pause ends with a resume."""
+        return robot in self.run.robots
 
     def kill(self, robot: int) -> None:
         driver = self.run.robots.pop(robot)
