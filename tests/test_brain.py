@@ -249,3 +249,23 @@ def test_a_pilot_keeps_off_a_body_its_proximity_sensing_reports(sensed_body):
         closest = min(closest, math.hypot(x - body.x_m, y - body.y_m))
     assert (closest >= PHYSICS.robot_collision_m) == sensed_body
     assert x > body.x_m  # past it either way: it went round, or through
+
+
+def test_a_robot_back_in_range_before_its_first_beacon_is_where_it_was_sensed():
+    """Robot 6 was heard at (12, 10), then dropped: it coasted to (13, 10) and stood, sensed as a
+    body. Live again (in range) before its first beacon is in, it is that body, of its age, not
+    its last beacon's pose; once its beacon comes, the beacon."""
+    from agent.core.robot import RobotAgent
+    from conftest import beacon, sense
+    from wire.messages import Body
+
+    agent = RobotAgent(0, PARAMS, (40, 20), DT, run_seed=1, physics=PHYSICS)
+    agent._neighbours(sense(tick=0, xy=(5.0, 10.0), in_range=[6]), [beacon(sender=6, tick=0, xy=(12.0, 10.0))])
+    body = Body(id=6, x_m=13.0, y_m=10.0, heading_rad=0.0)
+    for t in range(1, 30):
+        (n,) = agent._neighbours(sense(tick=t, xy=(5.0, 10.0), bodies=[body]), [])
+        assert (n.robot_id, n.x_m, n.age_ticks, n.speed_mps) == (6, 13.0, 0, 0.0)
+    (n,) = agent._neighbours(sense(tick=31, xy=(5.0, 10.0), in_range=[6]), [])
+    assert (n.x_m, n.age_ticks) == (13.0, 2)  # revived, silent: its body, two ticks old
+    (n,) = agent._neighbours(sense(tick=32, xy=(5.0, 10.0), in_range=[6]), [beacon(sender=6, tick=32, xy=(13.0, 10.5))])
+    assert (n.y_m, n.age_ticks) == (10.5, 0)

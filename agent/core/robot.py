@@ -28,7 +28,7 @@ import numpy as np
 from agent.core.epoch import epoch_counter
 from agent.core.params import BrainParams
 from agent.core.percept import Command, NeighbourPose, Observation, Role
-from wire.messages import Beacon, Sense, Target
+from wire.messages import Beacon, Body, Sense, Target
 from wire.physics import Physics
 
 
@@ -145,6 +145,7 @@ class RobotAgent:
         self.assignment: Optional[Assignment] = None
         self.sighting: Optional[PilotSighting] = None
         self._last_heard: dict[int, Beacon] = {}
+        self._last_body: dict[int, tuple[int, Body]] = {}  # robot -> (my tick, the body I last sensed of it)
         self.realtime = realtime
         self._speed_mps = 0.0  # my last command's speed: what my next beacon says I drive at
         self._decided: list[int] = []  # real time: the ticks of my last decisions (HOLD_WINDOW + 1)
@@ -217,17 +218,28 @@ class RobotAgent:
         to ``SILENT_BODY_TICKS`` ticks. Each with its beacon's age (my tick minus its tick) and
         speed. Plus the bodies my proximity sensing reports (``Sense.bodies``: robots I do not
         hear, dropped from the run or cut off by a partition): where they are at my Sense's tick
-        (age 0), speed unknown (0), whatever I last heard of them. Sorted by id."""
+        (age 0), speed unknown (0), whatever I last heard of them. A silent robot in range that
+        I sensed as a body more recently than I heard it (it was dropped and is live again, its
+        first beacon not in yet) is that body, of its age: a dropped robot is held still, so that
+        is where it stands, not where its last beacon put it. Sorted by id."""
         t = sense.tick
         for b in beacons:
             old = self._last_heard.get(b.sender)
             if old is None or b.tick >= old.tick:
                 self._last_heard[b.sender] = b
+        for body in sense.bodies:
+            self._last_body[body.id] = (t, body)
         fresh = {b.sender for b in beacons}
         out = [NeighbourPose(b.sender, b.x_m, b.y_m, b.heading_rad, t - b.tick, b.speed_mps) for b in beacons]
         for rid in sorted(sense.in_range):
+            if rid in fresh:
+                continue
             old = self._last_heard.get(rid)
-            if rid not in fresh and old is not None and t - old.tick <= SILENT_BODY_TICKS:
+            sensed = self._last_body.get(rid)
+            if sensed is not None and (old is None or sensed[0] >= old.tick) and t - sensed[0] <= SILENT_BODY_TICKS:
+                body = sensed[1]
+                out.append(NeighbourPose(rid, body.x_m, body.y_m, body.heading_rad, t - sensed[0], 0.0))
+            elif old is not None and t - old.tick <= SILENT_BODY_TICKS:
                 out.append(NeighbourPose(rid, old.x_m, old.y_m, old.heading_rad, t - old.tick, old.speed_mps))
         listed = {n.robot_id for n in out}
         out += [NeighbourPose(b.id, b.x_m, b.y_m, b.heading_rad, 0, 0.0) for b in sense.bodies
