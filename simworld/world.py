@@ -102,6 +102,8 @@ class World:
         self.partition: radio.Partitions = None  # rules on top of the range (``set_partition``)
         self._nbr_tick: Optional[int] = None
         self._nbr_cache: dict[int, list[int]] = {}
+        self._near_tick: Optional[int] = None  # the bodies near each live robot, of this tick
+        self._near_cache: dict[int, list[int]] = {}
         self._reveal_targets()
         self._update_separation(count=False)
 
@@ -146,14 +148,29 @@ class World:
         are), sorted by id: its proximity sensing. Empty whenever every robot is live and heard
         (no fault, the radio reaching past the sensing radius), so such a run senses what it did
         before bodies were sensed."""
-        r = self.robots[robot_id]
-        radius = self.physics.sensing_radius_m
         out = []
-        for i in self.body_ids:
-            o = self.robots[i]
-            if i != robot_id and i not in heard and math.hypot(o.x_m - r.x_m, o.y_m - r.y_m) <= radius:
+        for i in self._bodies_near().get(robot_id, ()):
+            if i != robot_id and i not in heard:
+                o = self.robots[i]
                 out.append(Body(id=i, x_m=o.x_m, y_m=o.y_m, heading_rad=o.heading_rad))
         return tuple(out)
+
+    def _bodies_near(self) -> dict[int, list[int]]:
+        """{live robot: sorted ids of the bodies within the sensing radius of it, itself
+        included}, computed once per tick."""
+        if self._near_tick == self.tick:
+            return self._near_cache
+        live, bodies = self.live_ids, self.body_ids
+        table: dict[int, list[int]] = {}
+        if live and bodies:
+            hits = cKDTree(self._xy_m(bodies)).query_ball_point(self._xy_m(live), self.physics.sensing_radius_m)
+            table = {rid: sorted(bodies[k] for k in near) for rid, near in zip(live, hits)}
+        self._near_tick, self._near_cache = self.tick, table
+        return table
+
+    def _xy_m(self, ids: list[int]) -> np.ndarray:
+        """The positions of robots ``ids`` as a float (k, 2) array, in that order."""
+        return np.array([[self.robots[i].x_m, self.robots[i].y_m] for i in ids]).reshape(-1, 2)
 
     def in_range(self, robot_id: int) -> list[int]:
         """Live robots whose beacons ``robot_id`` hears (``simworld.radio``: within the
@@ -210,7 +227,7 @@ class World:
         r = self.robots[robot_id]
         if r.alive:
             r.alive = False
-            self._nbr_tick = None
+            self._nbr_tick = self._near_tick = None
 
     def remove(self, robot_id: int) -> None:
         """A dropped robot's body is taken off the field (a kill fault hit it): it no longer
@@ -219,6 +236,7 @@ class World:
         r = self.robots[robot_id]
         if r.present:
             r.present = False
+            self._near_tick = None
             self._touching = {p for p in self._touching if robot_id not in p}
 
     def set_partition(self, partition: radio.Partitions) -> None:
@@ -234,7 +252,7 @@ class World:
         if not r.alive:
             r.alive = True
             r.present = True
-            self._nbr_tick = None
+            self._nbr_tick = self._near_tick = None
 
     def _captures(self) -> list[Event]:
         out = []
