@@ -4,8 +4,8 @@ It owns a ``WorldSession`` (ground truth, tick order, tick-log records to a sink
 robots in payloads: ``Sense`` out, ``Cmd`` in, ``TickEvent`` out, liveliness of the robots'
 tokens in (a robot whose token vanished is dropped from the run, its body left standing in the
 world, one whose token is back is re-admitted; a robot a kill fault hit leaves the field once
-dropped: ``simworld.world``). ``simworld.process`` drives it on zenoh; the in-process runner drives the same class
-on the in-memory bus.
+dropped: ``simworld.world``). ``simworld.process`` drives it on zenoh; the in-process runner
+drives the same class on the in-memory bus.
 
 Inputs: ``on_cmd(key, payload)``, ``on_control(key, payload)`` (stop, fault notes),
 ``on_liveliness(key, alive)``. Every payload is validated; a rejected one is counted. The
