@@ -375,9 +375,8 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
 
     def drain() -> None:
         nonlocal sim_time, last_tick
-        # commands before ticks: a Cmd(t + 1) follows Sense(t + 1), which simworld publishes after
-        # TickEvent(t), and the router hands me that TickEvent first; taken the other way round,
-        # a tick and the next command arriving between the two drains read as a future tick
+        # commands before ticks: the router hands me TickEvent(t) before any Cmd(t + 1) (it follows
+        # Sense(t + 1)); the other way round, both arriving between the drains read as a future tick
         cmd_items = cmds.drain()
         for _key, msg in guard.decode_all(ticks.drain(), expect=TickEvent):
             sim_time, last_tick = msg.time_s, msg.tick
