@@ -380,8 +380,7 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
         cmd_items = cmds.drain()
         for _key, msg in guard.decode_all(ticks.drain(), expect=TickEvent):
             sim_time, last_tick = msg.time_s, msg.tick
-            stats["alive"] = len(msg.live)
-            stats["captures"] = msg.captures
+            stats["alive"], stats["captures"] = len(msg.live), msg.captures
         # claims name the pilot a fault hits: none from a tick simworld has not reached
         window = (0, (last_tick if last_tick is not None else 0) + 1)
         for _key, msg in guard.decode_all(cmd_items, expect=Cmd, tick_window=window):
