@@ -31,7 +31,7 @@ from coordinator.runtime.configs import PROCESSES_MAX_ROBOTS, load_run_scenario
 from simworld.scenario import ScenarioError, load_scenario
 from wire.logcheck import scan_ticklog
 from wire.ticklog import TickRecord, read_ticklog
-from pid_state import running
+from wire.lifecycle import process_running
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -530,7 +530,7 @@ def test_a_sigkilled_coordinator_ends_the_run_in_seconds(tmp_path):
     p.wait()
     killed_at = time.monotonic()
     pids = json.loads((out / "logs" / "pids.json").read_text())
-    while time.monotonic() - killed_at < 15 and running(pids["simworld"]):
+    while time.monotonic() - killed_at < 15 and process_running(pids["simworld"]):
         time.sleep(0.1)
     if time.monotonic() - killed_at >= 10:
         status = Path(f"/proc/{pids['simworld']}/status")

@@ -16,7 +16,7 @@ import pytest
 from coordinator.check.invariants import check_run
 from coordinator.runtime.run import run_scenario
 from simworld.scenario import ScenarioError, load_scenario, load_scenario_text
-from pid_state import running
+from wire.lifecycle import process_running
 
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parent.parent
@@ -48,7 +48,7 @@ def _run(scenario, out: Path, runtime: str, faults=None):
 def _no_children_left(run_dir: Path) -> None:
     pids = json.loads((run_dir / "logs" / "pids.json").read_text())
     every = [pids["router"], pids["simworld"], *pids["robots"].values(), *pids["extra"]]
-    assert not [p for p in every if running(p)], "a child of the run outlived it"
+    assert not [p for p in every if process_running(p)], "a child of the run outlived it"
 
 
 def _no_tracebacks(run_dir: Path) -> None:
@@ -251,12 +251,12 @@ def test_a_killed_coordinator_leaves_no_child_behind_not_even_a_paused_one(tmp_p
     pids = json.loads((out / "logs" / "pids.json").read_text())
     every = [pids["router"], pids["simworld"], *pids["robots"].values(), *pids["extra"]]
     deadline = time.monotonic() + 30
-    while time.monotonic() < deadline and any(running(q) for q in every):
+    while time.monotonic() < deadline and any(process_running(q) for q in every):
         time.sleep(0.2)
     try:
         _no_children_left(out)
     finally:  # never leave a stopped orphan on the machine, pass or fail
-        for q in (q for q in every if running(q)):
+        for q in (q for q in every if process_running(q)):
             os.kill(q, signal.SIGCONT)
             os.kill(q, signal.SIGKILL)
 

@@ -22,6 +22,24 @@ def parent_gone() -> bool:
     return PARENT_GONE.is_set()
 
 
+def process_running(pid: int) -> bool:
+    """True while ``pid`` exists and is not a zombie. An orphan's zombie stays until its init
+    reaps it, and some inits (this machine's and CI's PID 1) never do: it has exited all the same.
+    A process of another user counts as running."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            state = f.read().rsplit(") ", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return False
+    return state != "Z"
+
+
 def watch_parent(period_s: float = 0.5) -> None:
     parent = os.environ.get("SHOAL_PARENT_PID")
     if not parent:

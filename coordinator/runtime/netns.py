@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Iterable, Optional
 
 from coordinator.runtime.faults import FaultUnsupported
+from wire.lifecycle import process_running
 
 REGISTRY = Path("/run/shoal-net")
 SUBNET_PREFIX = "10.231"
@@ -112,16 +113,6 @@ def preflight(robots: int) -> None:
                                + advice) from None
     finally:
         _run(["ip", "netns", "del", probe], check=False)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 @dataclass
@@ -261,7 +252,7 @@ def sweep_stale() -> list[str]:
             pid = int(rec["pid"])
         except (OSError, ValueError, KeyError, TypeError):
             continue
-        if pid == os.getpid() or _alive(pid):
+        if pid == os.getpid() or process_running(pid):
             continue
         robots = rec.get("robots", {}).values()
         _teardown(rec["tag"], rec["subnet"], [r["namespace"] for r in robots], [r["host_veth"] for r in robots])
