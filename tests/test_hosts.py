@@ -172,17 +172,19 @@ def test_a_host_cut_off_for_five_seconds_is_a_partition_the_swarm_survives(lab, 
     assert all(rc == 0 for rc, _ in results), results
     metrics = json.loads((run / "metrics.json").read_text())
     assert metrics["all_foraged"] and metrics["obstacle_collisions"] == 0
+    # B's robots stood where they stopped while cut off (bodies the others sensed, not heard): no
+    # one drove into them (the world counts a collision with a dropped robot when it happens)
+    assert metrics["robot_collisions"] == 0
     lost = {e["robot"] for e in _events(run, "death") if e["why"] == "liveliness_lost"}
     back = {e["robot"] for e in _events(run, "revive")}
     assert lost == {4, 5, 6} and back == {4, 5, 6}  # the host, and nothing but the host
     violations = check_run(run)
     assert all(v.startswith("[agreement]") for v in violations), violations  # one pilot, fencing: always
-    if violations or metrics["robot_collisions"]:
+    if violations:
         # the same comes on one host with announced faults (cut:r4@5.5+5 cut:r5@5.5+5 cut:r6@5.5+5, real
         # time: 2 of 3 runs over the agreement bound by 1-3 ticks): the real-time gossip regroups a
         # 3-robot departure and rejoin a little slower than shoal check's bound, not the mesh
-        pytest.xfail(f"real-time regrouping of three robots over the bound: {violations[:2]}, "
-                     f"robot collisions {metrics['robot_collisions']}")
+        pytest.xfail(f"real-time regrouping of three robots over the bound: {violations[:2]}")
 
 
 def test_a_missing_or_damaged_join_file_is_refused_with_a_clear_error(tmp_path):
