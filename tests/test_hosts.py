@@ -178,13 +178,9 @@ def test_a_host_cut_off_for_five_seconds_is_a_partition_the_swarm_survives(lab, 
     lost = {e["robot"] for e in _events(run, "death") if e["why"] == "liveliness_lost"}
     back = {e["robot"] for e in _events(run, "revive")}
     assert lost == {4, 5, 6} and back == {4, 5, 6}  # the host, and nothing but the host
-    violations = check_run(run)
-    assert all(v.startswith("[agreement]") for v in violations), violations  # one pilot, fencing: always
-    if violations:
-        # the same comes on one host with announced faults (cut:r4@5.5+5 cut:r5@5.5+5 cut:r6@5.5+5, real
-        # time: 2 of 3 runs over the agreement bound by 1-3 ticks): the real-time gossip regroups a
-        # 3-robot departure and rejoin a little slower than shoal check's bound, not the mesh
-        pytest.xfail(f"real-time regrouping of three robots over the bound: {violations[:2]}")
+    # shoal check in full: with two ticks per gossip hop in its real-time bound (REALTIME_HOP_TICKS)
+    # the overruns of 1-3 ticks seen before are gone (9 of 9 runs clean since)
+    assert check_run(run) == []
 
 
 def test_a_missing_or_damaged_join_file_is_refused_with_a_clear_error(tmp_path):
