@@ -171,3 +171,100 @@ def test_lateral_weights_eq9():
     exc_b, _ = lateral_sums(b, P)
     assert exc_b[0, 0] == pytest.approx(2 + 1 / math.sqrt(2))
     assert exc_b[1, 1] == pytest.approx(4 + 4 / math.sqrt(2))
+
+
+def _reference_correlate8(padded, w_orth, w_diag):
+    """eq. 9's 3x3 correlation of a zero-padded 2-D array by 2-D slices, in the summation order
+    ``ShuntingField`` promises (its first implementation)."""
+    out = padded[:-2, 1:-1] + padded[2:, 1:-1]
+    out += padded[1:-1, :-2]
+    out += padded[1:-1, 2:]
+    if w_orth != 1.0:
+        out *= w_orth
+    if w_diag != 0.0:
+        tmp = padded[:-2, :-2] + padded[2:, 2:]
+        tmp += padded[:-2, 2:]
+        tmp += padded[2:, :-2]
+        tmp *= w_diag
+        out += tmp
+    return out
+
+
+def _reference_step(a, ext, p, n, h):
+    """The module doc's exponential Jacobi update, one 2-D array operation at a time."""
+    from agent.core.binn import neighbour_weights
+
+    w_o, w_d = neighbour_weights(p)
+    a = a.copy()
+    ie, ii = np.maximum(ext, 0.0), np.maximum(-ext, 0.0)
+    pad = np.zeros((a.shape[0] + 2, a.shape[1] + 2))
+    for _ in range(n):
+        pad[1:-1, 1:-1] = np.maximum(a, 0.0)
+        se = _reference_correlate8(pad, w_o, w_d) + ie
+        pad[1:-1, 1:-1] = np.maximum(p.sigma - a, 0.0)
+        si = _reference_correlate8(pad, p.beta * w_o, p.beta * w_d) + ii
+        lam = se + si
+        lam += p.A
+        star = se * p.B
+        star -= p.D * si if p.D != 1.0 else si
+        star /= lam
+        a = star + (a - star) * np.exp(lam * -h)
+    return a
+
+
+def _bits(x):
+    return np.ascontiguousarray(x).view(np.int64)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    nx=st.integers(1, 11),
+    ny=st.integers(1, 11),
+    data=st.data(),
+    params=st.fixed_dictionaries({}, optional={
+        "B": st.sampled_from([1.0, 0.7, 3.0]), "D": st.sampled_from([1.0, 0.5, 2.0]),
+        "mu": st.sampled_from([1.0, 0.5]), "beta": st.sampled_from([0.0, 0.5, 2.0]),
+        "r0": st.sampled_from([1.0, math.sqrt(2.0)]), "sigma": st.sampled_from([-0.8, -0.2, 0.0, -0.0, 0.3])}),
+    E=st.sampled_from([1.0, 40.0, 80.0, 200.0]),
+    h=st.sampled_from([0.05, 0.01, 0.5]),
+    n=st.integers(1, 30),
+)
+def test_step_is_the_reference_update_bit_for_bit(nx, ny, data, params, E, h, n):
+    """The framed sub-steps (and the skipped inhibitory sum while it is +0.0) give exactly the
+    bits of the plain 2-D update: trajectories hang on every last bit of the fields."""
+    p = FieldParams(**params)
+    obst = data.draw(hnp.arrays(bool, (nx, ny)))
+    src = data.draw(st.lists(st.tuples(st.integers(0, nx - 1), st.integers(0, ny - 1)), max_size=3))
+    start = data.draw(hnp.arrays(np.float64, (nx, ny), elements=st.sampled_from([0.0, -0.0, 0.3, -0.75, -0.9, 0.9])
+                                 | st.floats(-p.D, p.B)))
+    ext = external_input((nx, ny), src, obst, E)
+    f = ShuntingField(p, (nx, ny))
+    f.activity[...] = start
+    want = _reference_step(start, ext, p, n, h)
+    np.testing.assert_array_equal(_bits(f.step(ext, n, h=h)), _bits(want))
+    exc, inh = lateral_sums(want, p)
+    pad = np.zeros((nx + 2, ny + 2))
+    w_o, w_d = (p.mu, p.mu / math.sqrt(2.0) if p.r0 >= math.sqrt(2.0) - 1e-12 else 0.0)
+    pad[1:-1, 1:-1] = np.maximum(want, 0.0)
+    np.testing.assert_array_equal(_bits(exc), _bits(_reference_correlate8(pad, w_o, w_d)))
+    pad[1:-1, 1:-1] = np.maximum(p.sigma - want, 0.0)
+    np.testing.assert_array_equal(_bits(inh), _bits(_reference_correlate8(pad, p.beta * w_o, p.beta * w_d)))
+
+
+def test_warm_field_keeps_the_reference_bits_across_shifts():
+    """A 41 x 41 field warm-started through shifts, as the brain runs it, stays bit-identical."""
+    rng = np.random.default_rng(3)
+    obst = rng.random((41, 41)) < 0.08
+    f, ref = ShuntingField(P, (41, 41)), np.zeros((41, 41))
+    for t in range(12):
+        ext = external_input((41, 41), [(int(rng.integers(0, 41)), 40)], obst, P.E)
+        n = 120 if t == 0 else 2
+        f.step(ext, n)
+        ref = _reference_step(ref, ext, P, n, P.step_h)
+        np.testing.assert_array_equal(_bits(f.activity), _bits(ref))
+        dx, dy = int(rng.integers(-1, 2)), int(rng.integers(-1, 2))
+        f.shift(dx, dy)
+        moved = np.zeros_like(ref)
+        moved[max(-dx, 0):41 + min(-dx, 0), max(-dy, 0):41 + min(-dy, 0)] = \
+            ref[max(dx, 0):41 + min(dx, 0), max(dy, 0):41 + min(dy, 0)]
+        ref = moved

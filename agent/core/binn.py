@@ -23,6 +23,11 @@ It is unconditionally stable and keeps ζ in [-D, B] for any h > 0 (ζ* is in (-
 is a convex combination of ζ and ζ*). ``euler_step`` is the explicit Euler update, only legal for
 h <~ 1/(A + E + Σw) (h <= 0.02 with the paper's A=15, E=40; h=0.03 leaves [-D, B] at step 1).
 
+Layout (cost only, never a bit of the result): ``ShuntingField`` keeps ζ in a zero-padded frame
+(``_Frame``) so that each shifted copy of the 3x3 sums is one contiguous slice, and skips the
+inhibitory sum while it is exactly +0.0; every neuron still sees the same float operations in
+the same order as the plain 2-D update (``tests/test_binn.py`` compares them bit for bit).
+
 All arrays are float64: the steady activity decays ≈ x0.18 per cell and underflows float32.
 Pure: no clock, no randomness, no I/O.
 """
@@ -30,7 +35,7 @@ Pure: no clock, no randomness, no I/O.
 from __future__ import annotations
 
 import math
-from typing import Iterable, Optional, Tuple
+from typing import Iterable, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -58,23 +63,89 @@ def neighbour_weights(params: FieldParams) -> Tuple[float, float]:
     return w_orth, w_diag
 
 
-def _correlate8(padded: np.ndarray, w_orth: float, w_diag: float, out: np.ndarray,
-                tmp: np.ndarray) -> np.ndarray:
-    """3x3 correlation of the interior of a zero-padded array with the eq. 9 kernel
-    ``[[wd, wo, wd], [wo, 0, wo], [wd, wo, wd]]``, by slicing. ``out``/``tmp`` have the interior
-    shape; returns ``out``."""
-    np.add(padded[:-2, 1:-1], padded[2:, 1:-1], out=out)
-    out += padded[1:-1, :-2]
-    out += padded[1:-1, 2:]
-    if w_orth != 1.0:
-        out *= w_orth
-    if w_diag != 0.0:
-        np.add(padded[:-2, :-2], padded[2:, 2:], out=tmp)
-        tmp += padded[:-2, 2:]
-        tmp += padded[2:, :-2]
-        tmp *= w_diag
-        out += tmp
-    return out
+class _Frame:
+    """The zero-padded layout every lateral sum is computed in, for an ``(nx, ny)`` array.
+
+    A frame is ``(nx + 2) x (ny + 2)``, C order, the array in its interior. Flattened, neuron
+    ``(i, j)`` sits at ``lo + i * m + j`` (``m = ny + 2``, a frame row), and its 8 neighbours at
+    fixed offsets (``±m``, ``±1``, ``±m ± 1``). So over the *span* ``[lo, hi)``, from neuron
+    ``(0, 0)`` to neuron ``(nx - 1, ny - 1)``, each of the kernel's shifted copies is one
+    contiguous slice: a sum over the whole array is one contiguous ufunc call, not one per row.
+    The span also holds the 2 (nx - 1) pad cells between rows (its *gaps*), where every sum
+    is junk and no caller looks; a frame a sum reads must hold zeros there (``zero_gaps``).
+    """
+
+    def __init__(self, nx: int, ny: int):
+        self.nx, self.ny = nx, ny
+        self.m = m = ny + 2
+        self.size = (nx + 2) * m
+        self.lo = m + 1
+        self.hi = nx * m + ny + 1
+        self.span = self.hi - self.lo
+
+    def rows(self, frame: np.ndarray) -> np.ndarray:
+        """A flat frame (C-contiguous, ``size``) as its ``(nx + 2, m)`` rows: a view."""
+        if frame.shape != (self.size,) or not frame.flags.c_contiguous:
+            raise ValueError(f"not a flat frame of {self.size}: {frame.shape}")
+        return frame.reshape(self.nx + 2, self.m)
+
+    def interior(self, frame: np.ndarray) -> np.ndarray:
+        """The ``(nx, ny)`` interior view of a flat frame."""
+        return self.rows(frame)[1:-1, 1:-1]
+
+    def zero_gaps(self, rows: np.ndarray) -> None:
+        """Zero the pad cells inside the span of a frame given as its ``rows``: each row's last
+        pad column and the next row's first."""
+        rows[1:self.nx, -1] = 0.0
+        rows[2:self.nx + 1, 0] = 0.0
+
+    def of_span(self, span: np.ndarray) -> np.ndarray:
+        """A new ``(nx, ny)`` array of the neurons' values in a span."""
+        rows = np.empty(self.nx * self.m)
+        rows[:self.span] = span
+        return rows.reshape(self.nx, self.m)[:, :self.ny].copy()
+
+
+def _row_groups(rows: np.ndarray) -> tuple:
+    """Slices covering the True entries of ``rows``: all rows at once when every one is True."""
+    if rows.all():
+        return (slice(None),)
+    return tuple(slice(r, r + 1) for r in np.flatnonzero(rows))
+
+
+class _Kernel:
+    """The eq. 9 kernel ``[[wd, wo, wd], [wo, 0, wo], [wd, wo, wd]]`` of each of k rows (``wo =
+    w_orth[r]``, ``wd = w_diag[r]``), for correlating k frames at once."""
+
+    def __init__(self, w_orth: Sequence[float], w_diag: Sequence[float]):
+        self.w_orth = np.asarray(w_orth, dtype=np.float64)[:, None]
+        self.w_diag = np.asarray(w_diag, dtype=np.float64)[:, None]
+        self.k = len(self.w_orth)
+        self._scaled = _row_groups(self.w_orth[:, 0] != 1.0)  # a weight of 1 multiplies nothing
+        self._diag = _row_groups(self.w_diag[:, 0] != 0.0)  # nor does a diagonal of 0 add
+
+    def correlate(self, frames: np.ndarray, fr: _Frame, out: np.ndarray, tmp: np.ndarray) -> np.ndarray:
+        """3x3 correlation of k flat zero-padded frames (``(k, size)``, zero gaps) over the span:
+        ``out`` and ``tmp`` are ``(k, span)``; returns ``out``.
+
+        The sum of every neuron runs in one fixed order: ``((N + S) + W) + E``, times ``wo``
+        unless it is 1, plus ``(((NW + SE) + NE) + SW) wd`` unless ``wd`` is 0 (N, S: x - 1,
+        x + 1; W, E: y - 1, y + 1), as the first implementation's 2-D slices summed it: the same
+        bits."""
+        m, lo, hi = fr.m, fr.lo, fr.hi
+        np.add(frames[:, lo - m:hi - m], frames[:, lo + m:hi + m], out=out)
+        out += frames[:, lo - 1:hi - 1]
+        out += frames[:, lo + 1:hi + 1]
+        for rows in self._scaled:
+            out[rows] *= self.w_orth[rows]
+        for rows in self._diag:
+            f, t = frames[rows], tmp[rows]
+            np.add(f[:, lo - m - 1:hi - m - 1], f[:, lo + m + 1:hi + m + 1], out=t)
+            t += f[:, lo - m + 1:hi - m + 1]
+            t += f[:, lo + m - 1:hi + m - 1]
+            t *= self.w_diag[rows]
+            out[rows] += t
+        return out
 
 
 def lateral_sums(activity: np.ndarray, params: FieldParams) -> Tuple[np.ndarray, np.ndarray]:
@@ -84,15 +155,14 @@ def lateral_sums(activity: np.ndarray, params: FieldParams) -> Tuple[np.ndarray,
     a = np.asarray(activity, dtype=np.float64)
     w_orth, w_diag = neighbour_weights(params)
     nx, ny = a.shape
-    pad = np.zeros((nx + 2, ny + 2))
-    out_e = np.empty((nx, ny))
-    out_i = np.empty((nx, ny))
-    tmp = np.empty((nx, ny))
-    np.maximum(a, 0.0, out=pad[1:-1, 1:-1])
-    _correlate8(pad, w_orth, w_diag, out_e, tmp)
-    np.maximum(params.sigma - a, 0.0, out=pad[1:-1, 1:-1])  # [ζ - σ]^- = max(σ - ζ, 0)
-    _correlate8(pad, params.beta * w_orth, params.beta * w_diag, out_i, tmp)
-    return out_e, out_i
+    fr = _Frame(nx, ny)
+    frames = np.zeros((2, fr.size))
+    np.maximum(a, 0.0, out=fr.interior(frames[0]))
+    np.maximum(params.sigma - a, 0.0, out=fr.interior(frames[1]))  # [ζ - σ]^- = max(σ - ζ, 0)
+    out = np.empty((2, fr.span))
+    kernel = _Kernel([w_orth, params.beta * w_orth], [w_diag, params.beta * w_diag])
+    kernel.correlate(frames, fr, out, np.empty((2, fr.span)))
+    return fr.of_span(out[0]), fr.of_span(out[1])
 
 
 def external_input(shape: Tuple[int, int], source_cells: Optional[Iterable] = None,
@@ -131,8 +201,10 @@ def euler_step(activity: np.ndarray, external: np.ndarray, params: FieldParams,
 class ShuntingField:
     """A rectangular patch of eq. 8 neurons with warm-startable activity.
 
-    ``activity``: float64 array of ``shape`` indexed [x, y], initially 0. ``step`` advances it by
-    exponential Jacobi sub-steps of neural time ``params.step_h``; ``shift`` moves the window.
+    ``activity``: float64 array of ``shape`` indexed [x, y], initially 0: the interior view of a
+    zero-padded frame (``_Frame``) the sub-steps run in; write into it, never rebind it. ``step``
+    advances it by exponential Jacobi sub-steps of neural time ``params.step_h``; ``shift``
+    moves the window.
     """
 
     def __init__(self, params: FieldParams, shape: Tuple[int, int]):
@@ -141,58 +213,93 @@ class ShuntingField:
             raise ValueError("shape must be positive")
         self.params = params
         self.shape = (nx, ny)
-        self.activity = np.zeros((nx, ny), dtype=np.float64)
-        self._w_orth, self._w_diag = neighbour_weights(params)
-        # Preallocated work buffers (the hot path allocates nothing per sub-step but exp's out).
-        self._pad = np.zeros((nx + 2, ny + 2))
-        self._se = np.empty((nx, ny))
-        self._si = np.empty((nx, ny))
-        self._tmp = np.empty((nx, ny))
-        self._tmp2 = np.empty((nx, ny))
-        self._lam = np.empty((nx, ny))
-        self._star = np.empty((nx, ny))
+        self._fr = fr = _Frame(nx, ny)
+        self._state = np.zeros(fr.size)  # ζ in its frame: pad cells and gaps stay 0
+        self._activity = fr.interior(self._state)
+        w_orth, w_diag = neighbour_weights(params)
+        # rows: 0 excitatory (w), 1 inhibitory (β w), eqs. 9-10; the excitatory row alone
+        both = _Kernel([w_orth, params.beta * w_orth], [w_diag, params.beta * w_diag])
+        self._kernels = {1: _Kernel([w_orth], [w_diag]), 2: both}
+        # [σ - ζ]^+ is +0.0 everywhere when min ζ >= σ, unless σ is -0.0 (then -0.0 - 0.0 is -0.0)
+        self._inh_can_vanish = not (params.sigma == 0.0 and math.copysign(1.0, params.sigma) < 0)
+        # Preallocated work buffers (the hot path allocates nothing per sub-step but D S^i when D != 1).
+        self._lateral = np.zeros((2, fr.size))  # [ζ_l]^+ and [ζ_l - σ]^- in their frames
+        self._inputs = np.zeros((2, fr.size))  # [I]^+ and [I]^-, framed once per step call
+        self._sums = np.empty((2, fr.span))  # S^e, S^i over the span
+        self._tmp = np.empty((2, fr.span))
+        self._si0 = np.empty(fr.span)
+        self._lam = np.empty(fr.span)
+        self._star = np.empty(fr.span)
+        self._decay = np.empty(fr.span)
+        self._state_rows, self._inh_rows = fr.rows(self._state), fr.rows(self._lateral[1])
+        self._ie, self._ii = fr.interior(self._inputs[0]), fr.interior(self._inputs[1])
+
+    @property
+    def activity(self) -> np.ndarray:
+        return self._activity
 
     def reset(self) -> None:
         """All activity back to 0."""
-        self.activity.fill(0.0)
+        self._activity.fill(0.0)
 
     def step(self, external: np.ndarray, n_substeps: int = 1, h: Optional[float] = None) -> np.ndarray:
         """Advance eq. 8 by ``n_substeps`` exponential Jacobi sub-steps of neural time ``h``
         (default ``params.step_h``) with external input ``external`` (shape ``self.shape``, e.g.
-        from ``external_input``) held fixed. Returns ``self.activity`` (updated in place)."""
+        from ``external_input``) held fixed. Returns ``self.activity`` (updated in place).
+
+        Every neuron's value is computed by the same float operations in the same order as
+        ``lateral_sums`` and the update of the module doc, elementwise: only the layout differs
+        (the span of ``_Frame``). While every [ζ_l - σ]^- is +0.0 (min ζ >= σ: always with the
+        paper's parameters, algorithms.md §2.2) the inhibitory sum is +0.0 everywhere and is not
+        computed: S^i = [I]^- + 0.0, the value the sum would give, bit for bit."""
         p = self.params
         h = p.step_h if h is None else float(h)
         ext = np.asarray(external, dtype=np.float64)
         if ext.shape != self.shape:
             raise ValueError(f"external input shape {ext.shape} != field shape {self.shape}")
-        ie = np.maximum(ext, 0.0)
-        ii = np.maximum(-ext, 0.0)
-        a = self.activity
-        pad, inner = self._pad, self._pad[1:-1, 1:-1]
-        se, si, tmp, lam, star = self._se, self._si, self._tmp, self._lam, self._star
-        bw_o, bw_d = p.beta * self._w_orth, p.beta * self._w_diag
+        fr = self._fr
+        lo, hi = fr.lo, fr.hi
+        np.maximum(ext, 0.0, out=self._ie)
+        np.maximum(-ext, 0.0, out=self._ii)
+        ie_ii = self._inputs[:, lo:hi]
+        si0 = np.add(ie_ii[1], 0.0, out=self._si0)  # S^i when the lateral sum is +0.0
+        a = self._state[lo:hi]  # ζ over the span (gaps 0)
+        lateral, sums, tmp = self._lateral, self._sums, self._tmp
+        lam, star, decay = self._lam, self._star, self._decay
+        sigma = p.sigma
         for _ in range(int(n_substeps)):
+            quiet = self._inh_can_vanish and a.min() >= sigma  # NaN: not quiet
+            k = 1 if quiet else 2
             # S^e = [I]^+ + Σ w [ζ_l]^+
-            np.maximum(a, 0.0, out=inner)
-            _correlate8(pad, self._w_orth, self._w_diag, se, tmp)
-            se += ie
-            # S^i = [I]^- + Σ β w [ζ_l - σ]^-   ([a]^- = max(-a, 0), so [ζ - σ]^- = max(σ - ζ, 0))
-            np.subtract(p.sigma, a, out=inner)
-            np.maximum(inner, 0.0, out=inner)
-            _correlate8(pad, bw_o, bw_d, si, tmp)
-            si += ii
+            np.maximum(a, 0.0, out=lateral[0, lo:hi])
+            if not quiet:
+                # S^i = [I]^- + Σ β w [ζ_l - σ]^-   ([a]^- = max(-a, 0), so [ζ - σ]^- = max(σ - ζ, 0))
+                inh = lateral[1, lo:hi]
+                np.subtract(sigma, a, out=inh)
+                np.maximum(inh, 0.0, out=inh)
+                fr.zero_gaps(self._inh_rows)
+            self._kernels[k].correlate(lateral[:k], fr, sums[:k], tmp[:k])
+            sums[:k] += ie_ii[:k]
+            se = sums[0]
+            si = si0 if quiet else sums[1]
             # λ = A + S^e + S^i ; ζ* = (B S^e - D S^i)/λ ; ζ <- ζ* + (ζ - ζ*) exp(-λ h)
             np.add(se, si, out=lam)
             lam += p.A
-            np.multiply(se, p.B, out=star)
-            star -= p.D * si if p.D != 1.0 else si
+            dsi = p.D * si if p.D != 1.0 else si
+            if p.B != 1.0:
+                np.multiply(se, p.B, out=star)
+                star -= dsi
+            else:  # S^e * 1.0 is S^e
+                np.subtract(se, dsi, out=star)
             star /= lam
-            np.multiply(lam, -h, out=tmp)
-            np.exp(tmp, out=tmp)
-            np.subtract(a, star, out=self._tmp2)
-            self._tmp2 *= tmp
-            np.add(star, self._tmp2, out=a)
-        return a
+            np.multiply(lam, -h, out=decay)
+            np.exp(decay, out=decay)
+            t2 = tmp[0]
+            np.subtract(a, star, out=t2)
+            t2 *= decay
+            np.add(star, t2, out=a)
+            fr.zero_gaps(self._state_rows)
+        return self._activity
 
     def shift(self, dx: int, dy: int) -> None:
         """Move the window by whole cells: the new origin is the old one + (dx, dy). Overlapping
@@ -201,7 +308,7 @@ class ShuntingField:
         if dx == 0 and dy == 0:
             return
         nx, ny = self.shape
-        a = self.activity
+        a = self._activity
         if abs(dx) >= nx or abs(dy) >= ny:
             a.fill(0.0)
             return
