@@ -157,3 +157,23 @@ def test_digest_is_pinned_and_ignores_diagnostics():
     assert dataclasses.replace(g, pilot_of={10: 1, 11: 3}).digest() != g.digest()
     assert g.members(10) == (1, 2) and g.members(99) == ()
 
+
+
+@settings(max_examples=300, deadline=None)
+@given(centre=point, radius=st.sampled_from([10.0, 5.0, 0.1, 30.0]), data=st.data())
+def test_the_neighbourhood_prefilter_keeps_every_neuron_within_the_radius(centre, radius, data):
+    """``_within`` may keep extra rows but never one ``_distance`` (eq. 5's d_j, as the SOM's loop
+    computes it) puts inside the radius: rows at the radius give or take a few ulps, in every
+    direction, are where the two roundings disagree."""
+    from agent.core.som import _distance, _within
+
+    angles = data.draw(st.lists(st.floats(0.0, 2 * math.pi), min_size=1, max_size=40))
+    ulps = data.draw(st.lists(st.integers(-4, 4), min_size=len(angles), max_size=len(angles)))
+    c = np.array(centre)
+    pts = np.array([[c[0] + r * math.cos(a), c[1] + r * math.sin(a)]
+                    for a, k in zip(angles, ulps) for r in [radius + k * math.ulp(radius)]])
+    ids = np.arange(len(pts)) * 3 + 1
+    kept = set(_within(pts, c, radius, ids).tolist())
+    inside = {int(i) for i, p in zip(ids, pts) if _distance(p, c) < radius}
+    assert inside <= kept
+    assert list(_within(pts, c, radius, ids)) == sorted(kept)  # in the given order

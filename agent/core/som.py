@@ -103,6 +103,22 @@ def som_rng(run_seed: int, epoch: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(int(run_seed), spawn_key=(SOM_RNG_TAG, int(epoch))))
 
 
+def _distance(a: np.ndarray, b: np.ndarray) -> float:
+    """|a - b| of two 2-vectors, bit for bit ``float(np.linalg.norm(a - b))`` (which is
+    ``sqrt(d.dot(d))``; both square roots are correctly rounded) without its dispatch."""
+    d = a - b
+    return math.sqrt(d.dot(d))
+
+
+def _within(points: np.ndarray, centre: np.ndarray, radius: float, ids: np.ndarray) -> np.ndarray:
+    """``ids`` (in order) of the rows of ``points`` that may lie closer than ``radius`` to
+    ``centre`` by ``_distance``: a superset, from squared distances computed in one go with a
+    margin of 1e-9 relative (their rounding, and ``_distance``'s, are ~1e-16), so every id left
+    out has ``_distance >= radius``."""
+    d = points - centre
+    return ids[np.einsum("ij,ij->i", d, d) < radius * radius * (1.0 + 1e-9)]
+
+
 def _pick_pilot(members: tuple[int, ...], rng: np.random.Generator) -> int:
     return int(rng.choice(np.asarray(members, dtype=np.int64)))
 
@@ -194,16 +210,16 @@ def som_partition(
             Vw = V[w].copy()
             later_open = sum(1 for hh in order[k + 1:] if not lock_order[int(hh)])
             others_open = sum(1 for hh in range(q) if hh != h and not lock_order[hh])
-            nbrs = [w] + [int(j) for j in np.flatnonzero((lock < 0) & ~won)]
-            for j in nbrs:
-                d_j = float(np.linalg.norm(V[j] - Vw))  # eq. 5: workspace distance between weights
+            nbrs = np.concatenate(([w], np.flatnonzero((lock < 0) & ~won)))
+            for j in _within(V[nbrs], Vw, r_nb, nbrs).tolist():  # the others have d_j >= r: no move
+                d_j = _distance(V[j], Vw)  # eq. 5: workspace distance between weights
                 if d_j >= r_nb:
                     continue
                 f_j = math.exp(-(d_j * d_j) / (G * G))
                 if f_j <= 0.0:
                     continue
                 V[j] = V[j] + gamma * f_j * (T[h] - V[j])  # eq. 6, second case
-                if float(np.linalg.norm(T[h] - V[j])) <= d_f:  # eq. 6, first case: snap
+                if _distance(T[h], V[j]) <= d_f:  # eq. 6, first case: snap
                     V[j] = T[h]
                     if j != w:  # guard (c): keep enough free neurons for the targets still open
                         free_now = lock < 0
