@@ -59,6 +59,7 @@ POSE_TOLERANCE_M = 1e-6
 SENSE_WINDOW_TICKS = 50  # a Sense this far ahead of my tick is hostile (or I was paused that long)
 SENSE_RESYNC_COUNT = 10  # ... unless this many come in a row and none within the window: I was away
 REPORT_EVERY_TICKS = 20
+CELL_EXPR_CACHE = 4096  # cell subscription expressions kept (a few times the cells of a hearing disc)
 BACKLOG_RANGE_TICKS = 8  # real time: whom I had in range is remembered this long
 # real time: the ages (my tick minus the beacon's) of the beacons a decision used, counted in bins
 AGE_BINS = ((0, 0, "age_used_0"), (1, 1, "age_used_1"), (2, 2, "age_used_2"), (3, 4, "age_used_3_4"),
@@ -110,6 +111,7 @@ class RobotNode:
         self._cells: frozenset[tuple[int, int]] = frozenset()
         self._previous_cells: frozenset[tuple[int, int]] = frozenset()
         self.pose_exprs: tuple[str, ...] = ()
+        self._cell_exprs: dict[tuple[int, int], str] = {}  # cell -> its subscription expression
         self._move_subscriptions(*config.start_xy_m)
         self._step_m = config.physics.V_max_mps * config.dt_s  # the furthest a robot moves in a tick
         self._pose_seen: dict[int, tuple[int, float, float]] = {}  # sender -> (tick, x, y) last accepted
@@ -379,4 +381,10 @@ class RobotNode:
         if cellset != self._cells:
             self._previous_cells = self._cells
             self._cells = cellset
-            self.pose_exprs = tuple(self.keys.cell_subscription(cx, cy) for cx, cy in cells)
+            exprs = self._cell_exprs
+            if len(exprs) > CELL_EXPR_CACHE:
+                exprs.clear()
+            for cell in cells:
+                if cell not in exprs:
+                    exprs[cell] = self.keys.cell_subscription(*cell)
+            self.pose_exprs = tuple(exprs[cell] for cell in cells)  # a new tuple only when the cells change

@@ -84,6 +84,7 @@ class RobotDriver:
         # hear the start neighbourhood before announcing myself: simworld starts tick 0 only once
         # every robot's token is up, and the bus has these subscriptions by then
         self.pose_subs.update((keys.pose_cells(),) if self.broadcast else node.pose_exprs)
+        self._pose_exprs = node.pose_exprs  # what pose_subs holds (cells)
         self.token = None
         self.announce()
 
@@ -135,8 +136,9 @@ class RobotDriver:
     def begin(self, sense) -> None:
         """Start the node's tick on ``sense``: publish the beacon, follow the node's cells."""
         out = self.node.begin_tick(sense, time.monotonic_ns() if self.stamp_time else 0)
-        if not self.broadcast:
-            self.pose_subs.update(self.node.pose_exprs)
+        if not self.broadcast and self.node.pose_exprs is not self._pose_exprs:
+            self.pose_subs.update(self.node.pose_exprs)  # the node makes a new tuple when its cells change
+            self._pose_exprs = self.node.pose_exprs
         self.publish(out)
         self._last["beacon"] = out[0]
 

@@ -149,3 +149,28 @@ def test_a_robot_learns_the_tokens_declared_before_it_started_and_their_loss():
     driver.take_liveliness()
     assert not driver.world_present()
     driver.close()
+
+
+def test_cell_subscriptions_follow_the_hearing_disc_and_are_touched_only_when_it_changes_cells():
+    """The driver holds exactly the subscriptions of the cells covering the robot's hearing disc,
+    moved as it moves; a tick that keeps the robot's cells asks the bus for nothing (each
+    ``SubscriptionSet.update`` over ~100 expressions, and building them, costs every tick)."""
+    from agent.process import RobotDriver
+    from wire.memory_bus import MemoryNetwork
+
+    net = MemoryNetwork(0)
+    driver = RobotDriver(_robot("lockstep", robot=0), net.endpoint("r0"))
+    node, calls = driver.node, []
+    update = driver.pose_subs.update
+    driver.pose_subs.update = lambda exprs: calls.append(tuple(exprs)) or update(exprs)
+    held = driver.pose_subs.exprs
+    for tick, x in enumerate([1.0, 1.01, 1.02, 9.0, 9.01, 30.0]):
+        driver.begin(sense(robot=0, tick=tick, xy=(x, 1.0)))
+        want = frozenset(KEYS.cell_subscription(cx, cy)
+                         for cx, cy in node.grid.cells_covering(x, 1.0, node.hear_radius_m))
+        assert driver.pose_subs.exprs == want
+        if want == held:
+            assert not calls, f"tick {tick}: cells unchanged, subscriptions updated"
+        calls.clear()
+        held = want
+    driver.close()
