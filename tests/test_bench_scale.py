@@ -120,3 +120,28 @@ def test_run_reelect_one_trial(tmp_path):
     assert {"recovered_after_s", "recovered_after_wall_s", "all_foraged", "violations"} <= row.keys()
     assert {"recovered_after_s", "recovered_after_wall_s", "target_within_1s"} <= data["summary"].keys()
     assert (out / "reelect.png").stat().st_size > 0
+
+
+def test_a_main_thread_is_main_whatever_the_interpreter_is_called(tmp_path):
+    """A robot forked from ``shoal``'s console script runs as ``python3.11`` (its shebang), from
+    ``python -m`` as ``python``: the breakdown must count its main thread as the main thread
+    either way (it read 0 ms and the main thread's CPU went to "other Python threads")."""
+    import os
+    import subprocess
+    import sys
+
+    from coordinator.bench.scale import proc_stats
+
+    exe = tmp_path / "python3.11"
+    os.symlink(sys.executable, exe)
+    child = subprocess.Popen([str(exe), "-c", "import threading, time; "
+                              "threading.Thread(target=time.sleep, args=(30,), name='t', daemon=True).start(); "
+                              "print('up', flush=True); time.sleep(30)"], stdout=subprocess.PIPE)
+    try:
+        assert child.stdout.readline() == b"up\n"
+        names = proc_stats.thread_sched(child.pid)
+        assert thread_kind(proc_stats.MAIN_THREAD) == "main" and proc_stats.MAIN_THREAD in names
+        assert [thread_kind(n) for n in names].count("main") == 1
+    finally:
+        child.kill()
+        child.wait()

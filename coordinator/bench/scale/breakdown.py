@@ -32,7 +32,7 @@ ZENOH_THREADS = ("rx-", "tx-", "net-", "app-", "acc-")
 
 
 def thread_kind(name: str) -> str:
-    if name == "python":
+    if name == proc_stats.MAIN_THREAD:
         return "main"
     return "zenoh" if name.startswith(ZENOH_THREADS) else "py_threads"
 

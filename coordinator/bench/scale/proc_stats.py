@@ -100,9 +100,14 @@ def thread_cpu(pid: int) -> dict[str, float]:
     return {k: v[0] for k, v in thread_sched(pid).items()}
 
 
+MAIN_THREAD = "python"  # the name ``thread_sched`` gives a process's main thread
+
+
 def thread_sched(pid: int) -> dict[str, tuple[float, float, int]]:
     """Per thread name (threads of one name summed): (CPU s, run-queue wait s, times scheduled
-    in) of a live process; CPU from ``schedstat`` (exact), else from ``stat``."""
+    in) of a live process; CPU from ``schedstat`` (exact), else from ``stat``. The main thread
+    (tid = pid) is ``MAIN_THREAD`` whatever the interpreter is called (its comm is the
+    executable's name: ``python``, ``python3``, ``python3.11`` as a console script's shebang has it)."""
     out: dict[str, tuple[float, float, int]] = {}
     try:
         tids = os.listdir(f"/proc/{pid}/task")
@@ -115,7 +120,7 @@ def thread_sched(pid: int) -> dict[str, tuple[float, float, int]]:
         ss = read_schedstat(pid, int(t))
         cpu = ss[0] if ss else st[2]  # schedstat's run time is exact (ns); stat's is in clock ticks
         ss = ss or (0.0, 0.0, 0)
-        name = read_comm(pid, int(t))
+        name = MAIN_THREAD if int(t) == pid else read_comm(pid, int(t))
         c, w, n = out.get(name, (0.0, 0.0, 0))
         out[name] = (c + cpu, w + ss[1], n + ss[2])
     return out
