@@ -205,7 +205,7 @@ def main(argv=None) -> int:
     watch_parent()
     header = json.loads(sys.stdin.read() if args.header == "-" else Path(args.header).read_text())
     scenario = load_scenario(args.run_dir / "scenario.toml")
-    # simworld's own lease is longer than a robot's: robots are detected by *their* lease (1 s);
+    # simworld's own lease is longer than a robot's: robots are detected by *their* lease (2 s);
     # a starved simworld must not lose its own session and with it every token
     bus = open_client_or_exit(args, "simworld", lease_ms=3000)
     keys = Keys(args.run_id)

@@ -437,14 +437,15 @@ def _paused_log(clock):
 
 def test_check_gives_a_real_time_departure_its_liveliness_lease():
     """In real time a robot that stops being heard while its token is up is a stalled loop, not a
-    departure (docs/gossip.md §10): its neighbours learn it left when its lease runs out (1 s) and
-    the loss has settled (0.25 s, ``wire.liveliness.LOSS_SETTLE_S``), 13 ticks, and the liveliness
-    news arrives: 5 ticks after the lockstep bound's max(s, h) - 1; and a gossip hop takes up to 2
+    departure (docs/gossip.md §10): its neighbours learn it left when its lease runs out (2 s) and
+    the loss has settled (0.25 s, ``wire.liveliness.LOSS_SETTLE_S``), 23 ticks, and the liveliness
+    news arrives: 15 ticks after the lockstep bound's max(s, h) - 1; and a gossip hop takes up to 2
     ticks (a decision reads the beacons that have arrived)."""
     from coordinator.check.invariants import check_log, realtime_departure_grace
 
-    assert realtime_departure_grace(0.1, 3, 10) == 5
-    assert realtime_departure_grace(0.1, 3, 20) == 0  # a longer silence already covers the lease
+    assert realtime_departure_grace(0.1, 3, 10) == 15
+    assert realtime_departure_grace(0.1, 3, 10, lease_s=1.25) == 5  # the 1 s lease of before
+    assert realtime_departure_grace(0.1, 3, 30) == 0  # a longer silence already covers the lease
     lockstep = check_log(*_paused_log("lockstep"))
     assert len(lockstep) == 1 and "bound 13 ticks" in lockstep[0]
     assert check_log(*_paused_log("realtime")) == []

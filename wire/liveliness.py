@@ -25,9 +25,11 @@ import time
 from typing import Callable, Optional
 
 RECONNECT_GRACE_S = 3.0
-# a process's zenoh lease (deploy/*.json5 ``transport.link.tx.lease``: 1000 ms): a paused or
-# cut-off robot's token is lost this long after its last keep-alive (simworld's own is 3 s)
-ROBOT_LEASE_S = 1.0
+# a process's zenoh lease (deploy/*.json5 ``transport.link.tx.lease``: 2000 ms): a paused or
+# cut-off robot's token is lost this long after its last keep-alive (simworld's own is 3 s). Not
+# shorter: TCP's recovery of a lossy link stalls it for 0.6 s (a segment lost twice) or 1.4 s
+# (three times) at 10 % loss, and a 1 s lease read those stalls as deaths (docs/zenoh.md section 3)
+ROBOT_LEASE_S = 2.0
 # how long a loss must last, link up, before it is news on zenoh (``Bus.liveliness_settle_s``)
 LOSS_SETTLE_S = 0.25
 

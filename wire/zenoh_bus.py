@@ -1,7 +1,8 @@
 """The zenoh adapter of the bus port: the only module in Shoal that imports zenoh.
 
 Sessions are clients of a router (``deploy/client.json5``: connect/timeout_ms -1, fast retry,
-no multicast scouting, lease 1000 ms so a killed or paused process is noticed within ~1 s).
+no multicast scouting, lease 2000 ms so a killed process is noticed at once and a paused one
+within ~2 s, while TCP's loss recovery on a lossy link is not taken for a death).
 zenoh errors stop here: they surface as ``wire.bus.BusError`` / ``BadKeyExpr``.
 
 Handler choice: a subscription into an
