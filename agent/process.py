@@ -47,13 +47,17 @@ from agent.wakeup import SignalInbox, Wakeup
 from wire.bus import Bus, SubscriptionSet
 from wire.keys import Keys
 from wire.lifecycle import sigterm_as_keyboard_interrupt, watch_parent
-from wire.liveliness import StableLiveliness
+from wire.liveliness import LOSS_SETTLE_S, ROBOT_LEASE_S, StableLiveliness
 
 log = logging.getLogger("shoal.agent")
 
 WORLD_CHECK_S = 0.1  # a wait looks at the router link and simworld's token at most this often
 RESEND_S = 0.5  # a wait this long sends my last beacon or command again (idempotent)
 OUTAGE_CAP_S = 120.0  # a world absent this long is gone for good: stop waiting for it
+# lockstep: a paused neighbour's beacon is waited for until its liveliness loss cuts the wait (its
+# lease and the loss's settle time), never until the wait runs out; generous beyond that (garbage:all
+# at 280 KB/robot/tick made 0.5 s run out on 2 cores)
+BEACON_WAIT_S = 2 * (ROBOT_LEASE_S + LOSS_SETTLE_S)
 
 
 class RobotDriver:
@@ -311,9 +315,8 @@ def main(argv=None) -> int:
                    help="my robot id: must be the config's (and names the process in ps)")
     p.add_argument("--run-id", required=True)
     add_client_arguments(p)
-    # lockstep is deterministic only while no wait runs out (timeouts are counted): generous bounds;
-    # garbage:all at 280 KB/robot/tick made 0.5 s run out on 2 cores
-    p.add_argument("--beacon-wait-s", type=float, default=2.0)
+    # lockstep is deterministic only while no wait runs out (timeouts are counted): BEACON_WAIT_S
+    p.add_argument("--beacon-wait-s", type=float, default=BEACON_WAIT_S)
     p.add_argument("--start-timeout-s", type=float, default=120.0,
                    help="wait at most this for the first Sense (robots of other hosts may still be joining)")
     p.add_argument("--delivery", choices=["cells", "broadcast"], default=os.environ.get("SHOAL_DELIVERY", "cells"),

@@ -184,6 +184,19 @@ def test_false_deaths_are_the_deaths_no_fault_explains():
     assert false_deaths(ticks) == [{"robot": 2, "s": 4.0}, {"robot": 1, "s": 9.0}]
 
 
+def test_the_lease_shoal_check_assumes_is_the_one_every_session_gets():
+    """``shoal check``'s real-time departure grace is derived from ``ROBOT_LEASE_S``: it must be the
+    lease the robots' and the router's configs set (2 s: a 1 s lease expired while TCP recovered
+    a lossy link, docs/zenoh.md §3), and simworld's own stays longer."""
+    from wire.liveliness import ROBOT_LEASE_S
+    from wire.zenoh_bus import CLIENT_CONFIG, ROUTER_CONFIG, load_config
+
+    for path in (CLIENT_CONFIG, ROUTER_CONFIG):
+        assert json.loads(load_config(path).get_json("transport/link/tx/lease")) == ROBOT_LEASE_S * 1000, path
+    assert ROBOT_LEASE_S >= 2.0  # outlasts a segment lost three times at a 200 ms minimum RTO: 1.4 s
+    assert "lease_ms=3000" in (REPO / "simworld" / "process.py").read_text()
+
+
 # ---------------------------------------------------------------------------------------------
 # the delay relay (loopback only)
 
@@ -365,15 +378,11 @@ def test_paper_4_2_cut_pilot_is_replaced_and_steps_down_when_its_link_returns(tm
 @needs_net
 @pytest.mark.slow
 def test_paper_4_2_under_ten_percent_loss_and_50ms_delay(tmp_path):
-    """The network layer acts on the real traffic (hard asserts); the swarm's criterion (forages,
-    no collision, ``shoal check``) is still an expected failure. The real-time rules of issue #15
-    removed the cause named before (a neighbour heard only through a beacon at most 2 ticks old,
-    silent after 3: now each in-range robot's latest beacon younger than max(s, h) = 10 ticks,
-    silence by the beacon's own tick, a stalled robot with its token up is no silence): 4 of 5
-    runs foraged within 60 s (0 of 5 before), 5 of 5 with 0 collisions, but 2 of 5 had ``shoal check``
-    violations: robots falsely dead while TCP retransmits (their 1 s lease) rejoin later than
-    two ticks per hop allow for the bound, and once a revived robot stayed on its old epoch while
-    two robots claimed one pilot for a tick (README "Real time", what is left)."""
+    """The network layer acts on the real traffic (drops, delays), and the swarm forages through
+    it with no collision and ``shoal check`` clean (issue chaos #11). With 1 s leases every run
+    had 1-4 false deaths (a lease ran out while TCP recovered a segment lost two or three times:
+    0.6 s, 1.4 s) and 4 of 5 runs failed this, each with check violations around a false death;
+    with 2 s leases (docs/zenoh.md §3) it held in 5 of 5."""
     from coordinator.check.invariants import check_run
 
     out, m, faults = _run(tmp_path, "lossdelay", ["loss:all@0+999=10%", "delay:all@0+999=50,25"], 60.0)
@@ -384,11 +393,9 @@ def test_paper_4_2_under_ten_percent_loss_and_50ms_delay(tmp_path):
     assert delay["bytes"] > 0 and 45 <= delay["drawn_mean_ms"] <= 55
     assert delay["realised_mean_ms"] >= delay["drawn_mean_ms"]
     assert delay["to_router"]["chunks"] > 0 and delay["to_robot"]["chunks"] > 0
-    violations = check_run(out)
-    collisions = m["obstacle_collisions"] + m["robot_collisions"]
-    if not (m["all_foraged"] and collisions == 0 and not violations):
-        pytest.xfail(f"known (README, Chaos): foraged {m['all_foraged']}, collisions {collisions}, "
-                     f"{len(violations)} check violation(s), {len(m['groups'])} epochs")
+    assert m["all_foraged"], (m["end_reason"], len(m["groups"]))
+    assert m["obstacle_collisions"] == 0 and m["robot_collisions"] == 0
+    assert check_run(out) == []
 
 
 @needs_net
