@@ -326,10 +326,11 @@ def _events(out: Path, kind: str) -> list[dict]:
 @needs_net
 @pytest.mark.slow
 def test_a_cut_robot_is_declared_dead_then_back_over_tls(tmp_path):
-    """cut:r3@2+3 with --tls (the router's certificate names the bridge address the robots dial):
-    every packet of r3's link is dropped, nothing tells anyone, its lease expires, simworld drops
-    it (liveliness lost); when the rules go, its zenoh reconnects and it is back."""
-    out, m, faults = _run(tmp_path, "cut", ["cut:r3@2+3"], 10.0, security="tls")
+    """cut:r3@2+4 with --tls (the router's certificate names the bridge address the robots dial):
+    every packet of r3's link is dropped, nothing tells anyone, its lease expires (2 s, plus the
+    loss's settle time: dropped at ~4.3 s), simworld drops it (liveliness lost); when the rules
+    go, its zenoh reconnects and it is back."""
+    out, m, faults = _run(tmp_path, "cut", ["cut:r3@2+4"], 10.0, security="tls")
     cut = faults["cut"]
     assert cut["robots"] == [3] and cut["network"]["ended_by"] == "duration"
     net = cut["network"]
@@ -337,8 +338,8 @@ def test_a_cut_robot_is_declared_dead_then_back_over_tls(tmp_path):
     assert net["to_robot"]["dropped"] > 0 and net["from_robot"]["dropped"] > 0
     deaths = [e for e in _events(out, "death") if e["robot"] == 3]
     revives = [e for e in _events(out, "revive") if e["robot"] == 3]
-    assert deaths and deaths[0]["why"] == "liveliness_lost" and 2.0 < deaths[0]["s"] < 5.0
-    assert revives and revives[0]["why"] == "liveliness_back" and revives[0]["s"] >= 5.0 - 1e-9
+    assert deaths and deaths[0]["why"] == "liveliness_lost" and 2.0 < deaths[0]["s"] < 6.0
+    assert revives and revives[0]["why"] == "liveliness_back" and revives[0]["s"] >= 6.0 - 1e-9
     assert m["processes"]["security"] == "tls" and m["processes"]["robot_endpoint"].startswith("tls/10.231.")
 
 
