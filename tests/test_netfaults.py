@@ -383,7 +383,7 @@ def test_paper_4_2_under_ten_percent_loss_and_50ms_delay(tmp_path):
     it with no collision and ``shoal check`` clean (issue chaos #11). With 1 s leases every run
     had 1-4 false deaths (a lease ran out while TCP recovered a segment lost two or three times:
     0.6 s, 1.4 s) and 4 of 5 runs failed this, each with check violations around a false death;
-    with 2 s leases (docs/zenoh.md §3) it held in 5 of 5."""
+    with 2 s leases (docs/zenoh.md §3) it held in 10 of 10 (one false death in the ten)."""
     from coordinator.check.invariants import check_run
 
     out, m, faults = _run(tmp_path, "lossdelay", ["loss:all@0+999=10%", "delay:all@0+999=50,25"], 60.0)
