@@ -47,17 +47,16 @@ from agent.wakeup import SignalInbox, Wakeup
 from wire.bus import Bus, SubscriptionSet
 from wire.keys import Keys
 from wire.lifecycle import sigterm_as_keyboard_interrupt, watch_parent
-from wire.liveliness import LOSS_SETTLE_S, ROBOT_LEASE_S, StableLiveliness
+from wire.liveliness import LOCKSTEP_BEACON_WAIT_S, StableLiveliness
 
 log = logging.getLogger("shoal.agent")
 
 WORLD_CHECK_S = 0.1  # a wait looks at the router link and simworld's token at most this often
 RESEND_S = 0.5  # a wait this long sends my last beacon or command again (idempotent)
 OUTAGE_CAP_S = 120.0  # a world absent this long is gone for good: stop waiting for it
-# lockstep: a paused neighbour's beacon is waited for until its liveliness loss cuts the wait (its
-# lease and the loss's settle time), never until the wait runs out; generous beyond that (garbage:all
-# at 280 KB/robot/tick made 0.5 s run out on 2 cores)
-BEACON_WAIT_S = 2 * (ROBOT_LEASE_S + LOSS_SETTLE_S)
+# lockstep: a paused neighbour's beacon is waited for until its liveliness loss cuts the wait, never
+# until the wait runs out (wire.liveliness; garbage:all at 280 KB/robot/tick made 0.5 s run out)
+BEACON_WAIT_S = LOCKSTEP_BEACON_WAIT_S
 
 
 class RobotDriver:

@@ -39,7 +39,7 @@ from simworld.session import WorldSession
 from wire.bus import Bus, Inbox
 from wire.keys import Keys
 from wire.lifecycle import parent_gone, sigterm_as_keyboard_interrupt, watch_parent
-from wire.liveliness import StableLiveliness
+from wire.liveliness import LOCKSTEP_COMMAND_WAIT_S, StableLiveliness
 from wire.ticklog import TickLogWriter, encode_record
 
 log = logging.getLogger("shoal.simworld")
@@ -192,7 +192,7 @@ def main(argv=None) -> int:
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
     p.add_argument("--header", default="-",
                    help="extra tick-log header fields as a JSON object: '-' (stdin, default) or a file")
-    p.add_argument("--deadline-s", type=float, default=3.0,
+    p.add_argument("--deadline-s", type=float, default=LOCKSTEP_COMMAND_WAIT_S,
                    help="lockstep: wait at most this for commands (longer than a robot's beacon wait)")
     p.add_argument("--start-timeout-s", type=float, default=120.0)
     p.add_argument("--watch-coordinator", action="store_true",

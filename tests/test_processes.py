@@ -241,11 +241,15 @@ def test_a_killed_coordinator_leaves_no_child_behind_not_even_a_paused_one(tmp_p
     out = tmp_path / "orphan"
     p = subprocess.Popen([str(REPO / ".venv" / "bin" / "shoal"), "run", "paper-4.2", "--fault", "pause:r0@1+60",
                           "--out", str(out), "--quiet"], cwd=tmp_path)
-    log = out / "ticks.log"
+    log, pid_file = out / "ticks.log", out / "logs" / "pids.json"
+
+    def paused() -> bool:  # the fault's event, not the header's fault plan, which names it from the start
+        return log.exists() and b"fault_kind" in log.read_bytes() and pid_file.exists()
+
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not (log.exists() and b"pause:r0@1+60" in log.read_bytes()):
+    while time.monotonic() < deadline and not paused():
         time.sleep(0.2)
-    assert b"pause:r0@1+60" in log.read_bytes(), "the pause was never applied"
+    assert paused(), "the pause was never applied"
     p.kill()
     p.wait(timeout=10)
     pids = json.loads((out / "logs" / "pids.json").read_text())

@@ -32,6 +32,12 @@ RECONNECT_GRACE_S = 3.0
 ROBOT_LEASE_S = 2.0
 # how long a loss must last, link up, before it is news on zenoh (``Bus.liveliness_settle_s``)
 LOSS_SETTLE_S = 0.25
+# lockstep's waits end on news, never on time (a run is a function of its scenario and seed only
+# while no wait runs out): a robot waits for a stopped neighbour's beacon until that neighbour's
+# loss is news (lease + settle), with as much again to spare; simworld waits for the commands a
+# second longer than a robot may wait for a beacon
+LOCKSTEP_BEACON_WAIT_S = 2 * (ROBOT_LEASE_S + LOSS_SETTLE_S)
+LOCKSTEP_COMMAND_WAIT_S = LOCKSTEP_BEACON_WAIT_S + 1.0
 
 
 class StableLiveliness:
