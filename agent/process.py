@@ -54,9 +54,6 @@ log = logging.getLogger("shoal.agent")
 WORLD_CHECK_S = 0.1  # a wait looks at the router link and simworld's token at most this often
 RESEND_S = 0.5  # a wait this long sends my last beacon or command again (idempotent)
 OUTAGE_CAP_S = 120.0  # a world absent this long is gone for good: stop waiting for it
-# lockstep: a paused neighbour's beacon is waited for until its liveliness loss cuts the wait, never
-# until the wait runs out (wire.liveliness; garbage:all at 280 KB/robot/tick made 0.5 s run out)
-BEACON_WAIT_S = LOCKSTEP_BEACON_WAIT_S
 
 
 class RobotDriver:
@@ -316,8 +313,8 @@ def main(argv=None) -> int:
                    help="my robot id: must be the config's (and names the process in ps)")
     p.add_argument("--run-id", required=True)
     add_client_arguments(p)
-    # lockstep is deterministic only while no wait runs out (timeouts are counted): BEACON_WAIT_S
-    p.add_argument("--beacon-wait-s", type=float, default=BEACON_WAIT_S)
+    # lockstep is deterministic only while no wait runs out (timeouts are counted): wire.liveliness
+    p.add_argument("--beacon-wait-s", type=float, default=LOCKSTEP_BEACON_WAIT_S)
     p.add_argument("--start-timeout-s", type=float, default=120.0,
                    help="wait at most this for the first Sense (robots of other hosts may still be joining)")
     p.add_argument("--delivery", choices=["cells", "broadcast"], default=os.environ.get("SHOAL_DELIVERY", "cells"),

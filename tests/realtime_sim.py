@@ -24,7 +24,7 @@ from typing import Optional
 import numpy as np
 
 from agent.node import RobotNode
-from agent.process import BEACON_WAIT_S
+from wire.liveliness import LOCKSTEP_BEACON_WAIT_S
 from coordinator.report.metrics import compute_metrics
 from coordinator.runtime.configs import header_fields, robot_configs
 from simworld.node import SimworldNode
@@ -88,7 +88,7 @@ class RealtimeSim:
         self._events: list = []
         self._seq = 0
         self._stall_until = 0.0  # a machine-wide stall of every robot
-        self.beacon_wait_s = BEACON_WAIT_S  # agent.process's default
+        self.beacon_wait_s = LOCKSTEP_BEACON_WAIT_S  # agent.process's default
 
     # -- randomness ----------------------------------------------------------------------------
     def _lognormal(self, median: float, sigma: float) -> float:
