@@ -406,6 +406,79 @@ def test_killed_process_token_disappears(router):
                 p.wait(10)
 
 
+def _rss_kb(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
+
+
+DISTINCT_KEYS = 5000
+
+
+@pytest.mark.slow
+def test_publishing_on_many_distinct_keys_leaves_no_state_behind():
+    """A robot publishes on one pose key per cell it visits: over a long run, thousands of
+    distinct keys. Publishing must not leave per-key state in the router or the publisher
+    (a declared zenoh Publisher does, even undeclared: ~3 KB of router RSS and ~1.9 KB of the
+    publisher's per key, zenoh.md section 13), and every sample still reaches a wildcard
+    subscriber. Own router: the module's one carries other tests' state."""
+    from wire.zenoh_bus import ZenohBus
+
+    keys = [K.pose(i % 100, i // 100, 7) for i in range(DISTINCT_KEYS)]
+    warm = [K.pose(-1 - i, 0, 7) for i in range(200)]  # sets the allocators' working size
+    code = (
+        "import sys, time\n"
+        "from wire.keys import Keys\n"
+        "from wire.zenoh_bus import ZenohBus\n"
+        "def rss():\n"
+        "    return next(int(l.split()[1]) for l in open('/proc/self/status') if l.startswith('VmRSS:'))\n"
+        "K = Keys('contract')\n"
+        "b = ZenohBus(sys.argv[1], name='pub')\n"
+        "def burst(keys):\n"
+        "    for n, key in enumerate(keys):\n"
+        "        b.publish(key, b'x' * 100)\n"
+        "        if n % 100 == 99:\n"
+        "            time.sleep(0.01)\n"
+        f"burst([K.pose(-1 - i, 0, 7) for i in range({len(warm)})])\n"
+        "time.sleep(0.5)\n"
+        "print('WARM', rss(), flush=True)\n"
+        "sys.stdin.readline()\n"
+        f"burst([K.pose(i % 100, i // 100, 7) for i in range({DISTINCT_KEYS})])\n"
+        "time.sleep(0.5)\n"
+        "print('DONE', rss(), flush=True)\n"
+        "sys.stdin.readline()\n"
+    )
+    router = _Router()
+    seen: set[str] = set()
+    try:
+        with ZenohBus(router.endpoint, name="sub") as sub:
+            sub.subscribe(K.pose_all(), lambda key, payload: seen.add(key))
+            p = subprocess.Popen([sys.executable, "-c", code, router.endpoint], cwd=REPO,
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+            try:
+                word, pub_warm = p.stdout.readline().split()
+                assert word == "WARM" and wait_for(lambda: seen.issuperset(warm))
+                router_warm = _rss_kb(router.proc.pid)
+                p.stdin.write("\n")
+                p.stdin.flush()
+                word, pub_done = p.stdout.readline().split()
+                assert word == "DONE"
+                assert wait_for(lambda: len(seen.intersection(keys)) >= 0.95 * DISTINCT_KEYS)
+                router_growth_kb = _rss_kb(router.proc.pid) - router_warm
+                pub_growth_kb = int(pub_done) - int(pub_warm)
+                p.stdin.write("\n")
+                p.stdin.flush()
+                p.wait(10)
+            finally:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait(10)
+    finally:
+        router.stop()
+    # a declared Publisher per key: router +15 MB, publisher +9 MB for 5000 keys
+    assert router_growth_kb < 3000, f"router grew {router_growth_kb} kB over {DISTINCT_KEYS} distinct keys"
+    assert pub_growth_kb < 3000, f"publisher grew {pub_growth_kb} kB over {DISTINCT_KEYS} distinct keys"
+
+
 # ------------------------------------------------------------- memory-only: fault rules
 
 

@@ -27,8 +27,13 @@ still loses ~0.1-3 % of samples per swap; re-declaring the *same* expression mak
 and churning other subscriptions while one is kept, lose nothing. ``SubscriptionSet`` never
 re-declares a kept expression, so cell moves are loss-free for the cells a robot keeps.
 
-Publishing: one declared ``Publisher`` per key, cached (LRU), with CongestionControl.DROP, so
-a stalled subscriber never blocks a publisher.
+Publishing: ``session.put`` on the key with CongestionControl.DROP, so a stalled subscriber never
+blocks a publisher; no declared ``Publisher``. zenoh 1.10.2 keeps the key-expression resource of
+every ``Publisher`` ever declared, in the client's session and in the router, after its
+``undeclare()`` (zenoh#1518): measured ~3 KB of router RSS and ~1.9 KB of the publisher's per
+distinct key, so a robot roaming over cells (one pose key per cell it visits) grew both without
+bound, while ``put`` on a key no one declared leaves nothing behind (router flat after 30,000
+distinct keys) at the same CPU per message (zenoh.md section 13).
 
 Close: ``close()`` undeclares everything then closes the session; every open bus is also
 closed by an ``atexit`` hook, because a session left open with a callback subscriber hangs
@@ -38,7 +43,6 @@ the interpreter at exit (zenoh-python#434, zenoh.md section 7).
 from __future__ import annotations
 
 import atexit
-import collections
 import json
 import logging
 import os
@@ -68,6 +72,7 @@ from .bus import (
 )
 
 log = logging.getLogger("shoal.wire.zenoh")
+_DROP = zenoh.CongestionControl.DROP
 
 DEPLOY_DIR = Path(__file__).resolve().parent.parent / "deploy"
 CLIENT_CONFIG = DEPLOY_DIR / "client.json5"
@@ -231,7 +236,6 @@ class ZenohBus(Bus):
         config_path: str | Path | None = None,
         lease_ms: int | None = None,
         name: str = "",
-        publisher_cache: int = 128,
     ) -> None:
         self.name = name
         overrides: dict[str, Any] = {"connect/endpoints": _endpoints(connect)}
@@ -244,8 +248,6 @@ class ZenohBus(Bus):
             raise BusError(f"cannot open zenoh session to {connect}: {e}") from None
         self._lock = threading.RLock()
         self._decls: set[Any] = set()
-        self._pubs: collections.OrderedDict[str, Any] = collections.OrderedDict()
-        self._pub_cache = publisher_cache
         self.closed = False
         _OPEN.add(self)
 
@@ -266,30 +268,17 @@ class ZenohBus(Bus):
         with self._lock:
             self._decls.discard(decl)
 
-    def _publisher(self, key: str) -> Any:
-        pub = self._pubs.get(key)
-        if pub is not None:
-            self._pubs.move_to_end(key)
-            return pub
-        pub = self._session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
-        self._pubs[key] = pub
-        if len(self._pubs) > self._pub_cache:
-            _, old = self._pubs.popitem(last=False)
-            try:
-                old.undeclare()
-            except zenoh.ZError:
-                pass
-        return pub
-
     # -- the port ------------------------------------------------------------------------
     def publish(self, key: str, payload: bytes) -> None:
+        """``session.put`` with CongestionControl.DROP: no declared Publisher, so no per-key
+        state outlives the call, in this session or the router (module docstring)."""
         check_key(key)
         if not isinstance(payload, (bytes, bytearray, memoryview)):
             raise TypeError(f"payload must be bytes, got {type(payload).__name__}")
         with self._lock:
             self._check_open()
             try:
-                self._publisher(key).put(bytes(payload))
+                self._session.put(key, bytes(payload), congestion_control=_DROP)
             except zenoh.ZError as e:
                 raise BusError(f"publish on {key}: {e}") from None
 
@@ -389,14 +378,8 @@ class ZenohBus(Bus):
                 return
             self.closed = True
             decls, self._decls = list(self._decls), set()
-            pubs, self._pubs = list(self._pubs.values()), collections.OrderedDict()
         for d in decls:
             d.undeclare()
-        for p in pubs:
-            try:
-                p.undeclare()
-            except zenoh.ZError:
-                pass
         try:
             self._session.close()
         except zenoh.ZError as e:
