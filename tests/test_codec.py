@@ -259,3 +259,47 @@ def test_control_and_report_examples():
     assert decode(encode(r), K.report(2), expect=(m.Report, m.Control)) == r
     t = m.TickEvent(3, 0.3, (0, 1, 2), 1)
     assert decode(encode(t), K.tick()) == t
+
+
+def _retained_after_receiving(n: int) -> int:
+    """Bytes a robot process keeps after receiving ``n`` distinct beacons the way ``agent.node``
+    takes one (``decode`` on its pose key, then ``parse_payload`` of its gossip), each with a
+    census record in its gossip, from 50 senders roaming over cells; the caches start empty."""
+    import tracemalloc
+
+    from agent.core.gossip.census import MemberRecord
+    from agent.core.gossip.payload import GossipPayload, encode_payload, parse_payload
+    from wire import codec, keys
+
+    k = Keys("soak")
+    for cache in (codec._content, parse_payload, keys._parse_key):
+        cache.cache_clear()
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        for i in range(n):
+            sender, tick = i % 50, i // 50
+            rec = MemberRecord(robot=sender, version=tick, nbrs=tuple(j for j in range(12) if j != sender),
+                               snap_tick=tick, x_m=1.0 * sender, y_m=2.0)
+            blob = encode_payload(GossipPayload(digest=i, records=(rec,), epoch=None,
+                                                beats=tuple((s, tick % 100) for s in range(5))))
+            b = m.Beacon(sender=sender, tick=tick, x_m=float(tick % 200), y_m=float(sender), heading_rad=0.5,
+                         epoch=3, group=1, is_pilot=False, gossip=blob)
+            key = k.pose(tick // 4, sender, sender)  # a new cell every 4 ticks
+            got = decode(encode(b), key, expect=m.Beacon, tick_window=(tick - 1, tick + 1))
+            parse_payload(got.gossip)
+            del rec, blob, b, got
+        return tracemalloc.get_traced_memory()[0] - base
+    finally:
+        tracemalloc.stop()
+
+
+def test_decoding_caches_stay_small_however_many_distinct_beacons_arrive():
+    """Every beacon a robot hears is a new payload (its tick) with a gossip blob, on a pose key
+    that changes with its sender's cell. What the decode caches keep must stay a small, fixed
+    amount: the soak's robots grew ~10 MB while caches of 4096-8192 entries filled (zenoh.md
+    section 13)."""
+    half, full = _retained_after_receiving(3000), _retained_after_receiving(6000)
+    # caches of 4096-8192 entries: 5.5 MB after 3000 beacons, 7.7 MB after 6000, and growing
+    assert full < 3.5 * 2**20, f"{full / 2**20:.1f} MB kept after 6000 distinct beacons"
+    assert full < half + 2**19, f"{half / 2**20:.1f} -> {full / 2**20:.1f} MB: still filling after 3000 beacons"

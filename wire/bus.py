@@ -54,7 +54,12 @@ def _check_chunk(chunk: str, expr: str) -> None:
         i += 1
 
 
-@lru_cache(maxsize=4096)
+# expressions and keys checked (publish keys, cell subscriptions) whose verdict is kept: those in
+# use now; a roaming robot meets a new one per cell, so a big cache is one more slow grower
+KEY_EXPR_CACHE_ENTRIES = 1024
+
+
+@lru_cache(maxsize=KEY_EXPR_CACHE_ENTRIES)
 def check_key_expr(expr: str) -> str:
     """Validate a (possibly wildcard) key expression in zenoh's canonical form; returns it."""
     if not isinstance(expr, str) or not expr:

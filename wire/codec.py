@@ -343,7 +343,15 @@ def decode(
     return msg
 
 
-@functools.lru_cache(maxsize=4096)
+# Distinct payloads whose parse is kept. A payload is reused only in one process holding many
+# receivers (the in-process runtime: every neighbour decodes the same beacon within its tick,
+# ~3 N distinct payloads a tick), so 1024 keeps every hit up to N ~ 300; a robot process decodes
+# each payload once and gains nothing from it. An entry holds ~1.1 kB (payload, decoded message,
+# cache node): 1.1 MB when full, where 4096 entries held 4.6 MB that filled within minutes.
+DECODE_CACHE_ENTRIES = 1024
+
+
+@functools.lru_cache(maxsize=DECODE_CACHE_ENTRIES)
 def _content(payload: bytes) -> tuple[Any, Any, WireError | None]:
     """What a payload says, whatever key it came on: (compiled type, message or None, the field
     error to raise after the key checks or None). Errors that come before the key checks in

@@ -236,7 +236,14 @@ def parse_key(key: str, run_id: str | None = None) -> tuple:
     return _parse_key(key, run_id)
 
 
-@functools.lru_cache(maxsize=8192)
+# Distinct keys whose parse is kept: the keys in use now (a sender's pose key changes only with its
+# cell; sense, cmd and report keys are fixed), ~3 N in one in-process run. A robot process sees a
+# new pose key for every cell a neighbour enters: 8192 entries (~300 B each, 2.4 MB) filled over
+# a whole soak; 1024 hold 0.3 MB.
+PARSE_CACHE_ENTRIES = 1024
+
+
+@functools.lru_cache(maxsize=PARSE_CACHE_ENTRIES)
 def _parse_key(key: str, run_id: str | None) -> tuple:
     parts = key.split("/")
     if len(parts) < 4 or parts[0] != ROOT or parts[1] != PROTOCOL_VERSION:

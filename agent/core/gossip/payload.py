@@ -81,7 +81,15 @@ def encode_payload(p: GossipPayload) -> bytes:
     return msgpack.packb(wire_form(p), use_bin_type=True)
 
 
-@functools.lru_cache(maxsize=4096)
+# Distinct gossip blobs whose parse is kept: a blob is read twice in its tick (the edge's check,
+# then the state machine) and a sender repeats an unchanged blob tick after tick, so the cache
+# needs the current blob of every robot heard (every robot, in one in-process run): 1024 keeps
+# all of them up to N ~ 500. An entry holds ~1.2 kB: 1.2 MB when full, where 4096 entries held
+# 4.8 MB and took a robot process 5-15 minutes to fill (soak growth, docs/zenoh.md section 13).
+PARSE_CACHE_ENTRIES = 1024
+
+
+@functools.lru_cache(maxsize=PARSE_CACHE_ENTRIES)
 def parse_payload(blob: bytes) -> GossipPayload:
     """Strictly validated decode; raises ``GossipFormatError``. Cached: the edge validates every
     beacon's blob and the state machine reads it again; a payload is immutable, so one parse
