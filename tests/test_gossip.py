@@ -651,3 +651,35 @@ def test_outputs_do_not_depend_on_the_order_of_the_inputs(n, radius, n_targets, 
             assert (a is None) == (b is None), f"tick {tick}: robot {i} assigned in one copy only"
             assert a is None or (a.epoch, a.group_of, a.pilot_of) == (b.epoch, b.group_of, b.pilot_of)
         previous = beacons
+
+
+def _history_bytes(ticks: int) -> int:
+    """Bytes a History holds after ``ticks`` ticks of a robot hearing 10-12 neighbours whose set
+    changes every 20 ticks, at positions that change every tick (as decoded floats do)."""
+    import tracemalloc
+
+    from agent.core.gossip.history import History
+
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        h = History()
+        for t in range(ticks):
+            heard = tuple(range(t // 20 % 3, 10 + t // 20 % 3))  # a fresh tuple each tick, as the node makes
+            h.note(t, 0.01 * t, 100.0 - 0.01 * t, heard)
+        held = tracemalloc.get_traced_memory()[0] - base
+        assert len(h) == min(ticks, h.ticks_kept)
+        return held
+    finally:
+        tracemalloc.stop()
+
+
+def test_history_memory_is_bounded_and_small():
+    """A full History (HISTORY_TICKS ticks) is a robot's largest bounded store, and it fills for
+    10 simulated minutes, well into a soak: equal heard sets share one tuple, so it holds ~200 B a
+    tick (a tuple of its own per tick: ~310 B, 1.85 MB full), and no more once full."""
+    from agent.core.gossip.history import HISTORY_TICKS
+
+    full = _history_bytes(HISTORY_TICKS)
+    assert full < 250 * HISTORY_TICKS, f"{full / HISTORY_TICKS:.0f} B a tick"
+    assert _history_bytes(2 * HISTORY_TICKS) < full * 1.25  # the dict's table size varies as ticks come and go

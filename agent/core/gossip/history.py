@@ -16,13 +16,16 @@ HISTORY_TICKS = 6000  # ticks of history kept (10 min at 10 Hz)
 class History:
     """My (x, y, heard) per tick, ``heard`` sorted; ticks only grow (a paused robot skips some).
     ``realtime``: a tick I skipped (my loop took a newer sensing) is no silence: ``heard_at`` it
-    is what I heard last before it, as ``state_at`` reads it."""
+    is what I heard last before it, as ``state_at`` reads it. Memory: ~200 B a tick, 1.2 MB when
+    full (``HISTORY_TICKS``, reached after 10 simulated minutes), equal heard sets sharing one
+    tuple."""
 
     def __init__(self, realtime: bool = False) -> None:
         self.realtime = realtime
         self.ticks_kept = HISTORY_TICKS
         self.first_tick: int | None = None
         self._at: dict[int, tuple[float, float, tuple[int, ...]]] = {}  # tick -> (x, y, heard), in tick order
+        self._heard_last: tuple[int, ...] = ()  # the heard tuple of the newest tick, shared by equal ones
 
     def __len__(self) -> int:
         return len(self._at)
@@ -34,6 +37,9 @@ class History:
     def note(self, tick: int, x_m: float, y_m: float, heard: tuple[int, ...]) -> None:
         if self.first_tick is None:
             self.first_tick = tick
+        if heard == self._heard_last:
+            heard = self._heard_last  # whom I hear changes rarely: one tuple for a run of equal ticks
+        self._heard_last = heard
         self._at[tick] = (x_m, y_m, heard)
         while self._at:
             oldest = next(iter(self._at))
