@@ -450,6 +450,20 @@ def test_soak_growth_flags_what_grew_after_the_warm_up():
     assert growth(flat[:3], warmup_s=0) == {"samples": 3}
 
 
+def test_soak_warm_up_lasts_until_the_history_is_full_at_the_runs_own_pace():
+    from agent.core.gossip.history import HISTORY_TICKS
+    from coordinator.bench.soak import warmup_sim_s, warmup_wall_s
+
+    assert warmup_sim_s(1800.0, 0.1) == HISTORY_TICKS * 0.1 == 600.0  # the 30-minute soak
+    assert warmup_sim_s(7200.0, 0.1) == 720.0  # 10 % once that is longer
+    assert warmup_sim_s(600.0, 0.1) == 60.0  # too short to wait for the History: it counts as growth
+    lagging = {"simworld": [[10.0, 1, 1, 1], [2633.0, 1, 1, 1]]}  # 1800 simulated s took 2633 s wall
+    wall, pace = warmup_wall_s(600.0, lagging, 1800.0)
+    assert wall == pytest.approx(877.7, abs=0.1) and pace == pytest.approx(1.463, abs=1e-3)
+    assert warmup_wall_s(600.0, {"simworld": [[0.0, 1, 1, 1], [1500.0, 1, 1, 1]]}, 1800.0)[0] == 600.0  # never < real time
+    assert warmup_wall_s(600.0, {}, 0.0) == (600.0, 1.0)
+
+
 @pytest.mark.slow
 def test_bench_soak_samples_every_process_of_a_short_run(tmp_path):
     from coordinator.bench.soak import run_soak

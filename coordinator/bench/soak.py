@@ -8,10 +8,24 @@ samples every process of the run (from ``RUN_DIR/logs/pids.json``: router, simwo
 extras; and the coordinator itself) from ``/proc``: RSS (``VmRSS``), open file descriptors
 (entries of ``/proc/<pid>/fd``) and threads (``Threads``).
 
-Growth, per process, after the warm-up (``--warmup`` seconds, default max(60 s, 10 % of the
-duration)): the mean over the last ``WINDOW`` fraction of the samples against the mean over the
-first ``WINDOW`` fraction after the warm-up; a process is **flagged** when its RSS, descriptors or
-threads grew by more than ``LIMIT`` (5 %). Also the RSS slope (least squares, MB per hour).
+Warm-up: a robot's stores are bounded but fill slowly, the largest, its gossip ``History``
+(``HISTORY_TICKS`` ticks, ~1.2 MB), only after 600 *simulated* seconds; growth while a bounded
+store fills is no leak. So the warm-up lasts until the History is full, and no less than max(60 s,
+10 % of the duration): ``warmup_sim_s`` simulated seconds (600 s for the 30-minute soak; a soak
+under 20 minutes keeps max(60 s, 10 %)), turned into wall seconds by the run's own pace
+(``warmup_wall_s``: a 50-robot run lags real time, 1800 simulated s took 2633 s wall, so its
+History filled at ~880 s wall). ``warmup_s`` (wall seconds) overrides it. Why, from the soak of
+issue #11 (50 robots, before the fixes of docs/zenoh.md section 13): robot-31's RSS climbed 45 ->
+66 MB until ~910 s wall, when its History and its decode caches were full, and +2.6 MB in the
+1700 s after. What is not a fill is not hidden by this: that run's router grew ~3.5 MB per 1000 s
+to the end (a zenoh resource per pose key ever published, fixed since), and the zenoh state of
+the cells robots subscribe to grows as they reach cells they never heard before (bounded by the
+world's cells, not by time: zenoh.md section 13).
+
+Growth, per process, after the warm-up: the mean over the last ``WINDOW`` fraction of the
+samples against the mean over the first ``WINDOW`` fraction after the warm-up; a process is
+**flagged** when its RSS, descriptors or threads grew by more than ``LIMIT`` (5 %). Also the RSS
+slope (least squares, MB per hour).
 Writes ``soak.json`` (every sample and the summary) and ``soak.png`` (RSS, descriptors and
 threads over time: robots' median and range, simworld, router, coordinator). Sampling stops
 when simworld exits (the mission is over); a robot whose samples stop earlier is counted in
@@ -36,6 +50,27 @@ COMM_RADIUS_M = 25.0
 WORLD_M = 200
 TARGETS_PER_PHASE = 4
 PHASES = 255 // TARGETS_PER_PHASE  # a scenario holds at most 255 targets: ~60 phases outlast 30 minutes
+
+
+def warmup_sim_s(duration_s: float, dt_s: float) -> float:
+    """Simulated seconds of warm-up: until a robot's gossip History is full (``HISTORY_TICKS``
+    ticks), and at least max(60 s, 10 % of the duration) (module docstring). A run too short to
+    keep half its length after that (under 20 minutes at dt 0.1 s) gets max(60 s, 10 %): its
+    History's fill then counts as growth."""
+    from agent.core.gossip.history import HISTORY_TICKS
+
+    floor = max(60.0, 0.1 * duration_s)
+    full = max(floor, HISTORY_TICKS * dt_s)
+    return full if full <= 0.5 * duration_s else floor
+
+
+def warmup_wall_s(warmup_sim: float, series: dict, simulated_s: float) -> tuple[float, float]:
+    """(warm-up in wall seconds, the run's pace in wall s per simulated s): ``warmup_sim`` scaled
+    by the pace over the mission (simworld's last sample over the simulated time; start-up
+    included, so a little longer), never faster than real time."""
+    sim = series.get("simworld") or []
+    pace = sim[-1][0] / simulated_s if sim and simulated_s > 0 else 1.0
+    return round(warmup_sim * max(pace, 1.0), 1), pace
 
 
 def soak_scenario(n: int, duration_s: float, seed: int = 3):
@@ -212,11 +247,12 @@ def run_soak(out_dir: Path, robots: int = 50, duration_s: float = 1800.0, period
 
     out = BenchOutput(out_dir)
     out_dir = out.dir
-    warmup = warmup_s if warmup_s is not None else max(60.0, 0.1 * duration_s)
     run_dir = out_dir / "run"
     scenario = soak_scenario(robots, duration_s, seed)
-    progress(f"bench soak: {robots} robots, real time, {duration_s:g} s, sampling every {period_s:g} s, "
-          f"warm-up {warmup:g} s -> {out_dir}")
+    warmup_sim = warmup_sim_s(duration_s, scenario.dt_s)
+    progress(f"bench soak: {robots} robots, real time, {duration_s:g} s, sampling every {period_s:g} s, warm-up "
+             + (f"{warmup_s:g} s" if warmup_s is not None else f"{warmup_sim:g} simulated s (History full)")
+             + f" -> {out_dir}")
     sampler = Sampler(run_dir, period_s).start()
     t0 = time.monotonic()
     try:
@@ -225,10 +261,13 @@ def run_soak(out_dir: Path, robots: int = 50, duration_s: float = 1800.0, period
     finally:
         sampler.stop()
     wall = time.monotonic() - t0
+    warmup, pace = warmup_wall_s(warmup_sim, sampler.series, (metrics.get("ticks") or 0) * scenario.dt_s)
+    warmup = warmup_s if warmup_s is not None else warmup
     per, found = summarise(sampler.series, warmup, period_s)
     summary = {
         "robots": robots, "duration_s": duration_s, "wall_s": round(wall, 1), "period_s": period_s,
-        "warmup_s": warmup, "limit": LIMIT, "end_reason": metrics.get("end_reason"),
+        "warmup_s": warmup, "warmup_sim_s": None if warmup_s is not None else warmup_sim,
+        "pace_wall_per_sim": round(pace, 3), "limit": LIMIT, "end_reason": metrics.get("end_reason"),
         "captures": len(metrics.get("captures", [])), "epochs": len(metrics.get("groups", [])),
         "collisions": metrics.get("obstacle_collisions", 0) + metrics.get("robot_collisions", 0),
         "late_commands": metrics.get("late_commands"), "ticks": metrics.get("ticks"), **found,
@@ -241,7 +280,9 @@ def run_soak(out_dir: Path, robots: int = 50, duration_s: float = 1800.0, period
     if summary["robots_exited_early"]:
         print(f"  {summary['robots_exited_early']} robot(s) exited before the mission ended (median at "
               f"{summary['robot_exit_s_median']:.0f} s): their growth covers their life only")
-    print(f"  ended {summary['end_reason']} after {wall:.0f} s wall; robots' RSS growth after warm-up: median "
+    print(f"  ended {summary['end_reason']} after {wall:.0f} s wall ({pace:.2f} wall s per simulated s); warm-up "
+          f"{warmup:g} s wall" + (f" ({warmup_sim:g} simulated s: the History is full)" if warmup_s is None else ""))
+    print(f"  robots' RSS growth after warm-up: median "
           f"{summary['robot_rss_growth_median']}, max {summary['robot_rss_growth_max']}; descriptors max "
           f"{summary['robot_fds_growth_max']}, threads max {summary['robot_threads_growth_max']}")
     for name in ("simworld", "router", "coordinator"):
