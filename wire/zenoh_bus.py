@@ -31,8 +31,8 @@ Publishing: ``session.put`` on the key with CongestionControl.DROP, so a stalled
 blocks a publisher; no declared ``Publisher``. zenoh 1.10.2 keeps the key-expression resource of
 every ``Publisher`` ever declared, in the client's session and in the router, after its
 ``undeclare()`` (zenoh#1518): measured ~3 KB of router RSS and ~1.9 KB of the publisher's per
-distinct key, so a robot roaming over cells (one pose key per cell it visits) grew both without
-bound, while ``put`` on a key no one declared leaves nothing behind (router flat after 30,000
+distinct key, so a robot roaming over cells (one pose key per cell it visits) grew both with
+every cell it entered, while ``put`` on a key no one declared leaves nothing behind (router flat after 30,000
 distinct keys) at the same CPU per message (zenoh.md section 13).
 
 Close: ``close()`` undeclares everything then closes the session; every open bus is also
