@@ -3,7 +3,7 @@
 Starting a robot with ``python -m agent`` costs ~0.3-0.5 s of CPU in imports (numpy, zenoh,
 msgpack, the brain and the gossip) before it opens its session: 100 robots on 2 cores took
 14-21 s to tick 0. The launcher (``python -m agent.launcher``, started by the coordinator with
-pipes on its standard input and output) imports all of it once, freezes the garbage collector's
+pipes on its standard input and output) imports all of it once (``WARM_MODULES``), freezes the garbage collector's
 view of those objects (``gc.freeze``: they are never traversed, so their pages stay shared) and
 then, for every request, forks a robot that runs ``agent.process.main`` with the request's argv.
 The robots share the imported pages copy-on-write (PSS, not RSS, shows it).
@@ -41,6 +41,10 @@ import time  # noqa: E402
 import traceback  # noqa: E402
 
 TITLE_ROOM = 1024  # bytes of command line the launcher reserves for a robot's
+# everything a robot imports, the brains it imports lazily (``agent.core.robot``) among them: a
+# module a robot imports after the fork is compiled and run again in every robot (~10-30 ms of
+# CPU each, no ``.pyc`` with PYTHONDONTWRITEBYTECODE), 100 robots at once on 2 cores
+WARM_MODULES = ("agent.process", "agent.core.brain", "agent.core.fira", "wire.zenoh_bus")
 PR_SET_PDEATHSIG, PR_SET_CHILD_SUBREAPER = 1, 36
 
 
@@ -149,12 +153,18 @@ def _fork_robot(argv: list[str], log_path: str, python: str) -> int:
     return int(data)
 
 
+def warm_up() -> None:
+    """Import ``WARM_MODULES`` (zenoh among them: imported, no session opened)."""
+    import importlib
+
+    for name in WARM_MODULES:
+        importlib.import_module(name)
+
+
 def serve(python: str = sys.executable) -> int:
     """The launcher's loop (module doc)."""
     _prctl(PR_SET_PDEATHSIG, 15)  # SIGTERM when the coordinator dies
-    import agent.process  # noqa: F401 - everything a robot imports, once
-    import wire.zenoh_bus  # noqa: F401 - zenoh imported, no session opened
-
+    warm_up()
     gc.collect()
     gc.freeze()
     out = sys.stdout

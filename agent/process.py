@@ -48,6 +48,7 @@ from wire.bus import Bus, SubscriptionSet
 from wire.keys import Keys
 from wire.lifecycle import sigterm_as_keyboard_interrupt, watch_parent
 from wire.liveliness import LOCKSTEP_BEACON_WAIT_S, StableLiveliness
+from wire.startup import StartupStamps
 
 log = logging.getLogger("shoal.agent")
 
@@ -321,6 +322,8 @@ def main(argv=None) -> int:
                    help="pose subscriptions: the cells of my hearing disc (default) or every pose "
                         "(broadcast: shoal bench scale's comparison; default from SHOAL_DELIVERY)")
     args = p.parse_args(argv)
+    stamps = StartupStamps()  # for shoal bench scale only (wire.startup)
+    stamps.mark("main")
     logging.basicConfig(level=logging.WARNING, format=f"r{args.robot} %(levelname)s %(message)s")
     sigterm_as_keyboard_interrupt()
     watch_parent()
@@ -328,8 +331,10 @@ def main(argv=None) -> int:
 
     keys = Keys(args.run_id)
     bus = open_client_or_exit(args, f"r{args.robot}")
+    stamps.mark("session")
     try:
         config = fetch_config(bus, keys, args.robot) if args.config == "query" else read_config(args.config)
+        stamps.mark("config")
         if config.robot_id != args.robot:
             raise ConfigError(f"--robot {args.robot} but the config is robot {config.robot_id}'s")
     except (ConfigError, OSError, ValueError) as exc:
@@ -338,6 +343,8 @@ def main(argv=None) -> int:
         return 2
     driver = RobotDriver(RobotNode(config, keys), bus, args.delivery)
     driver.stamp_time = True
+    stamps.mark("declared")
+    stamps.write()
     try:
         reason = driver.run(args.beacon_wait_s, args.start_timeout_s)
     except KeyboardInterrupt:

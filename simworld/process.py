@@ -40,6 +40,7 @@ from wire.bus import Bus, Inbox
 from wire.keys import Keys
 from wire.lifecycle import parent_gone, sigterm_as_keyboard_interrupt, watch_parent
 from wire.liveliness import LOCKSTEP_COMMAND_WAIT_S, StableLiveliness
+from wire.startup import StartupStamps
 from wire.ticklog import TickLogWriter, encode_record
 
 log = logging.getLogger("shoal.simworld")
@@ -70,10 +71,19 @@ class SimworldDriver:
         self._outages_noted = 0
         self._lost = False  # a router outage noted, its end not yet
         self._senses: dict[str, bytes] = {}  # this tick's Sense payloads by key, for resending
+        self.stamps = StartupStamps()  # when each robot's token was first seen (wire.startup)
         self._subs = [bus.subscribe(keys.cmd_all(), self.cmd_inbox),
                       bus.subscribe(keys.ctl(), self.ctl_inbox),
-                      bus.watch_liveliness(keys.alive_all(), self.liveliness.on_change, history=True)]
+                      bus.watch_liveliness(keys.alive_all(), self._on_liveliness, history=True)]
         self.token = bus.declare_token(keys.alive_simworld())
+
+    def _on_liveliness(self, key: str, alive: bool) -> None:  # a bus thread
+        if alive:
+            try:
+                self.stamps.token_seen(self.node.keys.robot_of(key))
+            except ValueError:
+                pass  # simworld's or the coordinator's token
+        self.liveliness.on_change(key, alive)
 
     def take_inputs(self) -> None:
         """Hand liveliness news (only while the link is steady), control and command payloads
@@ -229,6 +239,8 @@ def main(argv=None) -> int:
             reason = node.close("interrupted" if node.stop_requested else
                                 "coordinator_lost" if driver.coordinator_lost() else "no_robots")
         else:
+            driver.stamps.mark("robots_up")
+            driver.stamps.write(sys.stdout)
             bus.publish(log_key, encode_record(session.header))  # live viewers: the header first
             reason = driver.run(args.deadline_s, scenario.dt_s)
     except KeyboardInterrupt:  # [edges #13] SIGTERM from the parent watch: the coordinator died

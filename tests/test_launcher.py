@@ -54,3 +54,26 @@ def test_a_robot_that_exits_is_reaped_with_its_status_and_its_output_in_its_log(
     finally:
         other.kill()
         other.wait(10)
+
+
+_IMPORTS_AFTER_WARM_UP = r"""
+import sys, tempfile
+from pathlib import Path
+import coordinator.runtime.inproc as inproc  # the harness: an in-process run drives robots as a process does
+from coordinator.bench.scale.scenario import scale_scenario
+from agent.launcher import warm_up
+warm_up()
+before = set(sys.modules)
+for method in ("shoal", "fira"):
+    inproc.run_inproc(scale_scenario(4, 0.5), Path(tempfile.mkdtemp()), method)
+print(sorted(m for m in set(sys.modules) - before if m.startswith(("agent", "wire"))))
+"""
+
+
+def test_a_forked_robot_imports_nothing_the_launcher_did_not():
+    # a module first imported after the fork is compiled and run again in every robot
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _IMPORTS_AFTER_WARM_UP], capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    assert out.strip().splitlines()[-1] == "[]"

@@ -107,8 +107,9 @@ class Swarm:
     in its own network namespace and dials the run's relay (``coordinator.runtime.netfaults``);
     ``net`` is that network layer (None otherwise). With ``remote`` (robot ids) and ``listen``
     (``tcp/ADDR:PORT``) those robots run on other hosts: the router also listens on ``listen``
-    and ``join_path`` is the join file for them (``coordinator.runtime.join``). If starting
-    fails, what started is stopped."""
+    and ``join_path`` is the join file for them (``coordinator.runtime.join``). The constructor
+    starts the router, simworld and the warm launcher; ``start_robots`` the robots, once the
+    coordinator serves their configs. If starting fails, what started is stopped."""
 
     def __init__(self, scenario: Scenario, run_dir: Path, method: str, clock: str, run_id: str,
                  security: str = "usrpwd", fault_injector: bool = False, network: bool = False,
@@ -126,6 +127,7 @@ class Swarm:
         self._files = []
         self.trust = None
         self.net = None
+        self._launcher: Optional[WarmLauncher] = None
         try:
             self._start(scenario, run_dir, method, clock, run_id, security, fault_injector, network, fault_plan)
         except BaseException:
@@ -145,6 +147,13 @@ class Swarm:
             self.extra.append(self.net.relay.proc)
             robot_endpoint = f"{'tls' if security == 'tls' else 'tcp'}/{relay}"
             extra_ips = [self.net.lab.bridge_ip]
+        env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
+        self._robot_env = dict(env, **ROBOT_ENV)
+        # robots are forked by a warm launcher (imports done once, pages shared); in network
+        # namespaces (``ip netns exec``), or with SHOAL_LAUNCHER=spawn, each is spawned. It
+        # imports while the router and simworld start
+        if self.net is None and os.environ.get("SHOAL_LAUNCHER", "warm") != "spawn":
+            self._launcher = WarmLauncher.launch(self._robot_env, logs / "launcher.log")
         local = [r for r in range(len(scenario.robots)) if r not in self.remote]
         self.trust = create_trust(run_dir, Keys(run_id), local, security, port, fault_injector, robot_endpoint,
                                   extra_ips, self.remote, self.listen)
@@ -158,7 +167,6 @@ class Swarm:
         observer = self.trust.client_config(OBSERVER)
         (run_dir / "live.json").write_text(json.dumps({"endpoint": self.endpoint, "run_id": run_id,
                                                        "zenoh_config": str(observer) if observer else None}) + "\n")
-        env = dict(os.environ, SHOAL_PARENT_PID=str(os.getpid()))
         header = header_fields(scenario, method, "processes", clock, fault_plan)
         header["security"] = security
         # with robots of other hosts, nobody gives up waiting for the first tick before the join does
@@ -167,24 +175,31 @@ class Swarm:
                                "--watch-coordinator", *waits, *self.common_args(SIMWORLD)]
         self._header = header
         self.simworld = self._spawn(self._simworld_argv, logs / "simworld.log", env, stdin_json=header)
+        self.write_pids()
         # a robot reads no file of the run: it asks the coordinator's queryable for its RobotConfig
         self.configs = robot_configs(scenario, method, clock)
-        robot_env = dict(env, **ROBOT_ENV)
-        # robots are forked by a warm launcher (imports done once, pages shared); in network
-        # namespaces (``ip netns exec``), or with SHOAL_LAUNCHER=spawn, each is spawned
-        launcher = None
-        if self.net is None and os.environ.get("SHOAL_LAUNCHER", "warm") != "spawn":
-            launcher = WarmLauncher.start(robot_env, logs / "launcher.log")
+        self._waits = waits
+        if self._launcher is not None and not self._launcher.wait_ready():
+            self._launcher = None  # robots are spawned
+
+    def start_robots(self) -> None:
+        """Start this host's robots (after the coordinator serves their configs: a robot that asked
+        before would wait out a retry), then write ``pids.json`` and, with robots of other hosts,
+        the join file. If a robot cannot be started, ``stop`` is the caller's."""
+        logs = self.run_dir / "logs"
+        launcher, self._launcher = self._launcher, None
         try:
-            for rid in local:
-                args = ["--robot", str(rid), *waits, *self.common_args(robot_identity(rid), self.robot_endpoint)]
+            for rid in sorted(self.configs):
+                if rid in self.remote:
+                    continue
+                args = ["--robot", str(rid), *self._waits, *self.common_args(robot_identity(rid), self.robot_endpoint)]
                 if launcher is not None:
                     self.robots[rid] = launcher.spawn(args, logs / f"robot-{rid}.log")
                     time.sleep(WARM_START_PACE_S)
                     continue
                 netns = self.net.exec_prefix(rid) if self.net is not None else []
                 self.robots[rid] = self._spawn([*netns, sys.executable, "-m", "agent", *args],
-                                               logs / f"robot-{rid}.log", robot_env)
+                                               logs / f"robot-{rid}.log", self._robot_env)
         finally:
             if launcher is not None:
                 launcher.close()
@@ -192,8 +207,8 @@ class Swarm:
         if self.remote:
             from coordinator.runtime.join import FILE_NAME, join_file_of, write_join_file
 
-            self.join = join_file_of(self.trust, run_id, self.listen, self.remote, self.join_timeout_s)
-            self.join_path = write_join_file(run_dir / FILE_NAME, self.join)
+            self.join = join_file_of(self.trust, self.run_id, self.listen, self.remote, self.join_timeout_s)
+            self.join_path = write_join_file(self.run_dir / FILE_NAME, self.join)
 
     def restart_router(self) -> None:
         """A new router on the same endpoint and config (clients reconnect on their own)."""
@@ -248,6 +263,9 @@ class Swarm:
     def stop(self) -> None:
         """Reap every child, stop the router, remove the secrets and the network (idempotent)."""
         try:
+            if self._launcher is not None:  # started, its robots never asked for
+                self._launcher.close()
+                self._launcher = None
             if self.net is not None:
                 self.net.finish()  # measure the network faults still active while the relay runs
             reap(self.children(), grace_s=5.0)
@@ -339,14 +357,21 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
                   fault_injector=any(f.kind == "garbage" for f in plan.faults), network=plan.network,
                   fault_plan=[f.spec for f in plan.faults], remote=remote, listen=listen,
                   join_timeout_s=join_timeout_s)
+    bus = None
     try:
         bus = ZenohBus(swarm.endpoint, name="coordinator", config_path=swarm.trust.client_config(COORDINATOR))
+        # the configs are served before the first robot starts: none asks in vain and waits a retry
+        served = {keys.config(rid): config.to_bytes() for rid, config in swarm.configs.items()}
+        config_queryable = bus.declare_queryable(keys.config_all(), lambda key, _payload: served.get(key))
+        # simworld watches this token: it ends the run (coordinator_lost) when the coordinator is gone
+        bus.declare_token(keys.alive_coordinator())
+        swarm.start_robots()
         far = RemoteRobots(bus, keys, swarm.remote, join_timeout_s) if swarm.remote else None
     except BaseException:
+        if bus is not None:
+            bus.close()
         swarm.stop()
         raise
-    # simworld watches this token: it ends the run (coordinator_lost) when the coordinator is gone
-    bus.declare_token(keys.alive_coordinator())
     if on_start is not None:
         on_start({"router": swarm.endpoint, "run_id": run_id, "security": security,
                   **({"listen": swarm.listen, "remote_robots": swarm.remote} if swarm.remote else {})})
@@ -355,10 +380,8 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
 
         print(join_instructions(swarm.join_path, swarm.join), file=sys.stderr, flush=True)
     ticks, cmds, reports = Inbox(), Inbox(), Inbox()
-    served = {keys.config(rid): config.to_bytes() for rid, config in swarm.configs.items()}
     subs = [bus.subscribe(keys.tick(), ticks), bus.subscribe(keys.cmd_all(), cmds),
-            bus.subscribe(keys.report_all(), reports),
-            bus.declare_queryable(keys.config_all(), lambda key, _payload: served.get(key))]
+            bus.subscribe(keys.report_all(), reports), config_queryable]
     guard = RejectCounter("coordinator")
     claims = ClaimTracker()
     latest_reports: dict[int, dict] = {}

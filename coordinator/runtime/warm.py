@@ -1,7 +1,8 @@
 """The coordinator's side of the warm launcher (``agent.launcher``): start it, ask it for robots,
 and hold each robot as a ``subprocess.Popen``-like handle.
 
-``WarmLauncher.start(env)`` makes this process a child subreaper and starts the launcher;
+``WarmLauncher.start(env)`` makes this process a child subreaper and starts the launcher
+(``launch`` then ``wait_ready``: the coordinator starts the router and simworld in between);
 ``spawn(argv, log_path)`` returns a ``ForkedProcess`` for a robot that is this process's child
 (re-parented: ``agent.launcher``), so ``poll``/``wait`` reap it and signals reach it as with
 ``subprocess``. ``close()`` ends the launcher (its robots live on until reaped). Where the kernel
@@ -72,20 +73,31 @@ class WarmLauncher:
     @classmethod
     def start(cls, env: dict, log_path: Path, timeout_s: float = 30.0) -> Optional["WarmLauncher"]:
         """The launcher, ready (it has imported everything), or None (module doc)."""
+        launcher = cls.launch(env, log_path)
+        return launcher if launcher is not None and launcher.wait_ready(timeout_s) else None
+
+    @classmethod
+    def launch(cls, env: dict, log_path: Path) -> Optional["WarmLauncher"]:
+        """The launcher, started and still importing (``wait_ready`` waits for it: the caller
+        starts other processes meanwhile), or None where the kernel has no subreapers."""
         if not sys.platform.startswith("linux") or not become_subreaper():
             return None
         with open(log_path, "ab") as log:
             proc = subprocess.Popen(launcher_argv(), stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
                                     env=env, start_new_session=True)
-        launcher = cls(proc)
+        return cls(proc)
+
+    def wait_ready(self, timeout_s: float = 30.0) -> bool:
+        """Wait until the launcher has imported everything; False (and the launcher ended) if it
+        does not say so within ``timeout_s``."""
         try:
-            reply = launcher._reply(timeout_s)
+            reply = self._reply(timeout_s)
         except (OSError, ValueError):
             reply = None
         if not reply or "ready" not in reply:
-            launcher.close()
-            return None
-        return launcher
+            self.close()
+            return False
+        return True
 
     def _reply(self, timeout_s: float) -> Optional[dict]:
         import select

@@ -31,6 +31,7 @@ from coordinator.bench.scale.figure import plot_study
 from coordinator.bench.scale.measure import run_one
 from coordinator.bench.scale.profile_text import write_profile
 from coordinator.bench.scale.scenario import COMM_RADIUS_M, WORLD_M
+from coordinator.bench.scale.startup import format_startup
 from coordinator.bench.scale.summary import targets_of
 from coordinator.bench.scale.table import LEGEND, format_table
 
@@ -72,6 +73,7 @@ def run_scale(out_dir: Path, robots_list: Sequence[int] = (10, 25, 50, 100), clo
                     if profiled:
                         profiler, prof_row = prof, row
                     progress(_size_line(row))
+                    progress(format_startup(row))
                     if clk == "realtime" and broken(row):
                         progress(f"  {series}: broke at N={n}; larger sizes skipped")
                         break

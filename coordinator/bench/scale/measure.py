@@ -25,6 +25,7 @@ from coordinator.bench.scale.observer import RunObserver
 from coordinator.bench.scale.profiler import Profiler
 from coordinator.bench.scale.scenario import scale_scenario
 from coordinator.bench.scale.scenario import warm_tick as steady_from
+from coordinator.bench.scale.startup import startup_timeline
 from coordinator.bench.scale.timeline import tick_timeline
 from wire.ticklog import load_run
 
@@ -82,6 +83,7 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     # launch (router, simworld, N robots) until the first tick event: process startup + token wait
     firsts = [smp[0] for p in sampler.by_role("simworld") for smp in p.samples if smp[2] is not None][:1]
     row["launch_to_first_tick_s"] = round(firsts[0] - machine.t_start, 1) if firsts else None
+    row["startup"] = startup_timeline(run_dir, machine.t_start, firsts[0] if firsts else None, sampler)
     steady = obs.steady_rates(warm_tick)
     row.update(fields.message_fields(metrics, steady))
     row["breakdown"] = breakdown_fields(snaps, steady, n)
