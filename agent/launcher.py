@@ -13,8 +13,12 @@ launcher imports ``zenoh`` but never opens a session, and it is single-threaded;
 opens its own session after the fork. BLAS pools are set to one thread before numpy loads.
 
 Protocol (one JSON object per line): the launcher prints ``{"ready": pid}``; each request
-``{"argv": [...], "log": path}`` is answered ``{"pid": robot pid}`` or ``{"error": text}``.
-End of input ends the launcher (its parent is gone or done).
+``{"id": any, "argv": [...], "log": path}`` is forked at once and answered, once its robot is set
+up, ``{"id": its id, "pid": robot pid}`` or ``{"id": its id, "error": text}`` (``id`` is
+optional). Requests are pipelined: the coordinator sends the next without waiting for a reply,
+and replies come in the order the robots got set up, so a swarm's forks are not one round trip
+each through four processes (on a loaded machine each hop waits for a CPU). End of input ends
+the launcher, once the robots it forked have been answered for (its parent is gone or done).
 
 Each robot is forked twice (launcher -> short-lived middle -> robot, the middle exits at once),
 so the robot is re-parented to the nearest *child subreaper*: the coordinator marks itself one
@@ -39,6 +43,7 @@ import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
+from typing import Iterable  # noqa: E402
 
 TITLE_ROOM = 1024  # bytes of command line the launcher reserves for a robot's
 # everything a robot imports, the brains it imports lazily (``agent.core.robot``) among them: a
@@ -126,31 +131,37 @@ def _robot(argv: list[str], log_path: str, middle: int, python: str, ready_fd: i
             os._exit(code)
 
 
-def _fork_robot(argv: list[str], log_path: str, python: str) -> int:
-    """Fork a robot (through a middle process, module doc); its pid, once it is set up (its
-    command line rewritten, its output on its log)."""
+def _fork_robot(argv: list[str], log_path: str, python: str, inherited: Iterable[int] = ()) -> tuple[int, int]:
+    """Fork a robot through a middle process (module doc) without waiting for it: returns (the
+    read end of the pipe the robot writes its pid to once it is set up, the middle's pid).
+    ``inherited``: descriptors the children must not keep (the pipes of robots still starting)."""
     r, w = os.pipe()
     middle = os.fork()
-    if middle == 0:  # the middle: fork the robot, tell its pid, go
+    if middle == 0:  # the middle: fork the robot, go
         try:
             os.close(r)
+            for fd in inherited:
+                os.close(fd)
             me = os.getpid()
             if os.fork() == 0:
                 _robot(argv, log_path, me, python, w)
         finally:
             os._exit(0)
     os.close(w)
-    data = b""
-    while True:
-        chunk = os.read(r, 64)
-        if not chunk:
-            break
-        data += chunk
-    os.close(r)
-    os.waitpid(middle, 0)
-    if not data:
-        raise OSError("the robot died before it was set up")
-    return int(data)
+    return r, middle
+
+
+class _Starting:
+    """A robot forked, its pid not yet told: what the launcher reads from its pipe."""
+
+    def __init__(self, req_id, middle: int) -> None:
+        self.req_id, self.middle, self.data = req_id, middle, b""
+
+    def reply(self) -> dict:
+        """Once its pipe is closed: the pid the robot told, or why there is none."""
+        os.waitpid(self.middle, 0)
+        out = {"pid": int(self.data)} if self.data else {"error": "OSError: the robot died before it was set up"}
+        return out if self.req_id is None else {"id": self.req_id, **out}
 
 
 def warm_up() -> None:
@@ -162,22 +173,48 @@ def warm_up() -> None:
 
 
 def serve(python: str = sys.executable) -> int:
-    """The launcher's loop (module doc)."""
+    """The launcher's loop (module doc): requests are read as they come and each is forked at
+    once; a reply is written when its robot is set up, so replies may come out of order (each
+    names its request's ``id``)."""
+    import select
+
     _prctl(PR_SET_PDEATHSIG, 15)  # SIGTERM when the coordinator dies
     warm_up()
     gc.collect()
     gc.freeze()
     out = sys.stdout
-    out.write(json.dumps({"ready": os.getpid()}) + "\n")
-    out.flush()
-    for line in sys.stdin:
-        try:
-            req = json.loads(line)
-            reply = {"pid": _fork_robot([str(a) for a in req["argv"]], str(req["log"]), python)}
-        except Exception as exc:  # a bad request or a failed fork is answered, never fatal
-            reply = {"error": f"{type(exc).__name__}: {exc}"}
+
+    def answer(reply: dict) -> None:
         out.write(json.dumps(reply) + "\n")
         out.flush()
+
+    answer({"ready": os.getpid()})
+    starting: dict[int, _Starting] = {}  # pipe read end -> its robot
+    buf, eof = b"", False
+    while not eof or starting:
+        ready, _w, _x = select.select([*starting, *([] if eof else [0])], [], [])
+        for fd in ready:
+            if fd != 0:
+                chunk = os.read(fd, 64)
+                if chunk:
+                    starting[fd].data += chunk
+                    continue
+                os.close(fd)
+                answer(starting.pop(fd).reply())
+                continue
+            chunk = os.read(0, 65536)
+            eof = not chunk
+            buf += chunk
+            while b"\n" in buf:
+                line, buf = buf.split(b"\n", 1)
+                req_id = None
+                try:
+                    req = json.loads(line)
+                    req_id = req.get("id")
+                    r, middle = _fork_robot([str(a) for a in req["argv"]], str(req["log"]), python, starting)
+                    starting[r] = _Starting(req_id, middle)
+                except Exception as exc:  # a bad request or a failed fork is answered, never fatal
+                    answer({**({} if req_id is None else {"id": req_id}), "error": f"{type(exc).__name__}: {exc}"})
     return 0
 
 

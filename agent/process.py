@@ -76,6 +76,7 @@ class RobotDriver:
         self.liveliness = StableLiveliness(bus.connected, settle_s=bus.liveliness_settle_s)
         self.cpu_us: dict[str, int] = {}  # main-thread CPU per phase of ``run`` (module doc)
         self.stamp_time = False  # processes stamp beacons with CLOCK_MONOTONIC (latency); in-process: 0
+        self.startup: Optional[StartupStamps] = None  # a process's start-up stamps, written after tick 0
         self._last: dict[str, tuple[str, bytes]] = {}  # "beacon" / "cmd" -> what I published last
         # liveliness with history: a loss is news only of a token I was told of (StableLiveliness),
         # and simworld's and the earlier robots' tokens were declared before I subscribed
@@ -176,6 +177,10 @@ class RobotDriver:
                 self.begin(sense)
                 self._count("begin", clock() - t0)
                 self._wait_ready(beacon_wait_s)
+                if self.startup is not None:
+                    self.startup.mark("tick0")
+                    self.startup.write()
+                    self.startup = None
         finally:
             self.publish([self.node.report()])
 
@@ -287,11 +292,16 @@ def read_config(source: str) -> RobotConfig:
     return RobotConfig.from_dict(json.loads(text))
 
 
-def fetch_config(bus: Bus, keys: Keys, robot_id: int, timeout_s: float = 60.0) -> RobotConfig:
+def fetch_config(bus: Bus, keys: Keys, robot_id: int, timeout_s: float = 60.0,
+                 stamps: Optional[StartupStamps] = None) -> RobotConfig:
     """My ``RobotConfig`` from the coordinator's queryable (``Keys.config``), asked again until it
-    answers or ``timeout_s`` passes (the coordinator may still be starting)."""
+    answers or ``timeout_s`` passes (the coordinator may still be starting; the processes runtime
+    serves the configs before it starts a robot). Each query is counted in ``stamps``
+    (``config_queries``)."""
     deadline = time.monotonic() + timeout_s
     while True:
+        if stamps is not None:
+            stamps.count("config_queries")
         replies = bus.query(keys.config(robot_id), timeout_s=1.0)
         if replies:
             config = RobotConfig.from_bytes(replies[0][1])
@@ -333,7 +343,7 @@ def main(argv=None) -> int:
     bus = open_client_or_exit(args, f"r{args.robot}")
     stamps.mark("session")
     try:
-        config = fetch_config(bus, keys, args.robot) if args.config == "query" else read_config(args.config)
+        config = fetch_config(bus, keys, args.robot, stamps=stamps) if args.config == "query" else read_config(args.config)
         stamps.mark("config")
         if config.robot_id != args.robot:
             raise ConfigError(f"--robot {args.robot} but the config is robot {config.robot_id}'s")
@@ -345,6 +355,7 @@ def main(argv=None) -> int:
     driver.stamp_time = True
     stamps.mark("declared")
     stamps.write()
+    driver.startup = stamps
     try:
         reason = driver.run(args.beacon_wait_s, args.start_timeout_s)
     except KeyboardInterrupt:

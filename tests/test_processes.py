@@ -275,3 +275,19 @@ def test_readme_quick_start(tmp_path):
     assert str(out) in r.stdout and "all foraged" in r.stdout
     m = json.loads((out / "metrics.json").read_text())
     assert m["runtime"] == "processes" and m["robots"] == 9 and m["all_foraged"]
+
+
+def test_every_robot_asks_for_its_config_once_and_simworld_sees_every_token(tmp_path):
+    """Start-up without retries: the coordinator serves the configs before the first robot
+    starts, so each robot's one query is answered (``wire.startup`` stamps in its log)."""
+    from wire.startup import read_stamps
+
+    scenario = load_scenario_text(RANDOM_A.replace("max_time_s = 40", "max_time_s = 0.5"), "rand-a-short")
+    _run(scenario, tmp_path, "processes")
+    robots = {int(p.stem.split("-")[1]): read_stamps(p) for p in (tmp_path / "logs").glob("robot-*.log")}
+    assert sorted(robots) == list(range(6))
+    assert {r: s["counts"]["config_queries"] for r, s in robots.items()} == {r: 1 for r in range(6)}
+    assert all(s["main"] <= s["session"] <= s["config"] <= s["declared"] <= s["tick0"] for s in robots.values())
+    world = read_stamps(tmp_path / "logs" / "simworld.log")
+    assert sorted(int(r) for r in world["tokens"]) == list(range(6))
+    assert max(world["tokens"].values()) <= world["robots_up"]

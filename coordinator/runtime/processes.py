@@ -25,6 +25,7 @@ from coordinator.runtime.configs import header_fields, robot_configs
 from coordinator.runtime.faults import ClaimTracker, FaultInjector, FaultPlan
 from coordinator.runtime.run import RunFailed
 from coordinator.runtime.trust import create_trust
+from coordinator.runtime.startwindow import StartWindow
 from coordinator.runtime.warm import WarmLauncher
 from wire.acl import COORDINATOR, FAULT_INJECTOR, OBSERVER, SIMWORLD, robot_identity
 from simworld.scenario import Scenario
@@ -39,10 +40,6 @@ from wire.messages import Cmd, Control, Report, TickEvent
 # a robot's allocator: two malloc arenas, not one per zenoh thread (each thread that allocates
 # would get its own and keep its pages)
 ROBOT_ENV = {"MALLOC_ARENA_MAX": os.environ.get("MALLOC_ARENA_MAX", "2")}
-# forked robots start in ~40 ms of CPU each (session, config, subscriptions): at most ~50 a
-# second on 2 cores. All 200 at once starved the coordinator's session past its 1 s lease
-# before tick 0 (simworld then ends the run: coordinator_lost)
-WARM_START_PACE_S = float(os.environ.get("SHOAL_START_PACE_S", "0.015"))
 
 
 def free_port() -> int:
@@ -182,26 +179,38 @@ class Swarm:
         if self._launcher is not None and not self._launcher.wait_ready():
             self._launcher = None  # robots are spawned
 
-    def start_robots(self) -> None:
+    def start_robots(self, window: Optional[StartWindow] = None) -> None:
         """Start this host's robots (after the coordinator serves their configs: a robot that asked
-        before would wait out a retry), then write ``pids.json`` and, with robots of other hosts,
-        the join file. If a robot cannot be started, ``stop`` is the caller's."""
+        before would wait out a retry), at most ``window.size`` starting at once, then write
+        ``pids.json`` and, with robots of other hosts, the join file. If a robot cannot be
+        started, ``stop`` is the caller's."""
         logs = self.run_dir / "logs"
         launcher, self._launcher = self._launcher, None
+        requests: dict[int, int] = {}  # robot -> its launcher request, answered at the end
         try:
             for rid in sorted(self.configs):
                 if rid in self.remote:
                     continue
                 args = ["--robot", str(rid), *self._waits, *self.common_args(robot_identity(rid), self.robot_endpoint)]
+                if window is not None:
+                    window.wait_room()
+                    window.asked(rid)
                 if launcher is not None:
-                    self.robots[rid] = launcher.spawn(args, logs / f"robot-{rid}.log")
-                    time.sleep(WARM_START_PACE_S)
+                    requests[rid] = launcher.request(args, logs / f"robot-{rid}.log")
                     continue
                 netns = self.net.exec_prefix(rid) if self.net is not None else []
                 self.robots[rid] = self._spawn([*netns, sys.executable, "-m", "agent", *args],
                                                logs / f"robot-{rid}.log", self._robot_env)
+            for rid, req in requests.items():
+                self.robots[rid] = launcher.result(req)
         finally:
             if launcher is not None:
+                for rid, req in requests.items():  # every robot forked is reaped by ``stop``
+                    if rid not in self.robots:
+                        try:
+                            self.robots[rid] = launcher.result(req, timeout_s=5.0)
+                        except RuntimeError:
+                            pass
                 launcher.close()
         self.write_pids()
         if self.remote:
@@ -365,7 +374,9 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
         config_queryable = bus.declare_queryable(keys.config_all(), lambda key, _payload: served.get(key))
         # simworld watches this token: it ends the run (coordinator_lost) when the coordinator is gone
         bus.declare_token(keys.alive_coordinator())
-        swarm.start_robots()
+        window = StartWindow(keys)
+        tokens = bus.watch_liveliness(keys.alive_all(), window.on_liveliness, history=True)
+        swarm.start_robots(window)
         far = RemoteRobots(bus, keys, swarm.remote, join_timeout_s) if swarm.remote else None
     except BaseException:
         if bus is not None:
@@ -381,7 +392,7 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
         print(join_instructions(swarm.join_path, swarm.join), file=sys.stderr, flush=True)
     ticks, cmds, reports = Inbox(), Inbox(), Inbox()
     subs = [bus.subscribe(keys.tick(), ticks), bus.subscribe(keys.cmd_all(), cmds),
-            bus.subscribe(keys.report_all(), reports), config_queryable]
+            bus.subscribe(keys.report_all(), reports), config_queryable, tokens]
     guard = RejectCounter("coordinator")
     claims = ClaimTracker()
     latest_reports: dict[int, dict] = {}

@@ -3,7 +3,8 @@ and hold each robot as a ``subprocess.Popen``-like handle.
 
 ``WarmLauncher.start(env)`` makes this process a child subreaper and starts the launcher
 (``launch`` then ``wait_ready``: the coordinator starts the router and simworld in between);
-``spawn(argv, log_path)`` returns a ``ForkedProcess`` for a robot that is this process's child
+``spawn(argv, log_path)`` (``request`` then ``result``: many requests may be in flight)
+returns a ``ForkedProcess`` for a robot that is this process's child
 (re-parented: ``agent.launcher``), so ``poll``/``wait`` reap it and signals reach it as with
 ``subprocess``. ``close()`` ends the launcher (its robots live on until reaped). Where the kernel
 has no subreapers, or the launcher does not start, ``start`` returns None and the caller spawns
@@ -69,6 +70,10 @@ class ForkedProcess:
 class WarmLauncher:
     def __init__(self, proc: subprocess.Popen) -> None:
         self.proc = proc
+        self._buf = b""  # what the launcher wrote past its last line read
+        self._next_id = 0
+        self._argv: dict[int, list[str]] = {}  # request id -> the robot's command line
+        self._replies: dict[object, dict] = {}  # replies read before their ``result`` asked
 
     @classmethod
     def start(cls, env: dict, log_path: Path, timeout_s: float = 30.0) -> Optional["WarmLauncher"]:
@@ -100,22 +105,49 @@ class WarmLauncher:
         return True
 
     def _reply(self, timeout_s: float) -> Optional[dict]:
+        """The launcher's next line as JSON, None if none comes within ``timeout_s`` (or it ended).
+        Read with ``os.read`` and split here: several replies may come in one read."""
         import select
 
-        ready, _w, _x = select.select([self.proc.stdout], [], [], timeout_s)
-        if not ready:
-            return None
-        line = self.proc.stdout.readline()
-        return json.loads(line) if line else None
+        end = time.monotonic() + timeout_s
+        fd = self.proc.stdout.fileno()
+        while b"\n" not in self._buf:
+            ready, _w, _x = select.select([fd], [], [], max(end - time.monotonic(), 0.0))
+            if not ready:
+                return None
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                return None
+            self._buf += chunk
+        line, self._buf = self._buf.split(b"\n", 1)
+        return json.loads(line)
+
+    def request(self, argv: list[str], log_path: Path) -> int:
+        """Ask for a robot running ``python -m agent argv`` (argv without the interpreter and
+        ``-m agent``) without waiting for it; ``result`` takes the request id this returns."""
+        self._next_id += 1
+        self.proc.stdin.write((json.dumps({"id": self._next_id, "argv": argv, "log": str(log_path)}) + "\n").encode())
+        self.proc.stdin.flush()
+        self._argv[self._next_id] = [sys.executable, "-m", "agent", *argv]
+        return self._next_id
+
+    def result(self, req_id: int, timeout_s: float = 30.0) -> ForkedProcess:
+        """The robot of request ``req_id``, once the launcher tells its pid (other replies read
+        meanwhile are kept for their own ``result``)."""
+        end = time.monotonic() + timeout_s
+        while req_id not in self._replies:
+            reply = self._reply(max(end - time.monotonic(), 0.0))
+            if reply is None:
+                raise RuntimeError(f"the warm launcher did not answer request {req_id} within {timeout_s:g} s")
+            self._replies[reply.get("id")] = reply
+        reply = self._replies.pop(req_id)
+        if "pid" not in reply:
+            raise RuntimeError(f"the warm launcher could not start a robot: {reply.get('error')}")
+        return ForkedProcess(int(reply["pid"]), self._argv.pop(req_id))
 
     def spawn(self, argv: list[str], log_path: Path, timeout_s: float = 30.0) -> ForkedProcess:
-        """A robot running ``python -m agent argv`` (argv without the interpreter and ``-m agent``)."""
-        self.proc.stdin.write((json.dumps({"argv": argv, "log": str(log_path)}) + "\n").encode())
-        self.proc.stdin.flush()
-        reply = self._reply(timeout_s)
-        if not reply or "pid" not in reply:
-            raise RuntimeError(f"the warm launcher could not start a robot: {reply and reply.get('error')}")
-        return ForkedProcess(int(reply["pid"]), [sys.executable, "-m", "agent", *argv])
+        """A robot running ``python -m agent argv``, once it is set up (``request`` + ``result``)."""
+        return self.result(self.request(argv, log_path), timeout_s)
 
     def close(self) -> None:
         """End the launcher and reap it (idempotent)."""

@@ -10,7 +10,9 @@ log (``wire.startup``), in ``scale.json`` row ``startup`` and one line per size.
   ``first_tick`` (the first tick event heard);
 - ``phase_s``: the same per robot as durations, ``[p50, max]``: ``open`` (main to session),
   ``config`` (session to config), ``declare`` (config to declared), ``seen`` (declared to
-  simworld seeing the token);
+  simworld seeing the token), ``tick0`` (declared to its first command published);
+- ``phase_cpu_s``: a robot's CPU (all its threads) in those phases, ``[p50, max]``, and
+  ``to_tick0``, all of it from its start (the fork) to its first command;
 - ``robots``: how many robots wrote stamps;
 - ``cpu_s`` (with a ``proc_stats.ChildSampler``): CPU seconds each process had used by the
   first tick (its last ``/proc`` sample before it): ``robot`` ``[p50, max]``, ``robots`` (their
@@ -26,9 +28,9 @@ from coordinator.bench.scale.proc_stats import ChildSampler
 from coordinator.bench.scale.timeline import quantile
 from wire.startup import read_stamps
 
-ROBOT_PHASES = ("main", "session", "config", "declared")
+ROBOT_PHASES = ("main", "session", "config", "declared", "tick0")
 DURATIONS = (("open", "main", "session"), ("config", "session", "config"), ("declare", "config", "declared"),
-             ("seen", "declared", "token_seen"))
+             ("seen", "declared", "token_seen"), ("tick0", "declared", "tick0"))
 
 
 def startup_timeline(run_dir: Path, launch_s: float, first_tick_s: Optional[float],
@@ -52,12 +54,16 @@ def startup_timeline(run_dir: Path, launch_s: float, first_tick_s: Optional[floa
     def spread(xs: list[float]) -> Optional[list[float]]:
         return [round(quantile(xs, 0.5), 3), round(max(xs), 3)] if xs else None
 
-    at = {p: spread([s[p] - launch_s for s in robots.values() if p in s]) for p in (*ROBOT_PHASES, "token_seen")}
+    at = {p: spread([s[p] - launch_s for s in robots.values() if p in s]) for p in (*ROBOT_PHASES[:4], "token_seen", "tick0")}
     at["robots_up"] = round(world["robots_up"] - launch_s, 3) if "robots_up" in world else None
     at["first_tick"] = round(first_tick_s - launch_s, 3) if first_tick_s is not None else None
     phase = {name: spread([s[b] - s[a] for s in robots.values() if a in s and b in s])
              for name, a, b in DURATIONS}
-    out = {"robots": len(robots), "at_s": at, "phase_s": phase}
+    cpus = [s.get("cpu_s") or {} for s in robots.values()]
+    phase_cpu = {name: spread([c[b] - c[a] for c in cpus if a in c and b in c])
+                 for name, a, b in DURATIONS if b != "token_seen"}
+    phase_cpu["to_tick0"] = spread([c["tick0"] for c in cpus if "tick0" in c])
+    out = {"robots": len(robots), "at_s": at, "phase_s": phase, "phase_cpu_s": phase_cpu}
     if sampler is not None and first_tick_s is not None:
         out["cpu_s"] = _cpu_to(sampler, first_tick_s, spread)
     return out
@@ -82,8 +88,10 @@ def format_startup(row: dict) -> str:
     parts = [f"{p} {v[0]:.2f}/{v[1]:.2f}" for p, v in at.items() if isinstance(v, list)]
     parts += [f"{p} {at[p]:.2f}" for p in ("robots_up", "first_tick") if at.get(p) is not None]
     dur = [f"{p} {v[0]:.3f}/{v[1]:.3f}" for p, v in tl["phase_s"].items() if v]
+    pcpu = [f"{p} {1e3 * v[0]:.1f}/{1e3 * v[1]:.1f}" for p, v in (tl.get("phase_cpu_s") or {}).items() if v]
     cpu = tl.get("cpu_s")
     return (f"  start-up (s after launch, p50/max over {tl['robots']} robots): " + ", ".join(parts)
             + "\n  start-up phases (s, p50/max): " + ", ".join(dur)
+            + "\n  robot CPU in them (ms, p50/max): " + ", ".join(pcpu)
             + (f"\n  CPU s by tick 0: robot {cpu['robot']} (p50/max), robots {cpu['robots']}, router {cpu['router']}, "
                f"simworld {cpu['simworld']}" if cpu else ""))
