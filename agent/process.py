@@ -6,7 +6,8 @@ make-before-break), its liveliness token, and moves payloads between inboxes and
 never blocks and keeps no tick logic: the in-process runner calls it tick by tick on the
 in-memory bus, and ``run`` below loops it on zenoh, waiting where a process must:
 
-1. wait for a ``Sense`` (``start_timeout_s`` for the first, then 30 s of a present world);
+1. wait for a ``Sense`` (``start_timeout_s`` for the first, then 30 s of a present world; until the
+   first, liveliness news wakes nobody: ``Wakeup.quiet``);
 2. ``begin_tick``: publish my beacon, move my cell subscriptions;
 3. wait, bounded by ``beacon_wait_s``, until the node is ``ready()`` (lockstep), taking beacons;
 4. ``decide``: publish ``Cmd(t)``.
@@ -167,7 +168,11 @@ class RobotDriver:
         clock = time.thread_time_ns
         try:
             while True:
+                # before tick 0 the swarm's tokens come up one by one and nothing waits on them:
+                # they are taken when a wait runs out (every RESEND_S) or the Sense comes
+                self.wakeup.quiet = Wakeup.LIVELINESS if first else 0
                 sense = self._wait_sense(start_timeout_s if first else 30.0)
+                self.wakeup.quiet = 0
                 if self.node.stopped:
                     return "stopped"
                 if sense is None:

@@ -12,6 +12,11 @@ what came, and set the one event the driver waits on when the driver has somethi
 - the last of the beacons the driver said it ``expect``s arrived, told by the sender id at the
   end of the pose key (``SignalInbox(wakeup, Wakeup.BEACON)``): no decoding on the bus thread.
 
+A reason in ``quiet`` is noted but wakes nobody: the driver finds it in what ``wait`` returns
+when something else ends the wait or the wait runs out (a robot waiting for its first ``Sense``
+keeps liveliness quiet: N robots starting one after another would otherwise wake each other
+N^2 / 2 times, ~0.3 ms of CPU each, before tick 0).
+
 The key says who sent a sample, not which tick it is of, so a stale duplicate can end a wait
 early; the driver then finds its node not ready and expects again (one wake-up more, never one
 lost). The driver's loop is: ``begin_round()``, ``expect(missing)``, drain its inboxes (telling
@@ -36,6 +41,7 @@ class Wakeup:
         self._lock = threading.Lock()
         self._reasons = 0
         self._awaited: Optional[set[str]] = None  # sender ids (as in keys) still expected
+        self.quiet = 0  # reasons noted (``wait`` returns them) that do not end a wait themselves
         self.wakeups = 0  # waits that ended on a notification
         self.timeouts = 0  # waits that ran out
 
@@ -59,7 +65,8 @@ class Wakeup:
     def notify(self, reason: int) -> None:
         with self._lock:
             self._reasons |= reason
-        self._event.set()
+        if reason & ~self.quiet:
+            self._event.set()
 
     def beacon_from(self, key: str) -> None:
         """A sample on a pose key (``.../<sender>``) arrived."""

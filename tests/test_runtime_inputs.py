@@ -3,6 +3,8 @@ ticks must not take over a run, faults naming unknown robots fail at start."""
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
 from agent.node import RobotNode
@@ -148,6 +150,36 @@ def test_a_robot_learns_the_tokens_declared_before_it_started_and_their_loss():
     world.undeclare()
     driver.take_liveliness()
     assert not driver.world_present()
+    driver.close()
+
+
+def test_a_robot_waiting_for_its_first_sense_is_not_woken_by_the_swarm_coming_up():
+    """Before tick 0 the swarm's tokens come up one by one and a waiting robot acts on none of
+    them: they wake nobody (``Wakeup.quiet``; N robots would wake each other N^2 / 2 times) and
+    are taken when the wait runs out, so the robot still knows them, and their loss is news."""
+    import threading
+
+    from agent.process import RobotDriver
+    from wire.memory_bus import MemoryNetwork
+
+    net = MemoryNetwork(0)
+    net.endpoint("simworld").declare_token(KEYS.alive_simworld())  # the world is there: waits keep their bound
+    driver = RobotDriver(_robot("lockstep", robot=0), net.endpoint("r0"))
+    swarm = net.endpoint("swarm")
+    tokens = []
+
+    def come_up() -> None:
+        time.sleep(0.1)  # while the robot waits for its first Sense
+        tokens.extend(swarm.declare_token(KEYS.alive(r)) for r in range(1, 31))
+
+    threading.Thread(target=come_up).start()
+    assert driver.run(beacon_wait_s=4.5, start_timeout_s=0.6) == "no_sense"
+    assert driver.wakeup.wakeups == 0 and driver.wakeup.timeouts >= 1
+    assert len(tokens) == 30
+    tokens[4].undeclare()  # robot 5's token: news, it was taken
+    time.sleep(driver.liveliness.settle_s)
+    driver.take_liveliness()
+    assert driver.node.gone == {5}
     driver.close()
 
 

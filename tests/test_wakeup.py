@@ -62,3 +62,15 @@ def test_stop_expecting_ignores_late_beacons():
     w.stop_expecting()
     inbox.put(KEY.format(1), b"x")
     assert w.wait(0.0) == 0
+
+
+def test_a_quiet_reason_wakes_nobody_but_is_returned_with_the_next_wait():
+    w = Wakeup()
+    w.quiet = Wakeup.LIVELINESS
+    w.begin_round()
+    w.notify(Wakeup.LIVELINESS)
+    assert w.wait(0.0) == Wakeup.LIVELINESS and w.timeouts == 1 and w.wakeups == 0  # noted, ran out
+    w.begin_round()
+    w.notify(Wakeup.LIVELINESS)
+    w.notify(Wakeup.SENSE)  # a loud reason ends the wait, and brings the quiet one along
+    assert w.wait(1.0) == Wakeup.SENSE | Wakeup.LIVELINESS and w.wakeups == 1
