@@ -162,6 +162,9 @@ class SimworldDriver:
                 self._wait_ready(time.monotonic() + deadline_s)
                 self.publish(node.advance())
                 next_wall = time.monotonic()
+                if tick == 0 and "tick0" not in self.stamps.marks:  # tick 0 is done (wire.startup)
+                    self.stamps.mark("tick0")
+                    self.stamps.write(sys.stdout)
             else:
                 # fixed wall rate; after an overrun, resynchronise instead of bursting to catch up
                 next_wall = max(next_wall + dt_s, time.monotonic())

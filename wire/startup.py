@@ -3,7 +3,7 @@
 A robot process marks ``main`` (forked or spawned, arguments parsed), ``session`` (its zenoh
 session open), ``config`` (its ``RobotConfig`` in hand) and ``declared`` (subscriptions and
 liveliness token declared) and ``tick0`` (its first command published); simworld marks ``robots_up`` (every robot's token seen: tick 0 may
-start) and, per robot, when that robot's token was first seen (``tokens``). Each process writes
+start), ``tick0`` (tick 0 advanced: every command of it in) and, per robot, when that robot's token was first seen (``tokens``). Each process writes
 its stamps as one line of its log (a robot at ``declared`` and again at ``tick0``): ``STARTUP_PREFIX`` then a JSON object of seconds on
 ``CLOCK_MONOTONIC`` (system-wide, so the stamps of all processes of a host compare) with, under
 ``cpu_s``, the process's CPU seconds (all its threads) at each mark and, under ``counts``, how

@@ -5,9 +5,11 @@ log (``wire.startup``), in ``scale.json`` row ``startup`` and one line per size.
 
 - ``at_s``: when, after launch, the robots passed each phase (``main``: forked and running,
   ``session``: zenoh session open, ``config``: ``RobotConfig`` in hand, ``declared``:
-  subscriptions and token declared, ``token_seen``: simworld first saw its token), each as
-  ``[p50, max]`` over the robots, then simworld's ``robots_up`` (every token seen) and the bench's
-  ``first_tick`` (the first tick event heard);
+  subscriptions and token declared, ``token_seen``: simworld first saw its token, ``tick0``: its
+  first command published), each as ``[p50, max]`` over the robots, then simworld's
+  ``world_robots_up`` (every token seen) and ``world_tick0`` (tick 0 advanced), and the bench's
+  ``first_tick`` (the first tick event heard, by the ``/proc`` sampler's clock: up to a sampling
+  period late, and more when the sampler is starved; ``row["launch_to_first_tick_s"]``);
 - ``phase_s``: the same per robot as durations, ``[p50, max]``: ``open`` (main to session),
   ``config`` (session to config), ``declare`` (config to declared), ``seen`` (declared to
   simworld seeing the token), ``tick0`` (declared to its first command published);
@@ -55,7 +57,8 @@ def startup_timeline(run_dir: Path, launch_s: float, first_tick_s: Optional[floa
         return [round(quantile(xs, 0.5), 3), round(max(xs), 3)] if xs else None
 
     at = {p: spread([s[p] - launch_s for s in robots.values() if p in s]) for p in (*ROBOT_PHASES[:4], "token_seen", "tick0")}
-    at["robots_up"] = round(world["robots_up"] - launch_s, 3) if "robots_up" in world else None
+    for mark in ("robots_up", "tick0"):
+        at["world_" + mark] = round(world[mark] - launch_s, 3) if mark in world else None
     at["first_tick"] = round(first_tick_s - launch_s, 3) if first_tick_s is not None else None
     phase = {name: spread([s[b] - s[a] for s in robots.values() if a in s and b in s])
              for name, a, b in DURATIONS}
@@ -86,7 +89,7 @@ def format_startup(row: dict) -> str:
         return "  start-up: no stamps"
     at = tl["at_s"]
     parts = [f"{p} {v[0]:.2f}/{v[1]:.2f}" for p, v in at.items() if isinstance(v, list)]
-    parts += [f"{p} {at[p]:.2f}" for p in ("robots_up", "first_tick") if at.get(p) is not None]
+    parts += [f"{p} {at[p]:.2f}" for p in ("world_robots_up", "world_tick0", "first_tick") if at.get(p) is not None]
     dur = [f"{p} {v[0]:.3f}/{v[1]:.3f}" for p, v in tl["phase_s"].items() if v]
     pcpu = [f"{p} {1e3 * v[0]:.1f}/{1e3 * v[1]:.1f}" for p, v in (tl.get("phase_cpu_s") or {}).items() if v]
     cpu = tl.get("cpu_s")
