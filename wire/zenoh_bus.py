@@ -93,7 +93,10 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> ze
     return cfg
 
 
-CONNECT_TIMEOUT_SECURE_MS = 10_000  # an authenticated client that is refused fails instead of retrying forever
+# an authenticated client that is refused fails instead of retrying forever; not sooner: 200 robots
+# starting on a loaded 2-core machine (load 36 before they came) waited more than 10 s for the
+# router to open their sessions, and 19 of them gave up (shoal bench scale --robots 200)
+CONNECT_TIMEOUT_SECURE_MS = 30_000
 
 
 def write_config(path: str | Path, base: str | Path, overrides: dict[str, Any]) -> Path:

@@ -42,6 +42,9 @@ from wire.messages import Cmd, Control, Report, TickEvent
 ROBOT_ENV = {"MALLOC_ARENA_MAX": os.environ.get("MALLOC_ARENA_MAX", "2")}
 
 
+COORDINATOR_LEASE_MS = 3000  # as simworld's own (simworld.process)
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -368,7 +371,11 @@ def run_processes(scenario: Scenario, run_dir: Path, method: str, plan: FaultPla
                   join_timeout_s=join_timeout_s)
     bus = None
     try:
-        bus = ZenohBus(swarm.endpoint, name="coordinator", config_path=swarm.trust.client_config(COORDINATOR))
+        # the coordinator's lease is simworld's (3 s), longer than a robot's: simworld ends the run
+        # when the coordinator's token is lost, and a start-up burst of 200 robots on 2 cores (with
+        # the scale bench's samplers in this very process) must not make it look lost
+        bus = ZenohBus(swarm.endpoint, name="coordinator", config_path=swarm.trust.client_config(COORDINATOR),
+                       lease_ms=COORDINATOR_LEASE_MS)
         # the configs are served before the first robot starts: none asks in vain and waits a retry
         served = {keys.config(rid): config.to_bytes() for rid, config in swarm.configs.items()}
         config_queryable = bus.declare_queryable(keys.config_all(), lambda key, _payload: served.get(key))

@@ -25,7 +25,7 @@ from wire.keys import Keys
 # router (session, config query: a robot is ~20 ms of CPU but ~0.4 s from fork to token on a
 # loaded 2-core machine, and a window of 8 started only ~20 robots a second), few enough that
 # the coordinator's and simworld's sessions always get a core within their lease
-START_WINDOW = int(os.environ.get("SHOAL_START_WINDOW", "0")) or 16 * (os.cpu_count() or 1)
+START_WINDOW = int(os.environ.get("SHOAL_START_WINDOW", "0")) or 8 * (os.cpu_count() or 1)
 ROOM_WAIT_S = 5.0
 
 
