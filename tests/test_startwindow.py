@@ -56,3 +56,16 @@ def test_the_timeline_puts_every_robot_phase_after_launch(tmp_path):
     assert tl["at_s"]["first_tick"] == 6.0
     assert tl["phase_s"]["open"] == [0.1, 0.1] and tl["phase_s"]["seen"] == [0.2, 0.2]
     assert tl["phase_cpu_s"]["declare"] == [0.012, 0.012] and tl["phase_cpu_s"]["to_tick0"] == [0.03, 0.03]
+
+
+def test_an_early_exit_is_told_by_its_logs_last_line_not_by_its_stamps(tmp_path):
+    from types import SimpleNamespace
+
+    from coordinator.bench.scale.row import early_exits
+
+    (tmp_path / "logs").mkdir()
+    (tmp_path / "logs" / "robot-3.log").write_text("r3: error: config: no config\n" + StartupStamps().line() + "\n")
+    gone = SimpleNamespace(robot=3, gone=True, gone_progress=None)
+    sampler = SimpleNamespace(by_role=lambda role: [gone] if role == "robot" else [])
+    assert early_exits(sampler, tmp_path, last_tick=10) == [
+        {"robot": 3, "at_tick": None, "log_tail": "r3: error: config: no config"}]

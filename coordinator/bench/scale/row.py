@@ -32,6 +32,7 @@ from typing import Optional
 
 from coordinator.bench.scale import proc_stats
 from coordinator.bench.scale.proc_stats import ChildSampler
+from wire.startup import STARTUP_PREFIX
 
 _MESSAGE_KEYS = ("msgs_out_per_robot_tick", "bytes_out_per_robot_tick", "msgs_in_per_robot_tick",
                  "bytes_in_per_robot_tick", "pose_received_per_robot_tick", "in_range_per_robot_tick",
@@ -192,11 +193,12 @@ def message_fields(metrics: dict, steady: Optional[dict]) -> dict:
 
 def early_exits(sampler: ChildSampler, run_dir: Path, last_tick: int) -> list[dict]:
     """Robot processes that exited while the run still went on (a crash at import, a kill, ...),
-    with the last line of their log."""
+    with the last line of their log (its start-up stamps aside: ``wire.startup``)."""
     early = []
     for p in sorted(sampler.by_role("robot"), key=lambda p: p.robot):
         if p.gone and (p.gone_progress is None or p.gone_progress < last_tick):
             log = Path(run_dir) / "logs" / f"robot-{p.robot}.log"
-            tail = log.read_text(errors="replace").strip().splitlines()[-1:] if log.exists() else []
+            lines = log.read_text(errors="replace").strip().splitlines() if log.exists() else []
+            tail = [ln for ln in lines if not ln.startswith(STARTUP_PREFIX)][-1:]  # not its start-up stamps
             early.append({"robot": p.robot, "at_tick": p.gone_progress, "log_tail": tail[0] if tail else ""})
     return early
