@@ -6,7 +6,8 @@ make-before-break), its liveliness token, and moves payloads between inboxes and
 never blocks and keeps no tick logic: the in-process runner calls it tick by tick on the
 in-memory bus, and ``run`` below loops it on zenoh, waiting where a process must:
 
-1. wait for a ``Sense`` (``start_timeout_s`` for the first, then 30 s of a present world);
+1. wait for a ``Sense`` (``start_timeout_s`` for the first, then 30 s of a present world; until the
+   first, liveliness news wakes nobody: ``Wakeup.quiet``);
 2. ``begin_tick``: publish my beacon, move my cell subscriptions;
 3. wait, bounded by ``beacon_wait_s``, until the node is ``ready()`` (lockstep), taking beacons;
 4. ``decide``: publish ``Cmd(t)``.
@@ -48,6 +49,7 @@ from wire.bus import Bus, SubscriptionSet
 from wire.keys import Keys
 from wire.lifecycle import sigterm_as_keyboard_interrupt, watch_parent
 from wire.liveliness import LOCKSTEP_BEACON_WAIT_S, StableLiveliness
+from wire.startup import StartupStamps
 
 log = logging.getLogger("shoal.agent")
 
@@ -75,6 +77,7 @@ class RobotDriver:
         self.liveliness = StableLiveliness(bus.connected, settle_s=bus.liveliness_settle_s)
         self.cpu_us: dict[str, int] = {}  # main-thread CPU per phase of ``run`` (module doc)
         self.stamp_time = False  # processes stamp beacons with CLOCK_MONOTONIC (latency); in-process: 0
+        self.startup: Optional[StartupStamps] = None  # a process's start-up stamps, written after tick 0
         self._last: dict[str, tuple[str, bytes]] = {}  # "beacon" / "cmd" -> what I published last
         # liveliness with history: a loss is news only of a token I was told of (StableLiveliness),
         # and simworld's and the earlier robots' tokens were declared before I subscribed
@@ -165,7 +168,11 @@ class RobotDriver:
         clock = time.thread_time_ns
         try:
             while True:
+                # before tick 0 the swarm's tokens come up one by one and nothing waits on them:
+                # they are taken when a wait runs out (every RESEND_S) or the Sense comes
+                self.wakeup.quiet = Wakeup.LIVELINESS if first else 0
                 sense = self._wait_sense(start_timeout_s if first else 30.0)
+                self.wakeup.quiet = 0
                 if self.node.stopped:
                     return "stopped"
                 if sense is None:
@@ -175,6 +182,10 @@ class RobotDriver:
                 self.begin(sense)
                 self._count("begin", clock() - t0)
                 self._wait_ready(beacon_wait_s)
+                if self.startup is not None:
+                    self.startup.mark("tick0")
+                    self.startup.write()
+                    self.startup = None
         finally:
             self.publish([self.node.report()])
 
@@ -286,11 +297,16 @@ def read_config(source: str) -> RobotConfig:
     return RobotConfig.from_dict(json.loads(text))
 
 
-def fetch_config(bus: Bus, keys: Keys, robot_id: int, timeout_s: float = 60.0) -> RobotConfig:
+def fetch_config(bus: Bus, keys: Keys, robot_id: int, timeout_s: float = 60.0,
+                 stamps: Optional[StartupStamps] = None) -> RobotConfig:
     """My ``RobotConfig`` from the coordinator's queryable (``Keys.config``), asked again until it
-    answers or ``timeout_s`` passes (the coordinator may still be starting)."""
+    answers or ``timeout_s`` passes (the coordinator may still be starting; the processes runtime
+    serves the configs before it starts a robot). Each query is counted in ``stamps``
+    (``config_queries``)."""
     deadline = time.monotonic() + timeout_s
     while True:
+        if stamps is not None:
+            stamps.count("config_queries")
         replies = bus.query(keys.config(robot_id), timeout_s=1.0)
         if replies:
             config = RobotConfig.from_bytes(replies[0][1])
@@ -321,6 +337,8 @@ def main(argv=None) -> int:
                    help="pose subscriptions: the cells of my hearing disc (default) or every pose "
                         "(broadcast: shoal bench scale's comparison; default from SHOAL_DELIVERY)")
     args = p.parse_args(argv)
+    stamps = StartupStamps()  # for shoal bench scale only (wire.startup)
+    stamps.mark("main")
     logging.basicConfig(level=logging.WARNING, format=f"r{args.robot} %(levelname)s %(message)s")
     sigterm_as_keyboard_interrupt()
     watch_parent()
@@ -328,8 +346,10 @@ def main(argv=None) -> int:
 
     keys = Keys(args.run_id)
     bus = open_client_or_exit(args, f"r{args.robot}")
+    stamps.mark("session")
     try:
-        config = fetch_config(bus, keys, args.robot) if args.config == "query" else read_config(args.config)
+        config = fetch_config(bus, keys, args.robot, stamps=stamps) if args.config == "query" else read_config(args.config)
+        stamps.mark("config")
         if config.robot_id != args.robot:
             raise ConfigError(f"--robot {args.robot} but the config is robot {config.robot_id}'s")
     except (ConfigError, OSError, ValueError) as exc:
@@ -338,6 +358,9 @@ def main(argv=None) -> int:
         return 2
     driver = RobotDriver(RobotNode(config, keys), bus, args.delivery)
     driver.stamp_time = True
+    stamps.mark("declared")
+    stamps.write()
+    driver.startup = stamps
     try:
         reason = driver.run(args.beacon_wait_s, args.start_timeout_s)
     except KeyboardInterrupt:
