@@ -11,7 +11,7 @@ The launcher (``run_agents``), from the join file (``coordinator.runtime.join``)
 2. writes, in a private temporary folder (0700, deleted at exit), this host's router config
    (``deploy/router-joined.json5``: loopback listener, dials the run's router as ``mesh``, its own
    ACL ``wire.acl.joined_acl``), one zenoh client config per robot and its own;
-3. starts the router (``coordinator.runtime.processes.Router``) and the robot processes as its
+3. starts the router (``coordinator.runtime.children.Router``) and the robot processes as its
    clients (``python -m agent``: they ask the coordinator's queryable for their config over the
    mesh and read no file); the robots' output goes to this process's standard error, or to
    ``logs/robot-<id>.log`` with ``logs``;
@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from coordinator.runtime.join import JoinError, JoinFile, format_robot_ids, read_join_file
-from coordinator.runtime.processes import ROBOT_ENV, Router, free_port, reap
+from coordinator.runtime.children import ROBOT_ENV, Router, free_port, reap
 from wire.acl import AGENTS, MESH, joined_acl, robot_identity
 from wire.bus import BusError, Inbox
 from wire.codec import RejectCounter
