@@ -15,14 +15,15 @@ in-memory bus, and ``run`` below loops it on zenoh, waiting where a process must
 The waits never poll and never wake per message: the inboxes tell one ``agent.wakeup.Wakeup``
 what came, and the main thread is woken when its ``Sense`` (or a control message, or liveliness
 news) is in and when the last beacon the node is missing is in: about two wake-ups a tick, plus
-one every ``RESEND_S`` of a wait. Each phase's CPU time (``time.thread_time``: the main thread
+one per resend of a wait (``wire.resend``). Each phase's CPU time (``time.thread_time``: the main thread
 only) and the wake-ups are counted in the report (``cpu_us_<phase>``, ``wakeups``,
 ``wait_timeouts``), so ``shoal bench scale`` can say where a robot's tick goes.
 
 Nothing lost in lockstep: zenoh keeps nothing for a peer that is away, so while the world is
 absent (my router link is down, or simworld's liveliness token is gone: a restart) the waits of
 steps 1 and 3 do not run out, and what I sent last (my beacon while I wait for beacons, my
-beacon and command while I wait for the next ``Sense``) is sent again every ``RESEND_S``, byte for byte:
+beacon and command while I wait for the next ``Sense``) is sent again, byte for byte, on a
+``wire.resend.ResendSchedule`` (0.5 s into the wait, then at doubling intervals up to 2 s):
 receivers keep one beacon per (sender, tick) and one command per tick, so duplicates change
 nothing. Liveliness news is taken through ``wire.liveliness.StableLiveliness``, so a router
 outage does not look like every robot dying.
@@ -49,12 +50,12 @@ from wire.bus import Bus, SubscriptionSet
 from wire.keys import Keys
 from wire.lifecycle import sigterm_as_keyboard_interrupt, watch_parent
 from wire.liveliness import LOCKSTEP_BEACON_WAIT_S, StableLiveliness
+from wire.resend import ResendSchedule
 from wire.startup import StartupStamps
 
 log = logging.getLogger("shoal.agent")
 
 WORLD_CHECK_S = 0.1  # a wait looks at the router link and simworld's token at most this often
-RESEND_S = 0.5  # a wait this long sends my last beacon or command again (idempotent)
 OUTAGE_CAP_S = 120.0  # a world absent this long is gone for good: stop waiting for it
 
 
@@ -169,7 +170,7 @@ class RobotDriver:
         try:
             while True:
                 # before tick 0 the swarm's tokens come up one by one and nothing waits on them:
-                # they are taken when a wait runs out (every RESEND_S) or the Sense comes
+                # they are taken when a wait runs out (at each resend) or the Sense comes
                 self.wakeup.quiet = Wakeup.LIVELINESS if first else 0
                 sense = self._wait_sense(start_timeout_s if first else 30.0)
                 self.wakeup.quiet = 0
@@ -200,7 +201,7 @@ class RobotDriver:
     def _wait_sense(self, timeout_s: float):
         start = time.monotonic()
         deadline = start + timeout_s
-        next_resend = start + RESEND_S
+        resends = ResendSchedule(start)
         world = _WorldWatch(self, start)
         clock = time.thread_time_ns
         wake = self.wakeup
@@ -216,14 +217,13 @@ class RobotDriver:
             if sense is not None:
                 return sense
             now = time.monotonic()
-            if now >= next_resend:  # my beacon or command may have gone into a gap
+            if resends.take(now):  # my beacon or command may have gone into a gap
                 self.resend("beacon")  # a neighbour may still wait for it
                 self.resend("cmd")
-                next_resend = now + RESEND_S
             deadline = world.extend(deadline, now, timeout_s)
             if now >= deadline:
                 return None
-            reasons = wake.wait(self._wait_s(min(deadline, next_resend) - now))
+            reasons = wake.wait(self._wait_s(min(deadline, resends.due_s) - now))
 
     def _wait_s(self, wait_s: float) -> float:
         """A wait no longer than ``wait_s`` nor past the moment a held liveliness loss is due."""
@@ -233,7 +233,7 @@ class RobotDriver:
     def _wait_ready(self, beacon_wait_s: float) -> None:
         start = time.monotonic()
         deadline = start + beacon_wait_s
-        next_resend = start + RESEND_S
+        resends = ResendSchedule(start)
         world = _WorldWatch(self, start)
         clock = time.thread_time_ns
         wake = self.wakeup
@@ -252,15 +252,14 @@ class RobotDriver:
                 self._finish_counted()
                 return
             now = time.monotonic()
-            if now >= next_resend:  # my beacon may have gone into a gap
+            if resends.take(now):  # my beacon may have gone into a gap
                 self.resend("beacon")
-                next_resend = now + RESEND_S
             deadline = world.extend(deadline, now, beacon_wait_s)
             if now >= deadline:
                 wake.stop_expecting()
                 self._finish_counted(timed_out=True)
                 return
-            reasons = wake.wait(self._wait_s(min(deadline, next_resend) - now))
+            reasons = wake.wait(self._wait_s(min(deadline, resends.due_s) - now))
 
     def _finish_counted(self, timed_out: bool = False) -> None:
         clock = time.thread_time_ns

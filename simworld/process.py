@@ -14,8 +14,9 @@ in-process runner calls it tick by tick, and ``run`` below loops it on zenoh:
 
 Nothing lost in lockstep: while the router link is down (and for the grace after it is back,
 ``wire.liveliness``) the tick deadline does not run and liveliness losses are not taken as
-deaths; every ``RESEND_S`` of waiting, the ``Sense`` of the robots whose command is missing is
-sent again (a robot keeps one ``Sense`` per tick). The outage is noted in the tick log
+deaths; while it waits, the ``Sense`` of the robots whose command is missing is sent again on a
+``wire.resend.ResendSchedule`` (0.5 s into the wait, then at doubling intervals up to 2 s; a
+robot keeps one ``Sense`` per tick). The outage is noted in the tick log
 (``router_lost``, ``router_back``). A restarted simworld (``--resume``) rebuilds its world from
 its own tick log and goes on from the last tick it logged completely (``simworld.recovery``).
 
@@ -40,12 +41,12 @@ from wire.bus import Bus, Inbox
 from wire.keys import Keys
 from wire.lifecycle import parent_gone, sigterm_as_keyboard_interrupt, watch_parent
 from wire.liveliness import LOCKSTEP_COMMAND_WAIT_S, StableLiveliness
+from wire.resend import ResendSchedule
 from wire.startup import StartupStamps
 from wire.ticklog import TickLogWriter, encode_record
 
 log = logging.getLogger("shoal.simworld")
 
-RESEND_S = 0.5  # a lockstep wait this long sends the missing robots their Sense again
 COORDINATOR_GRACE_S = 2.0  # [edges #13] the world holds still this long for a vanished coordinator
 
 
@@ -177,7 +178,7 @@ class SimworldDriver:
 
     def _wait_ready(self, deadline: float) -> None:
         budget = deadline - time.monotonic()
-        next_resend = time.monotonic() + RESEND_S
+        resends = ResendSchedule(time.monotonic())
         while True:
             self.take_inputs()
             now = time.monotonic()
@@ -185,11 +186,10 @@ class SimworldDriver:
                 deadline = max(deadline, now + budget)  # the deadline runs only while the link is up
             if self.node.ready() or now >= deadline:
                 return
-            if now >= next_resend:
+            if resends.take(now):
                 keys = self.node.keys
                 self.publish([(keys.sense(r), self._senses[keys.sense(r)]) for r in self.node.missing()
                               if keys.sense(r) in self._senses])
-                next_resend = now + RESEND_S
             item = self.cmd_inbox.get(timeout_s=min(0.02, max(deadline - time.monotonic(), 0)))
             if item is not None:
                 self.node.on_cmd(*item)
