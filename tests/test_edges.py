@@ -553,10 +553,12 @@ def test_a_sigkilled_coordinator_ends_the_run_in_seconds(tmp_path):
 @pytest.mark.slow
 def test_a_stopped_coordinator_is_lost_through_its_token_past_the_acl(tmp_path):
     """SIGSTOP keeps the coordinator's process (no parent watch fires) but its zenoh lease runs
-    out: simworld sees the token vanish through the run's ACL, holds, then ends the run."""
+    out: simworld sees the token vanish through the run's ACL, holds, then ends the run. paper-4.3
+    (650 ticks): its lockstep ticks on after the stop for longer than the coordinator's 3 s lease
+    (paper-4.2's 253 ticks foraged first once that lease was 3 s, not 2)."""
     out = tmp_path / "s"
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    p = subprocess.Popen([sys.executable, "-m", "coordinator", "run", "paper-4.2", "--out", str(out), "--quiet"],
+    p = subprocess.Popen([sys.executable, "-m", "coordinator", "run", "paper-4.3", "--out", str(out), "--quiet"],
                          env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120
