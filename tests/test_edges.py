@@ -563,7 +563,7 @@ def test_a_stopped_coordinator_is_lost_through_its_token_past_the_acl(tmp_path):
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not ((out / "ticks.log").is_file()
-                                                   and (out / "ticks.log").stat().st_size > 40_000):
+                                                   and (out / "ticks.log").stat().st_size > 10_000):
             time.sleep(0.1)
         p.send_signal(signal.SIGSTOP)
         stopped_at = time.monotonic()
