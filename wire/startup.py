@@ -1,16 +1,16 @@
 """Start-up stamps: the moments a process passes its start-up phases, for ``shoal bench scale``.
 
 A robot process marks ``main`` (forked or spawned, arguments parsed), ``session`` (its zenoh
-session open), ``config`` (its ``RobotConfig`` in hand) and ``declared`` (subscriptions and
-liveliness token declared) and ``tick0`` (its first command published); simworld marks ``robots_up`` (every robot's token seen: tick 0 may
-start), ``tick0`` (tick 0 advanced: every command of it in) and, per robot, when that robot's token was first seen (``tokens``). Each process writes
-its stamps as one line of its log (a robot at ``declared`` and again at ``tick0``): ``STARTUP_PREFIX`` then a JSON object of seconds on
-``CLOCK_MONOTONIC`` (system-wide, so the stamps of all processes of a host compare) with, under
-``cpu_s``, the process's CPU seconds (all its threads) at each mark and, under ``counts``, how
-often it did something (a robot's ``config_queries``: one unless it asked before the
-coordinator served the configs), and
-``read_stamps`` finds that line again. The stamps are for measuring only: nothing of a run
-depends on them.
+session open), ``config`` (its ``RobotConfig`` in hand), ``declared`` (subscriptions and liveliness
+token declared) and ``tick0`` (its first command published); simworld marks ``robots_up`` (every
+robot's token seen: tick 0 may start), ``tick0`` (tick 0 advanced: every command of it in) and,
+per robot, when that robot's token was first seen (``tokens``). Each process writes its stamps as
+one line of its log (a robot at ``declared`` and again at ``tick0``): ``STARTUP_PREFIX`` then a
+JSON object of seconds on ``CLOCK_MONOTONIC`` (system-wide, so the stamps of all processes of a
+host compare) with, under ``cpu_s``, the process's CPU seconds (all its threads) at each mark and,
+under ``counts``, how often it did something (a robot's ``config_queries``: one unless it asked
+before the coordinator served the configs). ``read_stamps`` finds that line again. The stamps are
+for measuring only: nothing of a run depends on them.
 """
 
 from __future__ import annotations

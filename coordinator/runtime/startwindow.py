@@ -49,15 +49,18 @@ class StartWindow:
             self._up.add(rid)
             self._cond.notify_all()
 
+    def _starting_locked(self) -> int:
+        return len(self._asked - self._up)
+
     def starting(self) -> int:
         """Robots asked for whose token has not been seen yet."""
         with self._cond:
-            return len(self._asked - self._up)
+            return self._starting_locked()
 
     def wait_room(self, timeout_s: float = ROOM_WAIT_S) -> bool:
         """Block until fewer than ``size`` robots are starting; False if ``timeout_s`` passed first."""
         with self._cond:
-            return self._cond.wait_for(lambda: len(self._asked - self._up) < self.size, timeout_s)
+            return self._cond.wait_for(lambda: self._starting_locked() < self.size, timeout_s)
 
     def asked(self, robot_id: int) -> None:
         """Robot ``robot_id`` has been asked for (forked or spawned)."""
