@@ -506,6 +506,44 @@ def test_memory_drop_is_seeded_and_deterministic():
     assert c.payloads() != runs[0]
 
 
+def test_memory_literal_heads():
+    from wire.memory_bus import literal_head
+
+    assert literal_head("a/b/c") == "a/b/c"
+    assert literal_head("a/b/*") == "a/b"
+    assert literal_head("a/**/c") == "a"
+    assert literal_head("a/x$*/c") == "a"
+    assert literal_head("**") == ""
+
+
+def test_memory_routes_by_head_in_declaration_order_without_a_scan(monkeypatch):
+    # a publish looks at the subscriptions whose literal head prefixes its key, not at all of them
+    # (in-process runs at 100 robots hold thousands of cell subscriptions), and delivers in
+    # declaration order whatever the heads
+    import wire.memory_bus as memory_bus
+
+    net = MemoryNetwork(seed=1)
+    a, b = net.endpoint("a"), net.endpoint("b")
+    got: list[str] = []
+    for expr, name in ((K.pose(3, 4, 7), "exact"), (K.run_all(), "run"), (K.cell_subscription(3, 4), "cell"),
+                       ("**", "all")):
+        b.subscribe(expr, lambda key, payload, name=name: got.append(name))
+    for cx in range(50):
+        for cy in range(50):
+            b.subscribe(K.cell_subscription(100 + cx, cy), lambda key, payload: got.append("elsewhere"))
+    calls = []
+    real = memory_bus.key_matches
+    monkeypatch.setattr(memory_bus, "key_matches", lambda e, k: calls.append(e) or real(e, k))
+    a.publish(K.pose(3, 4, 7), b"x")
+    assert got == ["exact", "run", "cell", "all"]
+    assert len(calls) <= 4
+    sub = b.subscribe(K.cell_subscription(3, 4), lambda key, payload: got.append("late"))
+    sub.undeclare()
+    got.clear()
+    a.publish(K.pose(3, 4, 7), b"y")
+    assert got == ["exact", "run", "cell", "all"]
+
+
 def test_memory_drop_applies_only_to_matching_keys_and_can_be_removed():
     net = MemoryNetwork(seed=1)
     rule = net.drop(K.cmd_all(), 1.0)

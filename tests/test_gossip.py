@@ -660,14 +660,16 @@ def _history_bytes(ticks: int) -> int:
 
     from agent.core.gossip.history import History
 
+    # only what this loop and the History allocate: tracemalloc sees every thread, and a thread
+    # an earlier test left behind may allocate meanwhile
+    mine = [tracemalloc.Filter(True, __file__), tracemalloc.Filter(True, "*/agent/core/gossip/history.py")]
     tracemalloc.start()
     try:
-        base = tracemalloc.get_traced_memory()[0]
         h = History()
         for t in range(ticks):
             heard = tuple(range(t // 20 % 3, 10 + t // 20 % 3))  # a fresh tuple each tick, as the node makes
             h.note(t, 0.01 * t, 100.0 - 0.01 * t, heard)
-        held = tracemalloc.get_traced_memory()[0] - base
+        held = sum(s.size for s in tracemalloc.take_snapshot().filter_traces(mine).statistics("filename"))
         assert len(h) == min(ticks, h.ticks_kept)
         return held
     finally:

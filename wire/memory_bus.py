@@ -45,6 +45,17 @@ from .bus import (
 log = logging.getLogger("shoal.wire.memory")
 
 
+def literal_head(key_expr: str) -> str:
+    """The chunks of ``key_expr`` before its first chunk with a wildcard, joined by '/' ('' if
+    the first chunk has one; the whole expression if none does). Every key the expression
+    matches starts with these chunks, so it is the expression's place in the route index."""
+    chunks = key_expr.split("/")
+    for i, chunk in enumerate(chunks):
+        if "*" in chunk:
+            return "/".join(chunks[:i])
+    return key_expr
+
+
 class Rule:
     def __init__(self, net: "MemoryNetwork", kind: str, **params: Any) -> None:
         self.net, self.kind, self.params = net, kind, params
@@ -122,7 +133,7 @@ class MemoryNetwork:
         self._seq = itertools.count()
         self._endpoints: dict[str, MemoryBus] = {}
         self._subs: list[_Sub] = []
-        self._routes: dict[str, list[_Sub]] = {}  # key -> matching subscriptions, in declaration order
+        self._by_head: dict[str, dict[int, _Sub]] = {}  # literal_head(expr) -> {seq: subscription}
         self._tokens: list[_Token] = []
         self._watchers: list[_Watcher] = []
         self._queryables: list[_Queryable] = []
@@ -197,12 +208,7 @@ class MemoryNetwork:
         now: list[tuple[Target, str, bytes]] = []
         with self._lock:
             self.stats["published"] += 1
-            route = self._routes.get(key)
-            if route is None:
-                if len(self._routes) > 65_536:  # keys a hostile publisher invents: keep the cache bounded
-                    self._routes.clear()
-                route = self._routes[key] = [s for s in self._subs if key_matches(s.key_expr, key)]
-            for sub in route:
+            for sub in self._route(key):
                 if sub.remote_only and sub.bus is sender:
                     continue
                 if self._partitions and self._blocked(sender.name, sub.bus.name):
@@ -255,6 +261,21 @@ class MemoryNetwork:
     def pending(self) -> int:
         return len(self._pending)
 
+    def _route(self, key: str) -> list[_Sub]:
+        """The subscriptions matching concrete ``key``, in declaration order. Only those whose
+        literal head (``literal_head``) is a chunk prefix of ``key`` can match it, so the index
+        is looked up once per prefix: no scan of every subscription per key."""
+        index = self._by_head
+        found = list(index.get("", {}).values())
+        pos = key.find("/")
+        while pos >= 0:
+            found += index.get(key[:pos], {}).values()
+            pos = key.find("/", pos + 1)
+        found += index.get(key, {}).values()
+        route = [s for s in found if key_matches(s.key_expr, key)]
+        route.sort(key=lambda s: s.seq)
+        return route
+
     # -- declarations --------------------------------------------------------------------
     def _subscribe(self, bus: "MemoryBus", key_expr: str, target: Target, remote_only: bool) -> _Sub:
         check_key_expr(key_expr)
@@ -264,19 +285,23 @@ class MemoryNetwork:
             bus._check_open()
             sub = _Sub(bus, key_expr, target, remote_only, next(self._seq))
             self._subs.append(sub)
-            for key, route in self._routes.items():  # the newest subscription goes last, as in _subs
-                if key_matches(key_expr, key):
-                    route.append(sub)
+            self._by_head.setdefault(literal_head(key_expr), {})[sub.seq] = sub
             return sub
+
+    def _unindex(self, sub: _Sub) -> None:
+        head = literal_head(sub.key_expr)
+        subs = self._by_head.get(head)
+        if subs is not None:
+            subs.pop(sub.seq, None)
+            if not subs:
+                del self._by_head[head]
 
     def _undeclare_sub(self, sub: _Sub) -> None:
         with self._lock:
             if sub.active:
                 sub.active = False
                 self._subs.remove(sub)
-                for route in self._routes.values():
-                    if sub in route:
-                        route.remove(sub)
+                self._unindex(sub)
 
     def _declare_token(self, bus: "MemoryBus", key: str) -> _Token:
         check_key(key)
@@ -368,7 +393,7 @@ class MemoryNetwork:
             for s in [s for s in self._subs if s.bus is bus]:
                 s.active = False
                 self._subs.remove(s)
-                self._routes.clear()
+                self._unindex(s)
             for w in [w for w in self._watchers if w.bus is bus]:
                 w.active = False
                 self._watchers.remove(w)
