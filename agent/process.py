@@ -45,7 +45,6 @@ from typing import Optional
 
 from agent.config import ConfigError, RobotConfig
 from agent.node import Outgoing, RobotNode
-from agent.scheduling import yield_main_thread
 from agent.wakeup import SignalInbox, Wakeup
 from wire.bus import Bus, SubscriptionSet
 from wire.keys import Keys
@@ -359,7 +358,6 @@ def main(argv=None) -> int:
     driver = RobotDriver(RobotNode(config, keys), bus, args.delivery)
     driver.stamp_time = True
     stamps.mark("declared")
-    yield_main_thread()  # zenoh's threads (all declared now) before my decisions: agent.scheduling
     stamps.write()
     driver.startup = stamps
     try:
