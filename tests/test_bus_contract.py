@@ -507,7 +507,7 @@ def test_memory_drop_is_seeded_and_deterministic():
 
 
 def test_memory_literal_heads():
-    from wire.memory_bus import literal_head
+    from wire.bus import literal_head
 
     assert literal_head("a/b/c") == "a/b/c"
     assert literal_head("a/b/*") == "a/b"

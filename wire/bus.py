@@ -114,6 +114,17 @@ def _chunk_matches(pat: str, chunk: str) -> bool:
     return _glob(pat, chunk)
 
 
+def literal_head(key_expr: str) -> str:
+    """The chunks of ``key_expr`` before its first chunk with a wildcard, joined by '/' ('' if
+    the first chunk has one; the whole expression if none does). Every key the expression
+    matches starts with these chunks: the in-memory bus routes by it (``wire.memory_bus``)."""
+    chunks = key_expr.split("/")
+    for i, chunk in enumerate(chunks):
+        if "*" in chunk:
+            return "/".join(chunks[:i])
+    return key_expr
+
+
 @lru_cache(maxsize=65536)
 def key_matches(expr: str, key: str) -> bool:
     """True if concrete ``key`` is matched by key expression ``expr`` (zenoh semantics)."""

@@ -40,20 +40,10 @@ from .bus import (
     check_key,
     check_key_expr,
     key_matches,
+    literal_head,
 )
 
 log = logging.getLogger("shoal.wire.memory")
-
-
-def literal_head(key_expr: str) -> str:
-    """The chunks of ``key_expr`` before its first chunk with a wildcard, joined by '/' ('' if
-    the first chunk has one; the whole expression if none does). Every key the expression
-    matches starts with these chunks, so it is the expression's place in the route index."""
-    chunks = key_expr.split("/")
-    for i, chunk in enumerate(chunks):
-        if "*" in chunk:
-            return "/".join(chunks[:i])
-    return key_expr
 
 
 class Rule:
