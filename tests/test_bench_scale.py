@@ -9,7 +9,8 @@ import pytest
 from agent.core.gossip import quiet_payload_bound_bytes
 from coordinator.bench.reelect import nearest_rank, run_reelect
 from coordinator.bench.scale.bench import broken, run_scale
-from coordinator.bench.scale.breakdown import ThreadSnapshots, breakdown_fields, format_breakdown, thread_kind
+from coordinator.bench.scale.breakdown import (ThreadSnapshots, breakdown_fields, format_breakdown,
+                                               format_robot_threads, thread_kind)
 from coordinator.bench.scale.profile_text import summarise_stacks
 from coordinator.bench.scale.scenario import scale_scenario
 from coordinator.bench.scale.table import format_table
@@ -84,6 +85,11 @@ def test_breakdown_splits_a_robot_tick_by_thread_and_phase():
     assert ms["total"] == 40.0 and ms["main_decide"] == 10.0 and ms["main_other"] == 3.0
     assert b["main_switches_per_tick"] == 2.0 and b["main_runq_ms_per_tick"] == 2.0
     assert b["driver_wakeups_per_tick"] == 2.5
+    # by thread name: rx-0 took 0.1 s and was scheduled in 20 times over the 20 robot ticks
+    assert b["robot_threads"]["rx-0"] == {"ms": 5.0, "switches": 1.0}
+    assert b["robot_threads"]["python"]["ms"] == 20.0
+    line = format_robot_threads({"breakdown": b})
+    assert line.index("python 20.000 ms") < line.index("rx-0 5.000 ms / 1.0 sw")
     table = format_breakdown([{"robots": 2, "delivery": "broadcast", "security": "tls", "breakdown": b}])
     assert "2 broadcast tls" in table and "40.00" in table
     assert breakdown_fields(ThreadSnapshots(), steady, 2) == {}

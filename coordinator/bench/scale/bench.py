@@ -26,7 +26,7 @@ from typing import Sequence
 
 from coordinator.bench.harness import BenchOutput, progress
 from coordinator.bench.scale.breakdown import LEGEND as BREAKDOWN_LEGEND
-from coordinator.bench.scale.breakdown import format_breakdown
+from coordinator.bench.scale.breakdown import format_breakdown, format_robot_threads
 from coordinator.bench.scale.figure import plot_study
 from coordinator.bench.scale.measure import run_one
 from coordinator.bench.scale.profile_text import write_profile
@@ -73,6 +73,7 @@ def run_scale(out_dir: Path, robots_list: Sequence[int] = (10, 25, 50, 100), clo
                     if profiled:
                         profiler, prof_row = prof, row
                     progress(_size_line(row))
+                    progress(format_robot_threads(row))
                     progress(format_startup(row))
                     if clk == "realtime" and broken(row):
                         progress(f"  {series}: broke at N={n}; larger sizes skipped")

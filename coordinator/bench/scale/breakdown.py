@@ -98,6 +98,9 @@ def breakdown_fields(snaps: ThreadSnapshots, steady: Optional[dict], n: int) -> 
             part = thread_kind(name) if role == "robot" else role
             for k, v in ((part, c1 - c0), (f"{part}|wait", w1 - w0), (f"{part}|switches", n1 - n0)):
                 sums[k] = sums.get(k, 0.0) + v
+            if role == "robot":  # by thread name too (rx-0, tx-0, ...): which of zenoh's threads
+                for k, v in ((f"thread:{name}", c1 - c0), (f"thread:{name}|switches", n1 - n0)):
+                    sums[k] = sums.get(k, 0.0) + v
     if robots == 0:
         return {}
     rt = robots * ticks  # robot ticks in the window
@@ -114,6 +117,8 @@ def breakdown_fields(snaps: ThreadSnapshots, steady: Optional[dict], n: int) -> 
         out["driver_wakeups_per_tick"] = round(steady.get("driver_wakeups", 0.0), 2)
     parts["total"] = round(sum(parts[k] for k in ("main", "zenoh", "py_threads", "router", "simworld")), 3)
     out["ms"] = parts
+    out["robot_threads"] = {k[len("thread:"):]: {"ms": ms(k), "switches": round(sums.get(k + "|switches", 0.0) / rt, 2)}
+                            for k in sorted(sums) if k.startswith("thread:") and "|" not in k}
     out["main_switches_per_tick"] = round(sums.get("main|switches", 0.0) / rt, 2)
     out["robot_switches_per_tick"] = round(sum(sums.get(f"{k}|switches", 0.0) for k in
                                                ("main", "zenoh", "py_threads")) / rt, 2)
@@ -151,3 +156,14 @@ def format_breakdown(rows: list[dict]) -> str:
                       "wk": b.get("driver_wakeups_per_tick", float("nan")), "sw": b["main_switches_per_tick"],
                       "rq": b["main_runq_ms_per_tick"]})
     return format_table(_COLUMNS, lines) if lines else "(no breakdown: no run reached two snapshots)"
+
+
+def format_robot_threads(row: dict) -> str:
+    """One line: a robot's CPU per robot tick (ms) and times scheduled in per tick, by thread name
+    (``python`` the main thread, ``rx-0`` ... zenoh's), largest first."""
+    threads = (row.get("breakdown") or {}).get("robot_threads") or {}
+    if not threads:
+        return "  robot threads: -"
+    parts = [f"{name} {v['ms']:.3f} ms / {v['switches']:.1f} sw"
+             for name, v in sorted(threads.items(), key=lambda kv: -kv[1]["ms"])]
+    return "  robot threads (per robot tick): " + ", ".join(parts)
