@@ -85,7 +85,7 @@ class RobotNode:
         self.hear_radius_m = radius + 4 * config.physics.V_max_mps * config.dt_s
         self.guard = RejectCounter(f"r{rid}")
         self.counts = {"tx_msgs": 0, "tx_bytes": 0, "rx_msgs": 0, "rx_bytes": 0, "rx_pose": 0,
-                       "rx_pose_outside_cells": 0, "rx_pose_late": 0, "beacon_timeouts": 0,
+                       "rx_pose_outside_cells": 0, "rx_pose_late": 0, "rx_pose_unwanted": 0, "beacon_timeouts": 0,
                        "beacons_used": 0, "ticks": 0, "gossip_tx_bytes": 0, "waits_cut_by_liveliness": 0,
                        "gossip_backlog_used": 0}
         if config.clock == "realtime":
@@ -169,15 +169,27 @@ class RobotNode:
         self.gone = (self.gone - {rid}) if alive else (self.gone | {rid})
 
     def on_beacon(self, key: str, payload: bytes, now_ns: int = 0, arrived_ns: int = 0) -> None:
-        """A beacon, taken during a tick (between ``begin_tick`` and ``decide``)."""
+        """A beacon, taken during a tick (between ``begin_tick`` and ``decide``).
+
+        Lockstep: a beacon on the key of a robot simworld does not have in my range this tick
+        is counted (``rx_pose_unwanted``) and dropped unread. A lockstep decision reads only the
+        tick's beacons of the robots in ``Sense.in_range`` (``decide``), and no beacon of a later
+        tick can be here yet (simworld sends ``Sense(t + 1)`` only once my ``Cmd(t)`` is in), so
+        decoding it would change nothing but the cost: my cells cover a disc larger than my
+        range (about one beacon in four at N = 100). Its sender's pose is then not remembered for
+        the teleport guard (``_implausible``), which compares the next beacon with an older pose
+        over as many more ticks. Real time keeps every beacon (its ``_latest`` serves later ticks)."""
         self._received(payload)
         self.counts["rx_pose"] += 1
         try:
-            cx, cy, _rid = self.keys.parse_pose_key(key)
+            cx, cy, sender = self.keys.parse_pose_key(key)
             if (cx, cy) not in self._cells and (cx, cy) not in self._previous_cells:
                 self.counts["rx_pose_outside_cells"] += 1  # the router delivered a cell I never held
+            if self.clock == "lockstep" and sender not in self._want:
+                self.counts["rx_pose_unwanted"] += 1
+                return
         except ValueError:
-            pass
+            pass  # a malformed key: the codec names it (bad_key)
         t = self.tick
         window = (t - 1, t + 1) if self.clock == "lockstep" else (max(t - 20, 0), t + 20)
         try:

@@ -8,7 +8,7 @@ import time
 import pytest
 
 from agent.node import RobotNode
-from conftest import sense, target
+from conftest import beacon, sense, target
 from coordinator.runtime.configs import header_fields, robot_configs
 from coordinator.runtime.faults import FaultPlan, FaultSpecError
 from simworld.node import SimworldNode
@@ -65,6 +65,25 @@ def test_a_robot_that_was_away_resynchronises_to_the_world_not_to_a_forger():
     robot.on_liveliness(KEYS.alive_simworld(), True)  # my host was cut off; its link is back
     robot.on_sense(key, _sense(far + SENSE_WINDOW_TICKS + 61))
     assert robot.next_sense().tick == far + SENSE_WINDOW_TICKS + 61 and robot.counts["sense_resyncs"] == 2
+
+
+def test_lockstep_robot_reads_only_the_beacons_of_the_robots_in_its_range():
+    """Lockstep: a beacon on the key of a robot simworld does not have in my range this tick is
+    dropped unread (counted, never decoded: garbage on such a key is no rejection); the beacons
+    of the robots in range are decoded, validated and decided on as before."""
+    robot = _robot("lockstep")
+    robot.on_sense(KEYS.sense(0), codec.encode(sense(robot=0, tick=0, xy=(1.0, 1.0), in_range=(0, 1))))
+    robot.begin_tick(robot.next_sense())
+    near, far = KEYS.pose(0, 0, 1), KEYS.pose(0, 0, 2)
+    robot.on_beacon(far, b"not msgpack")  # robot 2 is out of my range: not even parsed
+    robot.on_beacon(far, codec.encode(beacon(sender=2, tick=0, xy=(2.0, 1.0))))
+    assert robot.counts.get("rx_pose_unwanted", 0) == 2 and robot.guard.rejected == 0
+    robot.on_beacon(near, b"not msgpack")  # robot 1 is in range: a malformed beacon is rejected
+    assert robot.guard.rejected == 1
+    robot.on_beacon(near, codec.encode(beacon(sender=1, tick=0, xy=(2.0, 1.0))))
+    assert robot.ready() and robot.counts["rx_pose"] == 4
+    robot.decide()
+    assert robot.counts["beacons_used"] == 1 and robot.counts["beacon_timeouts"] == 0
 
 
 def test_realtime_simworld_ignores_a_command_for_a_tick_not_yet_sensed():
