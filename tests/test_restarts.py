@@ -83,6 +83,35 @@ def test_a_crash_and_restart_leaves_a_lockstep_trajectory_unchanged(clean, tmp_p
     assert check_run(out) == []
 
 
+def test_liveliness_with_no_news_is_not_derived_again():
+    """A driver takes liveliness twice a tick: with no token change since a take that held
+    nothing back, ``take`` answers at once, without copying and comparing the swarm's token
+    sets (it still asks the link, so outages are counted as before); a change, or a loss held
+    back, makes it look again."""
+    from wire.liveliness import StableLiveliness
+
+    now, link = [100.0], [True]
+    live = StableLiveliness(lambda: link[0], clock=lambda: now[0], settle_s=0.25)
+    for k in range(100):
+        live.on_change(f"r{k}", True)
+    assert len(live.take()) == 100
+    derived = []
+
+    class CountingSet(set):  # the tokens told, counting the set algebra a take does on them
+        def __sub__(self, other):
+            derived.append(1)
+            return set.__sub__(self, other)
+
+    live._told = CountingSet(live._told)
+    assert live.take() == [] and live.take() == [] and derived == []
+    live.on_change("r7", False)
+    assert live.take() == [] and derived  # held back: looked at, no news yet
+    now[0] += 0.3
+    assert live.take() == [("r7", False)]
+    link[0] = False  # the link is still asked each take: an outage is counted
+    assert live.take() == [] and live.outages == 1
+
+
 def test_a_loss_is_news_only_once_it_lasted_with_the_link_up():
     """zenoh calls a dying router's token-loss callbacks before the session shows the link down:
     a loss taken at once would read the outage as deaths. It is held ``settle_s``; if the link

@@ -49,11 +49,14 @@ class StableLiveliness:
         self._seen: set[str] = set()  # tokens up now, as the bus says
         self._lost_at: dict[str, float] = {}  # tokens gone now: since when
         self._told: set[str] = set()  # tokens up as the node was told
+        self._changes = 0  # on_change calls so far
+        self._taken = -1  # ... as of the last take that told the node (steady), nothing held back
         self._up_since: Optional[float] = clock() if connected() else None
         self.outages = 0  # link losses seen
 
     def on_change(self, key: str, alive: bool) -> None:  # bus thread: keep it trivial
         with self._lock:
+            self._changes += 1
             if alive:
                 self._seen.add(key)
                 self._lost_at.pop(key, None)
@@ -78,16 +81,22 @@ class StableLiveliness:
         lasted ``settle_s``), or nothing while the link is not steady."""
         if not self.steady():
             return []
+        if self._changes == self._taken:  # no callback since a take that held nothing back: no news
+            return []  # (a driver takes twice a tick; the sets below are a swarm's tokens each)
         with self._lock:
             seen, lost_at = set(self._seen), dict(self._lost_at)
+            changes = self._changes
         now = self._clock()
         held = {k for k in self._told - seen if now - lost_at.get(k, now) < self.settle_s}
         gone, new = sorted(self._told - seen - held), sorted(seen - self._told)
         self._told = seen | held
+        self._taken = -1 if held else changes  # a held loss comes due with no callback: look again
         return [(k, False) for k in gone] + [(k, True) for k in new]
 
     def next_news_in_s(self) -> Optional[float]:
         """Seconds until the oldest held loss is due (0 if one is), None if none is held."""
+        if not self._lost_at:  # the common case, read without the lock (a dict's size is atomic)
+            return None
         with self._lock:
             pending = [t for k, t in self._lost_at.items() if k in self._told]
         if not pending:
