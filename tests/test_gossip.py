@@ -6,6 +6,7 @@ import math
 import os
 
 import msgpack
+import pytest
 import numpy as np
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
@@ -506,6 +507,19 @@ def test_a_stale_base_view_takes_a_full_census():
     net.dead.add(victim)
     net.run_until_agreed([i for i in range(n) if i != victim], newer_than=first.epoch)
     assert net.nodes[0].epoch.base == -1  # a full census: fresh positions
+
+
+def test_a_record_forwarded_again_is_parsed_once_and_stays_strict():
+    """A census record repeated in another payload (a neighbour forwards it, or I resend it) is
+    the record parsed before, the very object; a wrong type in its place (True for a robot id,
+    equal to 1 as a key would be) is still rejected after the valid one was kept."""
+    record = [7, 0, [1, 2], 3, 500, -250]  # robot 7, version 0, heard 1 and 2, at (5 m, -2.5 m)
+    one = parse_payload(msgpack.packb([1, [record], None, [], None]))
+    two = parse_payload(msgpack.packb([2, [record], None, [0, 1], None]))
+    assert one.records[0] is two.records[0] and one.records[0].nbrs == (1, 2) and two.records[0].x_m == 5.0
+    for bad in ([True, 0, [1, 2], 3, 500, -250], [7, 0, [1, 2], 3, 500.0, -250], [7, 0, [True, 2], 3, 500, -250]):
+        with pytest.raises(GossipFormatError):
+            parse_payload(msgpack.packb([3, [bad], None, [], None]))
 
 
 def test_delta_and_view_blocks_round_trip_and_reject_bad_shapes():

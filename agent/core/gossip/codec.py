@@ -146,7 +146,39 @@ def _nullable(d: Nullable, where: str) -> tuple[Encode, Parse]:
 
 def _record(d: Record, where: str) -> tuple[Encode, Parse]:
     c = _record_codec(d.cls)
-    return c.encode, c.parse
+    return c.encode, _kept(d.cls, c.parse)
+
+
+# Nested records (census records, delta entries, epoch records...) parsed, kept by their array's
+# repr: a record is forwarded by many neighbours and repeated tick after tick, so most arrays a
+# robot parses it has parsed before (9 in 10 in a 100-robot run: 7,908 of 8,802). The repr, not
+# the array: a list is unhashable, and == would let a wrong type through (1, 1.0 and True are
+# equal keys, and only one of them is a valid robot id); repr keeps them apart. Only a success is
+# kept, and only a short array (a hostile payload's huge record is parsed, never kept). Bounded
+# as the payload cache is (agent.core.gossip.payload): cleared when full.
+RECORD_CACHE_ENTRIES = 1024
+RECORD_CACHE_MAX_REPR = 512  # characters: a census record ~40, a delta entry ~30, an epoch record ~150
+_kept_records: dict[tuple[type, str], Any] = {}
+
+
+def _kept(cls: type, parse: Parse) -> Parse:
+    """``parse`` of ``cls`` arrays through ``_kept_records``: the same value (the very object) for
+    an array parsed before, the same ``GossipFormatError`` as ``parse`` for a bad one."""
+
+    def parse_kept(v):
+        text = repr(v)
+        if len(text) > RECORD_CACHE_MAX_REPR:
+            return parse(v)
+        key = (cls, text)
+        record = _kept_records.get(key)
+        if record is None:
+            record = parse(v)
+            if len(_kept_records) >= RECORD_CACHE_ENTRIES:
+                _kept_records.clear()
+            _kept_records[key] = record
+        return record
+
+    return parse_kept
 
 
 _MAKERS: dict[type, Callable[[Any, str], tuple[Encode, Parse]]] = {
