@@ -149,21 +149,17 @@ def _record(d: Record, where: str) -> tuple[Encode, Parse]:
     return c.encode, _kept(d.cls, c.parse)
 
 
-# Nested records (census records, delta entries, epoch records...) parsed, kept by their array's
-# repr: a record is forwarded by many neighbours and repeated tick after tick, so most arrays a
-# robot parses it has parsed before (9 in 10 in a 100-robot run: 7,908 of 8,802). The repr, not
-# the array: a list is unhashable, and == would let a wrong type through (1, 1.0 and True are
-# equal keys, and only one of them is a valid robot id); repr keeps them apart. Only a success is
-# kept, and only a short array (a hostile payload's huge record is parsed, never kept). Bounded
-# as the payload cache is (agent.core.gossip.payload): cleared when full.
-RECORD_CACHE_ENTRIES = 1024
-RECORD_CACHE_MAX_REPR = 512  # characters: a census record ~40, a delta entry ~30, an epoch record ~150
+# Nested records parsed, kept by their array's repr: a record is forwarded by many neighbours and
+# repeated tick after tick (9 in 10 arrays parsed at N = 100 were parsed before). The repr, not the
+# array: a list is unhashable, and == would let a wrong type through (1, 1.0 and True are equal
+# keys; only one is a robot id). Only successes of short arrays are kept (a hostile payload's huge
+# record is parsed, never kept); cleared when full, as the payload cache (gossip.payload).
+RECORD_CACHE_ENTRIES, RECORD_CACHE_MAX_REPR = 1024, 512  # entries; characters (a census record ~40)
 _kept_records: dict[tuple[type, str], Any] = {}
 
 
 def _kept(cls: type, parse: Parse) -> Parse:
-    """``parse`` of ``cls`` arrays through ``_kept_records``: the same value (the very object) for
-    an array parsed before, the same ``GossipFormatError`` as ``parse`` for a bad one."""
+    """``parse`` through ``_kept_records``: the very object parsed before for an equal array."""
 
     def parse_kept(v):
         text = repr(v)
