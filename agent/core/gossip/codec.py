@@ -146,7 +146,35 @@ def _nullable(d: Nullable, where: str) -> tuple[Encode, Parse]:
 
 def _record(d: Record, where: str) -> tuple[Encode, Parse]:
     c = _record_codec(d.cls)
-    return c.encode, c.parse
+    return c.encode, _kept(d.cls, c.parse)
+
+
+# Nested records parsed, kept by their array's repr: a record is forwarded by many neighbours and
+# repeated tick after tick (9 in 10 arrays parsed at N = 100 were parsed before). The repr, not the
+# array: a list is unhashable, and == would let a wrong type through (1, 1.0 and True are equal
+# keys; only one is a robot id). Only successes of short arrays are kept (a hostile payload's huge
+# record is parsed, never kept); cleared when full, as the payload cache (gossip.payload).
+RECORD_CACHE_ENTRIES, RECORD_CACHE_MAX_REPR = 1024, 512  # entries; characters (a census record ~40)
+_kept_records: dict[tuple[type, str], Any] = {}
+
+
+def _kept(cls: type, parse: Parse) -> Parse:
+    """``parse`` through ``_kept_records``: the very object parsed before for an equal array."""
+
+    def parse_kept(v):
+        text = repr(v)
+        if len(text) > RECORD_CACHE_MAX_REPR:
+            return parse(v)
+        key = (cls, text)
+        record = _kept_records.get(key)
+        if record is None:
+            record = parse(v)
+            if len(_kept_records) >= RECORD_CACHE_ENTRIES:
+                _kept_records.clear()
+            _kept_records[key] = record
+        return record
+
+    return parse_kept
 
 
 _MAKERS: dict[type, Callable[[Any, str], tuple[Encode, Parse]]] = {
