@@ -178,7 +178,9 @@ class RobotNode:
         decoding it would change nothing but the cost: my cells cover a disc larger than my
         range (about one beacon in four at N = 100). Its sender's pose is then not remembered for
         the teleport guard (``_implausible``), which compares the next beacon with an older pose
-        over as many more ticks. Real time keeps every beacon (its ``_latest`` serves later ticks)."""
+        over as many more ticks. Real time keeps every beacon (its ``_latest`` serves later ticks).
+        Lockstep times (``latency``, ``delivery``) only the first copy of a beacon of this tick:
+        a resend carries the stamp of its first send (``wire.resend``)."""
         self._received(payload)
         self.counts["rx_pose"] += 1
         try:
@@ -202,10 +204,9 @@ class RobotNode:
         except GossipFormatError as exc:
             self.guard.count("bad_gossip", key, str(exc))
             return
-        if b.sent_ns and now_ns:
-            self.latency.add((now_ns - b.sent_ns) / 1e3)
-            if arrived_ns:
-                self.delivery.add((arrived_ns - b.sent_ns) / 1e3)
+        timed = bool(b.sent_ns and now_ns)
+        if timed and self.clock != "lockstep":
+            self._time(b, now_ns, arrived_ns)
         if b.sender == self.robot_id:
             return
         implausible = self._implausible(b)
@@ -219,6 +220,8 @@ class RobotNode:
                 return
             slot = self._early.setdefault(b.tick, {})
             old = slot.get(b.sender)  # two different beacons of one tick: keep one by value, not arrival
+            if old is None and timed:  # a resend carries its first send's stamp: time the first only
+                self._time(b, now_ns, arrived_ns)
             if old is None or (old != b and dataclasses.astuple(b) < dataclasses.astuple(old)):
                 slot[b.sender] = b
             return
@@ -232,6 +235,12 @@ class RobotNode:
             p = parse_payload(superseded.gossip)
             if p.records or p.epoch is not None or p.want:
                 self._gossip_backlog.append(superseded)
+
+    def _time(self, b: Beacon, now_ns: int, arrived_ns: int) -> None:
+        """Its age when taken (``latency``) and its publish -> arrival time (``delivery``)."""
+        self.latency.add((now_ns - b.sent_ns) / 1e3)
+        if arrived_ns:
+            self.delivery.add((arrived_ns - b.sent_ns) / 1e3)
 
     def _implausible(self, b: Beacon) -> Optional[str]:
         """Why a well-formed beacon cannot be true, or None. Guards no ACL can give: a pilot

@@ -23,7 +23,8 @@ Nothing lost in lockstep: zenoh keeps nothing for a peer that is away, so while 
 absent (my router link is down, or simworld's liveliness token is gone: a restart) the waits of
 steps 1 and 3 do not run out, and what I sent last (my beacon while I wait for beacons, my
 beacon and command while I wait for the next ``Sense``) is sent again, byte for byte, on a
-``wire.resend.ResendSchedule`` (0.5 s into the wait, then at doubling intervals up to 2 s):
+``wire.resend.ResendSchedule`` (0.5 s into the wait, or 1.5 x my recent tick periods if longer,
+then at doubling intervals up to 2 s):
 receivers keep one beacon per (sender, tick) and one command per tick, so duplicates change
 nothing. Liveliness news is taken through ``wire.liveliness.StableLiveliness``, so a router
 outage does not look like every robot dying.
@@ -50,7 +51,7 @@ from wire.bus import Bus, SubscriptionSet
 from wire.keys import Keys
 from wire.lifecycle import sigterm_as_keyboard_interrupt, watch_parent
 from wire.liveliness import LOCKSTEP_BEACON_WAIT_S, StableLiveliness
-from wire.resend import ResendSchedule
+from wire.resend import WaitPace
 from wire.startup import StartupStamps
 
 log = logging.getLogger("shoal.agent")
@@ -80,6 +81,7 @@ class RobotDriver:
         self.stamp_time = False  # processes stamp beacons with CLOCK_MONOTONIC (latency); in-process: 0
         self.startup: Optional[StartupStamps] = None  # a process's start-up stamps, written after tick 0
         self._last: dict[str, tuple[str, bytes]] = {}  # "beacon" / "cmd" -> what I published last
+        self.pace = WaitPace()  # my ticks' periods: a wait as long as a tick is no gap (wire.resend)
         # liveliness with history: a loss is news only of a token I was told of (StableLiveliness),
         # and simworld's and the earlier robots' tokens were declared before I subscribed
         self._subs = [bus.subscribe(keys.sense(node.robot_id), self.sense_inbox),
@@ -179,6 +181,7 @@ class RobotDriver:
                 if sense is None:
                     return "no_sense"
                 first = False
+                self.pace.tick_started(time.monotonic())
                 t0 = clock()
                 self.begin(sense)
                 self._count("begin", clock() - t0)
@@ -201,7 +204,7 @@ class RobotDriver:
     def _wait_sense(self, timeout_s: float):
         start = time.monotonic()
         deadline = start + timeout_s
-        resends = ResendSchedule(start)
+        resends = self.pace.schedule(start)
         world = _WorldWatch(self, start)
         clock = time.thread_time_ns
         wake = self.wakeup
@@ -233,7 +236,7 @@ class RobotDriver:
     def _wait_ready(self, beacon_wait_s: float) -> None:
         start = time.monotonic()
         deadline = start + beacon_wait_s
-        resends = ResendSchedule(start)
+        resends = self.pace.schedule(start)
         world = _WorldWatch(self, start)
         clock = time.thread_time_ns
         wake = self.wakeup

@@ -15,8 +15,8 @@ in-process runner calls it tick by tick, and ``run`` below loops it on zenoh:
 Nothing lost in lockstep: while the router link is down (and for the grace after it is back,
 ``wire.liveliness``) the tick deadline does not run and liveliness losses are not taken as
 deaths; while it waits, the ``Sense`` of the robots whose command is missing is sent again on a
-``wire.resend.ResendSchedule`` (0.5 s into the wait, then at doubling intervals up to 2 s; a
-robot keeps one ``Sense`` per tick). The outage is noted in the tick log
+``wire.resend.ResendSchedule`` (0.5 s into the wait, or 1.5 x the recent tick periods if longer,
+then at doubling intervals up to 2 s; a robot keeps one ``Sense`` per tick). The outage is noted in the tick log
 (``router_lost``, ``router_back``). A restarted simworld (``--resume``) rebuilds its world from
 its own tick log and goes on from the last tick it logged completely (``simworld.recovery``).
 
@@ -41,7 +41,7 @@ from wire.bus import Bus, Inbox
 from wire.keys import Keys
 from wire.lifecycle import parent_gone, sigterm_as_keyboard_interrupt, watch_parent
 from wire.liveliness import LOCKSTEP_COMMAND_WAIT_S, StableLiveliness
-from wire.resend import ResendSchedule
+from wire.resend import WaitPace
 from wire.startup import StartupStamps
 from wire.ticklog import TickLogWriter, encode_record
 
@@ -72,6 +72,7 @@ class SimworldDriver:
         self._outages_noted = 0
         self._lost = False  # a router outage noted, its end not yet
         self._senses: dict[str, bytes] = {}  # this tick's Sense payloads by key, for resending
+        self.pace = WaitPace()  # the ticks' periods: a wait as long as a tick is no gap (wire.resend)
         self.stamps = StartupStamps()  # when each robot's token was first seen (wire.startup)
         self._subs = [bus.subscribe(keys.cmd_all(), self.cmd_inbox),
                       bus.subscribe(keys.ctl(), self.ctl_inbox),
@@ -158,6 +159,7 @@ class SimworldDriver:
             tick = node.tick
             senses = node.begin_tick()
             self._senses = dict(senses)
+            self.pace.tick_started(time.monotonic())
             self.publish(senses)
             if node.clock == "lockstep" or tick == 0:
                 self._wait_ready(time.monotonic() + deadline_s)
@@ -178,7 +180,7 @@ class SimworldDriver:
 
     def _wait_ready(self, deadline: float) -> None:
         budget = deadline - time.monotonic()
-        resends = ResendSchedule(time.monotonic())
+        resends = self.pace.schedule(time.monotonic())
         while True:
             self.take_inputs()
             now = time.monotonic()

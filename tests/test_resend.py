@@ -60,3 +60,34 @@ def test_a_waiting_robot_resends_on_the_schedule():
     assert driver.run(beacon_wait_s=4.5, start_timeout_s=3.8) == "no_sense"
     driver.close()
     assert resent.count("beacon") == resent.count("cmd") == 3
+
+
+def test_a_wait_as_long_as_the_recent_ticks_is_no_gap():
+    """At 200 robots lockstep ticks took 0.5-1 s, and every wait for a Sense resent at 0.5 s:
+    6.4 duplicate beacons per robot tick. The first resend waits 1.5 x the longest of the last
+    8 tick periods, from 0.5 s up to 2 s; fast ticks keep the 0.5 s."""
+    from wire.resend import PACE_FACTOR, PACE_WINDOW, WaitPace
+
+    assert (PACE_FACTOR, PACE_WINDOW) == (1.5, 8)
+    pace = WaitPace()
+    assert pace.first_resend_s() == RESEND_FIRST_S  # no tick yet
+    for t in range(10):  # ticks of 0.1 s: unchanged
+        pace.tick_started(0.1 * t)
+    assert pace.first_resend_s() == RESEND_FIRST_S
+    for t in range(10):
+        pace.tick_started(1.0 + 0.6 * t)  # 200 robots: 0.6 s ticks
+    assert pace.first_resend_s() == pytest.approx(0.9)
+    schedule = pace.schedule(10.0)
+    assert not schedule.take(10.8) and schedule.take(10.9)
+    pace.tick_started(100.0)  # one long outage tick: capped
+    assert pace.first_resend_s() == RESEND_MAX_S
+    for t in range(1, PACE_WINDOW + 1):  # forgotten after the window
+        pace.tick_started(100.0 + 0.1 * t)
+    assert pace.first_resend_s() == RESEND_FIRST_S
+
+
+def test_a_wait_pace_without_a_window_is_refused():
+    from wire.resend import WaitPace
+
+    with pytest.raises(ValueError, match="window"):
+        WaitPace(0)

@@ -225,3 +225,30 @@ def test_cell_subscriptions_follow_the_hearing_disc_and_are_touched_only_when_it
         calls.clear()
         held = want
     driver.close()
+
+
+def test_lockstep_times_only_the_first_copy_of_a_beacon_of_this_tick():
+    """A resend carries the stamp of its first send: timing a duplicate, or a beacon of a tick
+    gone by, would count the resend's wait as delivery latency (at 200 robots, p50 0.6 s)."""
+    robot = _robot("lockstep")
+    robot.on_sense(KEYS.sense(0), codec.encode(sense(robot=0, tick=1, xy=(1.0, 1.0), in_range=(1,))))
+    robot.begin_tick(robot.next_sense())
+    key = KEYS.pose(0, 0, 1)
+    sent = 1_000_000
+    old = codec.encode(beacon(sender=1, tick=0, xy=(2.0, 1.0), sent_ns=sent))
+    now = codec.encode(beacon(sender=1, tick=1, xy=(2.0, 1.0), sent_ns=sent + 100_000_000))
+    robot.on_beacon(key, old, now_ns=sent + 600_000_000, arrived_ns=sent + 600_000_000)  # last tick's, resent
+    robot.on_beacon(key, now, now_ns=sent + 101_000_000, arrived_ns=sent + 100_500_000)
+    robot.on_beacon(key, now, now_ns=sent + 700_000_000, arrived_ns=sent + 700_000_000)  # this tick's, resent
+    assert robot.counts["rx_pose"] == 3 and robot.counts["rx_pose_late"] == 1
+    assert sum(robot.delivery.counts) == sum(robot.latency.counts) == 1
+    assert robot.delivery.as_counts() == _one_sample_histogram(500.0)
+    assert robot.latency.as_counts() == _one_sample_histogram(1000.0)
+
+
+def _one_sample_histogram(us: float) -> dict[str, int]:
+    from wire.latency import LatencyHistogram
+
+    h = LatencyHistogram()
+    h.add(us)
+    return h.as_counts()
