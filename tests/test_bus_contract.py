@@ -544,6 +544,49 @@ def test_memory_routes_by_head_in_declaration_order_without_a_scan(monkeypatch):
     assert got == ["exact", "run", "cell", "all"]
 
 
+def _liveliness_story(net: MemoryNetwork, seed: int) -> list[tuple[str, str, bool]]:
+    """A seeded sequence of token, watcher, partition and endpoint changes; every event seen."""
+    import random
+
+    rng = random.Random(seed)
+    events: list[tuple[str, str, bool]] = []
+    eps = [net.endpoint(f"e{i}") for i in range(6)]
+    tokens: list = []
+    rules: list = []
+    for step in range(400):
+        e = rng.choice(eps)
+        if e.closed:
+            continue
+        op = rng.random()
+        if op < 0.35:
+            tokens.append(e.declare_token(K.alive(rng.randrange(8))))  # the same key twice at times
+        elif op < 0.55 and tokens:
+            tokens.pop(rng.randrange(len(tokens))).undeclare()
+        elif op < 0.7:
+            expr = rng.choice([K.alive_all(), K.alive(rng.randrange(8))])
+            e.watch_liveliness(expr, lambda k, alive, w=f"{e.name}#{step}": events.append((w, k, alive)),
+                               history=rng.random() < 0.7)
+        elif op < 0.8:
+            cut = {f"e{i}" for i in rng.sample(range(6), 2)}
+            rules.append(net.partition(lambda s, r, cut=cut: (s in cut) != (r in cut)))
+        elif op < 0.9 and rules:
+            rules.pop(rng.randrange(len(rules))).remove()
+        elif op < 0.905:
+            e.close()
+    return events
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_memory_liveliness_refreshed_by_key_tells_what_a_full_refresh_tells(seed, monkeypatch):
+    # a token coming or going refreshes only the watchers of its key (at 100 robots the full
+    # refresh per declaration was most of an in-process start-up): the same events, same order
+    incremental = _liveliness_story(MemoryNetwork(seed=1), seed)
+    full_refresh = MemoryNetwork._refresh_liveliness
+    monkeypatch.setattr(MemoryNetwork, "_refresh_liveliness", lambda self, key=None, watcher=None: full_refresh(self))
+    assert incremental == _liveliness_story(MemoryNetwork(seed=1), seed)
+    assert len(incremental) > 15
+
+
 def test_memory_drop_applies_only_to_matching_keys_and_can_be_removed():
     net = MemoryNetwork(seed=1)
     rule = net.drop(K.cmd_all(), 1.0)

@@ -26,7 +26,7 @@ import logging
 import random
 import threading
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Optional
 
 from .bus import (
     Bus,
@@ -299,7 +299,7 @@ class MemoryNetwork:
             bus._check_open()
             tok = _Token(bus, key)
             self._tokens.append(tok)
-        self._refresh_liveliness()
+        self._refresh_liveliness(key=key)
         return tok
 
     def _undeclare_token(self, tok: _Token) -> None:
@@ -308,7 +308,7 @@ class MemoryNetwork:
                 return
             tok.active = False
             self._tokens.remove(tok)
-        self._refresh_liveliness()
+        self._refresh_liveliness(key=tok.key)
 
     def _watch(self, bus: "MemoryBus", key_expr: str, on_change: LivelinessCallback, history: bool) -> _Watcher:
         check_key_expr(key_expr)
@@ -318,7 +318,7 @@ class MemoryNetwork:
             if not history:
                 w.visible = self._visible_to(w)
             self._watchers.append(w)
-        self._refresh_liveliness()
+        self._refresh_liveliness(watcher=w)
         return w
 
     def _declare_queryable(self, bus: "MemoryBus", key_expr: str, handler: QueryHandler) -> _Queryable:
@@ -362,16 +362,25 @@ class MemoryNetwork:
         return {t.key for t in self._tokens
                 if key_matches(w.key_expr, t.key) and not self._blocked(t.bus.name, w.bus.name)}
 
-    def _refresh_liveliness(self) -> None:
+    def _refresh_liveliness(self, key: Optional[str] = None, watcher: Optional[_Watcher] = None) -> None:
+        """Tell watchers what they now see and no longer see: all of them (a rule or an endpoint
+        changed), or only about the tokens on ``key`` (one came or went), or only a new ``watcher``:
+        the full refresh's events either way, in its order (watchers by declaration, keys sorted),
+        since a token changes only its key's visibility and a watcher only its own."""
         events: list[tuple[LivelinessCallback, str, bool]] = []
         with self._lock:
-            for w in self._watchers:
-                vis = self._visible_to(w)
-                for k in sorted(vis - w.visible):
-                    events.append((w.on_change, k, True))
-                for k in sorted(w.visible - vis):
-                    events.append((w.on_change, k, False))
-                w.visible = vis
+            holders = None if key is None else [t for t in self._tokens if t.key == key]
+            for w in (self._watchers if watcher is None else [watcher]):
+                if holders is None:
+                    vis = self._visible_to(w)
+                    events += [(w.on_change, k, True) for k in sorted(vis - w.visible)]
+                    events += [(w.on_change, k, False) for k in sorted(w.visible - vis)]
+                    w.visible = vis
+                elif key_matches(w.key_expr, key):
+                    seen = any(not self._blocked(t.bus.name, w.bus.name) for t in holders)
+                    if seen != (key in w.visible):
+                        (w.visible.add if seen else w.visible.discard)(key)
+                        events.append((w.on_change, key, seen))
         for cb, k, alive in events:
             try:
                 cb(k, alive)
@@ -380,19 +389,12 @@ class MemoryNetwork:
 
     def _drop_endpoint(self, bus: "MemoryBus") -> None:
         with self._lock:
-            for s in [s for s in self._subs if s.bus is bus]:
-                s.active = False
-                self._subs.remove(s)
-                self._unindex(s)
-            for w in [w for w in self._watchers if w.bus is bus]:
-                w.active = False
-                self._watchers.remove(w)
-            for q in [q for q in self._queryables if q.bus is bus]:
-                q.active = False
-                self._queryables.remove(q)
-            for t in [t for t in self._tokens if t.bus is bus]:
-                t.active = False
-                self._tokens.remove(t)
+            for held in (self._subs, self._watchers, self._queryables, self._tokens):
+                for item in [x for x in held if x.bus is bus]:
+                    item.active = False
+                    held.remove(item)
+                    if held is self._subs:
+                        self._unindex(item)
         self._refresh_liveliness()
 
 
