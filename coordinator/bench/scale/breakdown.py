@@ -69,13 +69,19 @@ class ThreadSnapshots:
 
 
 def _snapshot(sampler: proc_stats.ChildSampler, tick: int) -> dict:
+    return snapshot({p.pid: role for role in ("robot", "router", "simworld") for p in sampler.by_role(role)
+                     if not p.gone}, tick)
+
+
+def snapshot(roles: dict[int, str], tick: int) -> dict:
+    """Every thread of the live processes of ``roles`` (pid -> "robot", "router" or "simworld")
+    at ``tick``: {"tick", "mono", "procs": {pid: (role, ``proc_stats.thread_sched``)}}, what
+    ``ThreadSnapshots`` holds and ``breakdown_fields`` reads."""
     procs = {}
-    for role in ("robot", "router", "simworld"):
-        for p in sampler.by_role(role):
-            if not p.gone:
-                th = proc_stats.thread_sched(p.pid)
-                if th:
-                    procs[p.pid] = (role, th)
+    for pid, role in roles.items():
+        th = proc_stats.thread_sched(pid)
+        if th:
+            procs[pid] = (role, th)
     return {"tick": tick, "mono": time.monotonic(), "procs": procs}
 
 

@@ -47,7 +47,7 @@ def run_one(n: int, run_dir: Path, clock: str, seconds: float, profile_dir: Opti
     # sample often enough for short runs of few robots, rarely enough not to load the machine at 100
     sampler = proc_stats.ChildSampler(run_dir, period_s=min(max(n / 400, 0.05), 0.25), progress=lambda: obs.tick)
     sampler.on_discover.append(obs.attach)
-    machine = _Machine()
+    machine = MachineWatch()
     env = {"SHOAL_DELIVERY": delivery, "SHOAL_LAUNCHER": launcher}
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
@@ -127,7 +127,7 @@ class _Watch:
             self._stop.wait(0.1)
 
 
-class _Machine:
+class MachineWatch:
     """The machine around a run: CPU of processes not ours, ``/proc/stat``, load averages, and
     the wall time from launch to the end of the watch."""
 
