@@ -219,6 +219,14 @@ def cmd_bench(args) -> int:
                            profile=args.profile if args.profile is not None else "lockstep" in clocks,
                            deliveries=args.delivery.split(","), securities=args.security.split(","),
                            launcher=args.launcher)
+    elif args.bench == "floor":
+        from coordinator.bench.floor.bench import run_floor
+        from coordinator.bench.floor.plan import BEACON_BYTES
+
+        result = run_floor(out or Path("runs/bench-floor"), [int(n) for n in args.robots_list.split(",")],
+                           seconds=args.seconds, divisions=[int(d) for d in args.cell_divisions.split(",")],
+                           variants=["shoal", "bare"] if args.bare else ["shoal"], security=args.security,
+                           warmup_s=args.warmup, beacon_bytes=args.beacon_bytes or BEACON_BYTES)
     elif args.bench == "gossip":
         from coordinator.bench.gossip import run_gossip_bench
 

@@ -251,15 +251,15 @@ def build_parser(handlers: Mapping[str, Callable]) -> argparse.ArgumentParser:
     ex.set_defaults(fn=handlers["export"])
 
     b = sub.add_parser("bench", help="benchmarks: print numbers and write files")
-    b.add_argument("bench", choices=["compare", "brain", "params", "scale", "gossip", "reelect", "chaos", "soak",
-                                    "realtime"],
+    b.add_argument("bench", choices=["compare", "brain", "params", "scale", "floor", "gossip", "reelect", "chaos",
+                                    "soak", "realtime"],
                    help="which benchmark")
     b.add_argument("--out", default=None, metavar="DIR", help="output directory (default runs/bench-<name>)")
     b.add_argument("--cases", type=_positive_int, default=None,
                    help="compare: cases (default 20); gossip: cases (default 200)")
     b.add_argument("--seed", type=_seed, default=1, help="compare, gossip: the seed of the cases (default 1)")
     b.add_argument("--robots", dest="robots_arg", default=None,
-                   help="compare: robots per case (9); scale: a list like 10,25,50,100")
+                   help="compare: robots per case (9); scale, floor: a list like 10,25,50,100")
     b.add_argument("--targets", type=_positive_int, default=2, help="compare: targets per case (default 2)")
     b.add_argument("--preset", dest="presets", type=_presets, default=None, metavar="LIST",
                    help="compare: the shoal arms' parameter presets, comma separated, e.g. paper,tuned "
@@ -270,10 +270,20 @@ def build_parser(handlers: Mapping[str, Callable]) -> argparse.ArgumentParser:
                    help="scale: pose delivery, 'cells' (neighbour-only cell subscriptions), 'broadcast' (every "
                         "robot subscribes to every pose) or both, comma-separated")
     b.add_argument("--security", default="usrpwd",
-                   help="scale: insecure, usrpwd (identities + ACL, the default) or tls, comma-separated for a column")
+                   help="scale: insecure, usrpwd (identities + ACL, the default) or tls, comma-separated for a column; "
+                        "floor: insecure or usrpwd")
     b.add_argument("--launcher", choices=["warm", "spawn"], default="warm",
                    help="scale: robots forked by the warm launcher (default) or each spawned")
-    b.add_argument("--seconds", type=_positive_float, default=10.0, help="scale: seconds per size")
+    b.add_argument("--seconds", type=_positive_float, default=10.0, help="scale: seconds per size; floor: "
+                   "wall seconds measured per size")
+    fl = b.add_argument_group("floor")
+    fl.add_argument("--cell-divisions", default="5",
+                    help="floor: cells of R/d for each d of a list like 2,3,5 (5 is Shoal's; default 5)")
+    fl.add_argument("--bare", action="store_true",
+                    help="floor: also run the robots on plain zenoh-python (a list and an Event) beside Shoal's adapter")
+    fl.add_argument("--warmup", type=_positive_float, default=2.0, help="floor: wall seconds of warm-up per size")
+    fl.add_argument("--beacon-bytes", type=_positive_int, default=None,
+                    help="floor: the beacon's size (default: a real run's, coordinator.bench.floor.plan)")
     b.add_argument("--hosts", type=_positive_int, default=1,
                    help="scale: spread the robots over K network-namespace hosts, one router each (root)")
     b.add_argument("--profile", action=argparse.BooleanOptionalAction, default=None,
@@ -309,7 +319,18 @@ def bench_args(parser: argparse.ArgumentParser, args) -> None:
             parser.error(f"argument --{name}: expected numbers separated by commas, got {getattr(args, name)!r}")
     default_cases = {"compare": 20, "gossip": 200}
     args.cases = args.cases if args.cases is not None else default_cases.get(args.bench, 20)
-    if args.bench == "scale":
+    if args.bench == "floor":
+        args.robots_list = args.robots_arg or "25,50,100,200"
+        for name, text in (("robots", args.robots_list), ("cell-divisions", args.cell_divisions)):
+            try:
+                values = [int(v) for v in text.split(",")]
+            except ValueError:
+                values = []
+            if not values or min(values) < 1:
+                parser.error(f"argument --{name}: expected positive integers separated by commas, got {text!r}")
+        if args.security not in ("insecure", "usrpwd"):
+            parser.error(f"argument --security: floor runs insecure or usrpwd, got {args.security!r}")
+    elif args.bench == "scale":
         args.robots_list = args.robots_arg or "10,25,50,100"
         try:
             sizes = [int(n) for n in args.robots_list.split(",")]

@@ -2,8 +2,8 @@
 
 Dependencies point down: ``coordinator`` -> ``simworld``, ``agent`` -> ``wire``. ``agent`` and
 ``simworld`` never import each other; ``wire`` imports neither; zenoh is imported by the zenoh
-adapter alone; the pure cores draw nothing. Read from the source with ``ast``, so an import
-inside a function counts too.
+adapter alone (and by the bare floor robot, which measures zenoh without it); the pure cores
+draw nothing. Read from the source with ``ast``, so an import inside a function counts too.
 """
 
 from __future__ import annotations
@@ -44,7 +44,8 @@ FORBIDDEN = {
     "simworld": {"agent", "coordinator", "zenoh", "matplotlib"},
     "wire": {"agent", "simworld", "coordinator", "matplotlib"},
 }
-ZENOH_ADAPTERS = {"wire.zenoh_bus"}
+# the bare floor robot measures plain zenoh-python against the adapter (shoal bench floor --bare)
+ZENOH_ADAPTERS = {"wire.zenoh_bus", "coordinator.bench.floor.bare"}
 OUTSIDE = (("..", "shared"), ("shared", "reference"), ("shared", "paper"))  # split: this file is scanned too
 
 

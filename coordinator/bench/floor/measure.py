@@ -167,8 +167,8 @@ def _row(plan: FloorPlan, variant: str, security: str, snaps: ThreadSnapshots, d
     if done["cmds_in"] != rt:
         bad["cmds_in"] = (done["cmds_in"], rt)
     per = {(f"cpu_ms_{k[len('cpu_us_'):]}" if k.startswith("cpu_us_") else k):
-           round(v / rt / (1000.0 if k.startswith("cpu_us_") else 1.0), 4) for k, v in counts.items()}
-    per["samples_in"] = round((counts["senses"] + counts["beacons_in"]) / rt, 4)
+           round(v / rt / (1000.0 if k.startswith("cpu_us_") else 1.0), 6) for k, v in counts.items()}
+    per["samples_in"] = round((counts["senses"] + counts["beacons_in"]) / rt, 6)
     return {
         "variant": variant, "divisions": plan.divisions, "robots": n, "security": security,
         "cells_per_robot": round(plan.per_robot("cell_exprs"), 2), "hears_per_robot": round(plan.per_robot("hears"), 3),

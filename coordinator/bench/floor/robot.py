@@ -34,6 +34,7 @@ from wire.liveliness import LOCKSTEP_BEACON_WAIT_S
 
 FIRST_SENSE_WAIT_S = 300.0  # 200 processes starting on 2 cores, then the warm-up's first tick
 SENSE_WAIT_S = 120.0  # the world pauses while the bench reads /proc
+STOP_DRAIN_S = 0.5  # after the window, before the last look at the pose inbox (``tally``)
 
 
 class FloorRobot:
@@ -63,8 +64,10 @@ class FloorRobot:
             first = False
             if flag & (MARK | STOP):
                 self._note_waits()
-                (self.tally.mark if flag & MARK else self.tally.end)()
+                (self.tally.mark if flag & MARK else self.tally.end)(t)
             if flag & STOP:
+                time.sleep(STOP_DRAIN_S)  # beacons from beyond R of the last tick may be on their way
+                self._take_beacons(t)
                 return
             self.tick = t
             t0 = clock()
@@ -102,27 +105,13 @@ class FloorRobot:
 
     def _wait_beacons(self, t: int) -> None:
         clock, count, wake = time.thread_time_ns, self.tally.add, self.wakeup
-        heard = self._heard.setdefault(t, set())
+        heard = self._heard.setdefault(t, set())  # filled by ``_take_beacons``
         deadline = time.monotonic() + LOCKSTEP_BEACON_WAIT_S
         while True:
             t0 = clock()
             wake.begin_round()
             wake.expect(self.hears - heard)
-            items = self.pose_inbox.drain()
-            for key, _data, _at in items:  # what the wake-up expects may have come before ``expect``
-                wake.beacon_from(key)
-            for key, data, _at in items:
-                bt = tick_of(data)[0]
-                sender = key[key.rfind("/") + 1:]
-                count("beacons_in")
-                if sender not in self.hears:
-                    count("beacons_beyond_range")
-                elif bt == t:
-                    heard.add(sender)
-                    count("beacons_heard")
-                else:
-                    count("beacons_other_tick")
-                    self._heard.setdefault(bt, set()).add(sender)
+            self._take_beacons(t)
             missing = len(self.hears) - len(heard)
             count("cpu_us_intake", (clock() - t0) // 1000)
             now = time.monotonic()
@@ -134,6 +123,23 @@ class FloorRobot:
                     count("beacons_missing", missing)
                 return
             wake.wait(deadline - now)
+
+    def _take_beacons(self, t: int) -> None:
+        """Drain the pose inbox into the beacons heard per tick (tick ``t`` in progress)."""
+        wake, beacon = self.wakeup, self.tally.beacon
+        items = self.pose_inbox.drain()
+        for key, _data, _at in items:  # what the wake-up expects may have come before ``expect``
+            wake.beacon_from(key)
+        for key, data, _at in items:
+            bt = tick_of(data)[0]
+            sender = key[key.rfind("/") + 1:]
+            if sender not in self.hears:
+                beacon(bt, "beacons_beyond_range")
+                continue
+            beacon(bt, "beacons_heard")
+            self._heard.setdefault(bt, set()).add(sender)
+            if bt != t:
+                self.tally.add("beacons_other_tick")
 
     def close(self) -> None:
         for s in self._subs:
