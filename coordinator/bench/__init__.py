@@ -4,6 +4,7 @@
   the process pool;
 - ``compare`` (Table 1, with the lower bounds of ``bounds``), ``brain``, ``params`` (fig. 7),
   ``gossip``, ``reelect``; ``chaos`` (real-time runs under loss x delay), ``soak`` (do long runs
-  grow?); ``scale/``: the processes runtime at N robots; ``realtime/``: the real-time clock
-  against lockstep (safety, consistency, mission time, beacon age at use).
+  grow?); ``scale/``: the processes runtime at N robots; ``floor/``: what zenoh alone costs in
+  Shoal's lockstep pattern (no brain); ``realtime/``: the real-time clock against lockstep
+  (safety, consistency, mission time, beacon age at use).
 """

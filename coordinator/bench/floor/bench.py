@@ -70,7 +70,7 @@ def _line(row: dict) -> str:
     return (f"  -> {row['ticks']} ticks in {row['window_s']:.1f} s: {row['ticks_per_s']:.2f} ticks/s, "
             f"{f['ms_total']} ms CPU per robot tick (main {f['ms_main']}, zenoh {f['ms_zenoh']}, "
             f"router/N {f['ms_router']}, world/N {f['ms_world']}), {f['samples_in_per_robot_tick']} samples in "
-            f"and {f['wakeups_per_robot_tick']} wake-ups per robot tick, load {row['loadavg_before'][0]} -> "
+            f"and {f['wakeups_per_robot_tick']:.2f} wake-ups per robot tick, load {row['loadavg_before'][0]} -> "
             f"{row['loadavg_after'][0]}" + ("" if row["complete"] else
                                             f", INCOMPLETE {row['mismatches']} {row['problems'][:3]}"))
 
