@@ -123,3 +123,18 @@ def test_the_bench_writes_its_files_for_both_variants(tmp_path, capsys):
         assert [r["variant"] for r in csv.DictReader(fh)] == ["shoal", "bare"]
     assert (out / "floor.png").stat().st_size > 1000
     assert "ticks/s" in capsys.readouterr().out
+
+
+def test_the_cli_reads_the_floor_options(monkeypatch, tmp_path):
+    import coordinator.bench.floor.bench as floor_bench
+    from coordinator.cli import main
+
+    seen = {}
+    monkeypatch.setattr(floor_bench, "run_floor", lambda out, sizes, **kw: seen.update(out=out, sizes=sizes, **kw) or {})
+    assert main(["bench", "floor", "--robots", "25,100", "--cell-divisions", "2,5", "--seconds", "3", "--bare",
+                 "--security", "insecure", "--out", str(tmp_path)]) == 0
+    assert seen["sizes"] == [25, 100] and seen["divisions"] == [2, 5] and seen["seconds"] == 3.0
+    assert seen["variants"] == ["shoal", "bare"] and seen["security"] == "insecure"
+    assert seen["beacon_bytes"] == BEACON_BYTES and seen["warmup_s"] == 2.0
+    with pytest.raises(SystemExit):
+        main(["bench", "floor", "--cell-divisions", "0"])
