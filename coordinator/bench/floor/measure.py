@@ -38,6 +38,9 @@ from wire.acl import SIMWORLD, robot_identity
 
 VARIANTS = {"shoal": "coordinator.bench.floor.robot", "bare": "coordinator.bench.floor.bare"}
 END_WAIT_S = 60.0  # after the STOP Sense, for every robot to write its counters and exit
+# between robot spawns: each costs ~0.15 s of CPU (interpreter, imports, session); 200 at once on
+# 2 cores would queue the later sessions' authentication near the client's 30 s connect timeout
+SPAWN_GAP_S = 0.08
 
 
 class FloorRunError(RuntimeError):
@@ -72,6 +75,7 @@ def run_one(plan: FloorPlan, run_dir: Path, seconds: float, warmup_s: float = 2.
                  "--stats", str(run_dir / "stats" / f"{r.robot}.json"), "--connect", trust.endpoint,
                  *(["--zenoh-config", str(cfg)] if cfg else [])],
                 stdout=log, stderr=subprocess.STDOUT, env=dict(env, **ROBOT_ENV), start_new_session=True))
+            time.sleep(SPAWN_GAP_S)
         cfg = trust.client_config(SIMWORLD)
         world = subprocess.Popen(
             [sys.executable, "-m", "coordinator.bench.floor.world", "--run-id", plan.run_id, "--robots", str(n),
