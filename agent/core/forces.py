@@ -32,13 +32,18 @@ NEIGHBOUR_OFFSETS = np.array(
     [(1, 0), (0, 1), (-1, 0), (0, -1), (1, 1), (-1, 1), (-1, -1), (1, -1)], dtype=np.int64)
 
 
-def _neighbours(activity: np.ndarray, index: Tuple[int, int]) -> Tuple[np.ndarray, np.ndarray]:
-    """(indices (k, 2), values (k,)) of the in-array 8 neighbours of ``index`` in fixed order."""
+_OFFSETS = tuple((int(dx), int(dy)) for dx, dy in NEIGHBOUR_OFFSETS)
+
+
+def _neighbours(activity: np.ndarray, index: Tuple[int, int]) -> Tuple[list, list]:
+    """(indices, values) of the in-array 8 neighbours of ``index`` in fixed order: lists of
+    ``(i, j)`` and of Python floats (the activity's float64 values; at most 8 of them, where
+    numpy's per-call cost is most of the work). Activity is finite (ζ in [-D, B])."""
     nx, ny = activity.shape
-    idx = NEIGHBOUR_OFFSETS + np.array(index, dtype=np.int64)
-    ok = (idx[:, 0] >= 0) & (idx[:, 0] < nx) & (idx[:, 1] >= 0) & (idx[:, 1] < ny)
-    idx = idx[ok]
-    return idx, activity[idx[:, 0], idx[:, 1]]
+    i0, j0 = int(index[0]), int(index[1])
+    idx = [(i, j) for i, j in ((i0 + dx, j0 + dy) for dx, dy in _OFFSETS) if 0 <= i < nx and 0 <= j < ny]
+    item = activity.item
+    return idx, [item(i, j) for i, j in idx]
 
 
 def attract_command(activity: np.ndarray, index: Tuple[int, int]) -> Optional[Tuple[int, int]]:
@@ -46,23 +51,24 @@ def attract_command(activity: np.ndarray, index: Tuple[int, int]) -> Optional[Tu
     cell ``index`` and its 8 neighbours. Returns None when the current cell wins (ties included:
     the current cell comes first), i.e. the robot is at the activity peak and f_A = 0."""
     idx, vals = _neighbours(activity, index)
-    cur = activity[index[0], index[1]]
-    k = int(np.argmax(vals)) if vals.size else -1
-    if k < 0 or not vals[k] > cur:
+    best = -1
+    for k, v in enumerate(vals):  # the first of equal maxima
+        if best < 0 or v > vals[best]:
+            best = k
+    if best < 0 or not vals[best] > activity.item(int(index[0]), int(index[1])):
         return None
-    return int(idx[k, 0]), int(idx[k, 1])
+    return idx[best]
 
 
 def repel_command(activity: np.ndarray, index: Tuple[int, int]) -> Optional[Tuple[int, int]]:
     """Eq. 15: the repulsive command neuron P_rep = argmin of ζ over the 8 neighbours of
     ``index`` with ζ >= 0 (never an obstacle). None when no neighbour qualifies (f_R = 0)."""
     idx, vals = _neighbours(activity, index)
-    ok = vals >= 0.0
-    if not ok.any():
-        return None
-    vals = np.where(ok, vals, np.inf)
-    k = int(np.argmin(vals))
-    return int(idx[k, 0]), int(idx[k, 1])
+    best = -1
+    for k, v in enumerate(vals):  # the first of equal minima
+        if v >= 0.0 and (best < 0 or v < vals[best]):
+            best = k
+    return None if best < 0 else idx[best]
 
 
 def _unit_times(gain: float, target_xy: Sequence[float], pos_xy: Sequence[float]) -> np.ndarray:
@@ -102,9 +108,17 @@ def resultant_force(alpha_A: float, f_A: np.ndarray, f_R: np.ndarray) -> np.ndar
 
 
 def negative_neighbour_sum(activity: np.ndarray, index: Tuple[int, int]) -> float:
-    """Σ_{l in 8 neighbours of index} [ζ_l]^- (eq. 18), [a]^- = max(-a, 0)."""
+    """Σ_{l in 8 neighbours of index} [ζ_l]^- (eq. 18), [a]^- = max(-a, 0). Summed as numpy's
+    ``sum`` of the 8-vector did (so the same bits): 0.0 + its pairwise tree of all 8, else (a
+    patch edge: fewer) one after another from 0.0."""
     _, vals = _neighbours(activity, index)
-    return float(np.maximum(-vals, 0.0).sum())
+    r = [-v if v < 0.0 else 0.0 for v in vals]
+    if len(r) == 8:
+        return 0.0 + (((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7])))
+    total = 0.0
+    for x in r:
+        total += x
+    return total
 
 
 def mean_distance_m(pos_xy_m: Sequence[float], others_xy_m: np.ndarray) -> float:
