@@ -151,6 +151,7 @@ class RobotAgent:
         self._decided: list[int] = []  # real time: the ticks of my last decisions (HOLD_WINDOW + 1)
         # the epoch in which I last heard a neighbour claim a newer epoch: a pilot of it steps down
         self._superseded_epoch = -1
+        self._mates: tuple[Optional[Assignment], int, tuple[int, ...]] = (None, -1, ())  # (of, group, mates)
 
     # -- central path (tests, oracle) ----------------------------------------------------------
     def assign(self, assignment: Assignment) -> None:
@@ -199,7 +200,7 @@ class RobotAgent:
                 if self.sighting is not None and self.sighting.pilot_id == pilot_id:
                     pilot_xy = (self.sighting.x_m, self.sighting.y_m)
                     followed = self.sighting.epoch
-                mates = tuple(sorted(r for r, g in a.group_of.items() if g == group and r != self.robot_id))
+                mates = self._mates_of(a, group)
                 role = Role(a.epoch, group, pilot_id, group, (target.x_m, target.y_m),
                             holding=not target.open, pilot_xy_m=pilot_xy, mates=mates)
         lag, hold = self._lag_and_hold(sense.tick, beacons) if self.realtime else (0, 1)
@@ -256,6 +257,15 @@ class RobotAgent:
         gaps = [b - a for a, b in zip(self._decided, self._decided[1:])]
         hold = min(max(gaps, default=1), HOLD_MAX_TICKS)
         return lag, max(hold, 1)
+
+    def _mates_of(self, a: Assignment, group: int) -> tuple[int, ...]:
+        """The other members of ``group`` in ``a``, sorted; kept while the assignment object and
+        the group are the same (an assignment is made once per epoch, and never changed)."""
+        of, g, mates = self._mates
+        if of is not a or g != group:
+            mates = tuple(sorted(r for r, gr in a.group_of.items() if gr == group and r != self.robot_id))
+            self._mates = (a, group, mates)
+        return mates
 
     def current_assignment(self) -> Optional[Assignment]:
         if self.grouping is not None:
