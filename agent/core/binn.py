@@ -175,14 +175,14 @@ def external_input(shape: Tuple[int, int], source_cells: Optional[Iterable] = No
     inp = np.zeros(shape, dtype=np.float64)
     if obstacle_mask is not None:
         inp[np.asarray(obstacle_mask, dtype=bool)] = -E
-    if source_cells is not None:
-        cells = np.asarray(list(source_cells) if not isinstance(source_cells, np.ndarray)
-                           else source_cells, dtype=np.int64).reshape(-1, 2)
-        if cells.size:
-            ok = ((cells[:, 0] >= 0) & (cells[:, 0] < shape[0])
-                  & (cells[:, 1] >= 0) & (cells[:, 1] < shape[1]))
-            cells = cells[ok]
-            inp[cells[:, 0], cells[:, 1]] = E
+    if source_cells is not None:  # a few cells: one by one (numpy's per-call cost is the work)
+        if isinstance(source_cells, np.ndarray):
+            source_cells = source_cells.astype(np.int64, copy=False).reshape(-1, 2).tolist()
+        nx, ny = shape
+        for cell in source_cells:
+            i, j = int(cell[0]), int(cell[1])  # as an int64 array would hold them
+            if 0 <= i < nx and 0 <= j < ny:
+                inp[i, j] = E
     return inp
 
 
