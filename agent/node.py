@@ -284,7 +284,7 @@ class RobotNode:
         self._sense = sense
         self._want = frozenset(sense.in_range) - {self.robot_id}
         self._move_subscriptions(sense.x_m, sense.y_m)
-        beacon = dataclasses.replace(self.agent.beacon(sense), sent_ns=now_ns)
+        beacon = self.agent.beacon(sense, sent_ns=now_ns)
         self.counts["gossip_tx_bytes"] += len(beacon.gossip)
         cx, cy = self.grid.cell_of(sense.x_m, sense.y_m)
         return [self._out(self.keys.pose(cx, cy, self.robot_id), codec.encode(beacon))]

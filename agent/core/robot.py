@@ -159,8 +159,9 @@ class RobotAgent:
         self.assignment = assignment
 
     # -- per tick ------------------------------------------------------------------------------
-    def beacon(self, sense: Sense) -> Beacon:
-        """My beacon of tick ``sense.tick`` (``sent_ns`` 0: the node stamps it when it publishes)."""
+    def beacon(self, sense: Sense, sent_ns: int = 0) -> Beacon:
+        """My beacon of tick ``sense.tick``, stamped ``sent_ns`` (the node's publish time; 0 in
+        the pure core and in-process)."""
         a = self.current_assignment()
         epoch, group, is_pilot = self._claim(a)
         gossip = self.grouping.outgoing(sense) if self.grouping is not None else b""
@@ -172,7 +173,7 @@ class RobotAgent:
                       heading_rad=sense.heading_rad, epoch=epoch, group=group, is_pilot=is_pilot,
                       pilot_id=p.pilot_id if p else -1, pilot_epoch=p.epoch if p else -1,
                       pilot_tick=p.tick if p else -1, pilot_x_m=p.x_m if p else 0.0,
-                      pilot_y_m=p.y_m if p else 0.0, gossip=gossip, speed_mps=self._speed_mps)
+                      pilot_y_m=p.y_m if p else 0.0, gossip=gossip, sent_ns=sent_ns, speed_mps=self._speed_mps)
 
     def decide(self, sense: Sense, beacons: Sequence[Beacon],
                gossip_backlog: Sequence[Beacon] = (), gone: Collection[int] = ()) -> Decision:
