@@ -217,7 +217,8 @@ class ShoalBrain:
             att = self._advance("attraction", akey, patch,
                                 external_input(patch.shape, [src], obst, fp.E))
             nb = self._nb_xy
-            nb_idx = np.rint(nb).astype(np.int64) - np.array(patch.origin, dtype=np.int64)
+            ox, oy = patch.origin  # each neighbour's cell (round half to even, as np.rint), as an index
+            nb_idx = [(round(x) - ox, round(y) - oy) for x, y in nb.tolist()]
             rep = self._advance("repulsion", ("repulsion",), patch,
                                 external_input(patch.shape, nb_idx, obst, fp.E))
             dists = np.hypot(nb[:, 0] - pos[0], nb[:, 1] - pos[1])

@@ -60,6 +60,10 @@ def canonical_beacons(beacons: Sequence[Beacon]) -> tuple[Beacon, ...]:
     """``beacons`` sorted by (sender, tick), one per (sender, tick): the order every reduction
     over neighbours runs in. Of two different beacons for one (sender, tick) (only a forger
     sends those) the one with the smaller field tuple is kept, whatever order they came in."""
+    beacons = tuple(beacons)
+    keys = [(b.sender, b.tick) for b in beacons]
+    if all(k < k1 for k, k1 in zip(keys, keys[1:])):  # in order already (as the node hands them over)
+        return beacons
     unique: dict[tuple[int, int], Beacon] = {}
     for b in beacons:
         k = (b.sender, b.tick)
@@ -297,13 +301,11 @@ class RobotAgent:
             best = None
         if pilot_id == self.robot_id:
             best = PilotSighting(pilot_id, epoch, sense.tick, sense.x_m, sense.y_m)
-        for b in beacons:
-            cand = None
-            relayed = sighting_of(b)
+        for b in beacons:  # (a sighting is made only when it beats the best so far)
             if b.sender == pilot_id and b.is_pilot and b.epoch == epoch:
-                cand = PilotSighting(pilot_id, b.epoch, b.tick, b.x_m, b.y_m)
-            elif relayed is not None and relayed.pilot_id == pilot_id and relayed.epoch == epoch:
-                cand = relayed
-            if cand is not None and (best is None or cand.tick > best.tick):
-                best = cand
+                if best is None or b.tick > best.tick:
+                    best = PilotSighting(pilot_id, b.epoch, b.tick, b.x_m, b.y_m)
+            elif b.pilot_id >= 0 and b.pilot_id == pilot_id and b.pilot_epoch == epoch:  # a relay
+                if best is None or b.pilot_tick > best.tick:
+                    best = sighting_of(b)
         self.sighting = best
