@@ -331,8 +331,8 @@ class ShoalBrain:
             d_now = np.hypot(nb[:, 0] - pos[0], nb[:, 1] - pos[1])
             d_end = np.hypot(nb[:, 0] - ex, nb[:, 1] - ey)  # the neighbour stays
             d_end_moving = np.hypot(nxt[:, 0] - ex, nxt[:, 1] - ey)  # it keeps its heading at V_max
-            if np.any((d_end < self._clear_m) & (d_end < d_now)) or \
-                    np.any((d_end_moving < self._clear_m) & (d_end_moving < d_now)):
+            if ((d_end < self._clear_m) & (d_end < d_now)).any() or \
+                    ((d_end_moving < self._clear_m) & (d_end_moving < d_now)).any():
                 return False
         return True
 

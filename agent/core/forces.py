@@ -10,6 +10,7 @@ the fixed order ``NEIGHBOUR_OFFSETS`` (current cell first for eq. 12).
 from __future__ import annotations
 
 import math
+import operator
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
@@ -33,42 +34,48 @@ NEIGHBOUR_OFFSETS = np.array(
 
 
 _OFFSETS = tuple((int(dx), int(dy)) for dx, dy in NEIGHBOUR_OFFSETS)
+_IN_BLOCK = operator.itemgetter(*[(dx + 1) * 3 + (dy + 1) for dx, dy in _OFFSETS])  # of a flat 3x3 block
 
 
-def _neighbours(activity: np.ndarray, index: Tuple[int, int]) -> Tuple[list, list]:
-    """(indices, values) of the in-array 8 neighbours of ``index`` in fixed order: lists of
-    ``(i, j)`` and of Python floats (the activity's float64 values; at most 8 of them, where
-    numpy's per-call cost is most of the work). Activity is finite (ζ in [-D, B])."""
+def _neighbours(activity: np.ndarray, index: Tuple[int, int]) -> Tuple[Sequence[Tuple[int, int]], Sequence[float]]:
+    """(offsets, values) of the in-array 8 neighbours of ``index`` in fixed order: offsets from
+    ``index`` and the activity's float64 values as Python floats (at most 8 of them, where numpy's
+    per-call cost is most of the work). Activity is finite (ζ in [-D, B])."""
     nx, ny = activity.shape
     i0, j0 = int(index[0]), int(index[1])
-    idx = [(i, j) for i, j in ((i0 + dx, j0 + dy) for dx, dy in _OFFSETS) if 0 <= i < nx and 0 <= j < ny]
+    if 0 < i0 < nx - 1 and 0 < j0 < ny - 1:  # all 8: one 3x3 block
+        return _OFFSETS, _IN_BLOCK(activity[i0 - 1:i0 + 2, j0 - 1:j0 + 2].ravel().tolist())
+    offsets = [(dx, dy) for dx, dy in _OFFSETS if 0 <= i0 + dx < nx and 0 <= j0 + dy < ny]
     item = activity.item
-    return idx, [item(i, j) for i, j in idx]
+    return offsets, [item(i0 + dx, j0 + dy) for dx, dy in offsets]
 
 
 def attract_command(activity: np.ndarray, index: Tuple[int, int]) -> Optional[Tuple[int, int]]:
     """Eq. 12 (§5 item 15): the attractive command neuron P_att = argmax of ζ over the current
     cell ``index`` and its 8 neighbours. Returns None when the current cell wins (ties included:
     the current cell comes first), i.e. the robot is at the activity peak and f_A = 0."""
-    idx, vals = _neighbours(activity, index)
+    offsets, vals = _neighbours(activity, index)
     best = -1
     for k, v in enumerate(vals):  # the first of equal maxima
         if best < 0 or v > vals[best]:
             best = k
-    if best < 0 or not vals[best] > activity.item(int(index[0]), int(index[1])):
+    i, j = int(index[0]), int(index[1])
+    if best < 0 or not vals[best] > activity.item(i, j):
         return None
-    return idx[best]
+    return i + offsets[best][0], j + offsets[best][1]
 
 
 def repel_command(activity: np.ndarray, index: Tuple[int, int]) -> Optional[Tuple[int, int]]:
     """Eq. 15: the repulsive command neuron P_rep = argmin of ζ over the 8 neighbours of
     ``index`` with ζ >= 0 (never an obstacle). None when no neighbour qualifies (f_R = 0)."""
-    idx, vals = _neighbours(activity, index)
+    offsets, vals = _neighbours(activity, index)
     best = -1
     for k, v in enumerate(vals):  # the first of equal minima
         if v >= 0.0 and (best < 0 or v < vals[best]):
             best = k
-    return None if best < 0 else idx[best]
+    if best < 0:
+        return None
+    return int(index[0]) + offsets[best][0], int(index[1]) + offsets[best][1]
 
 
 def _unit_times(gain: float, target_xy: Sequence[float], pos_xy: Sequence[float]) -> np.ndarray:
@@ -96,7 +103,7 @@ def repulsive_force(p_rep_xy_m: Optional[Sequence[float]], p_c_xy_m: Sequence[fl
     if p_rep_xy_m is None:
         return np.zeros(2)
     d = np.asarray(neighbour_distances_m, dtype=np.float64)
-    if not np.any((d > 0.0) & (d <= R_d_m)):
+    if not ((d > 0.0) & (d <= R_d_m)).any():
         return np.zeros(2)
     return _unit_times(C_R, p_rep_xy_m, p_c_xy_m)
 
