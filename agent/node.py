@@ -405,7 +405,7 @@ class RobotNode:
         if columns == self._columns:
             return
         self._columns = columns
-        cells = [(i, j) for i, lo, hi in columns for j in range(lo, hi + 1)]
+        cells = self.grid.cells_of(columns)
         self._previous_cells = self._cells
         self._cells = frozenset(cells)
         exprs = self._cell_exprs

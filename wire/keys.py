@@ -70,6 +70,7 @@ import functools
 import math
 import re
 from dataclasses import dataclass
+from typing import Iterable
 
 PROTOCOL_VERSION = "v1"
 ROOT = "shoal"
@@ -344,7 +345,12 @@ class CellGrid:
         Sorted by (cx, cy). Conservative at the boundary: a cell at distance within a few ulps
         of ``radius_m`` may be included, never a cell that holds a point of the disc left out.
         """
-        return [(i, j) for i, lo, hi in self.columns_covering(x_m, y_m, radius_m) for j in range(lo, hi + 1)]
+        return self.cells_of(self.columns_covering(x_m, y_m, radius_m))
+
+    @staticmethod
+    def cells_of(columns: Iterable[tuple[int, int, int]]) -> list[tuple[int, int]]:
+        """The cells of ``columns_covering``'s runs, by (cx, cy)."""
+        return [(i, j) for i, lo, hi in columns for j in range(lo, hi + 1)]
 
     def columns_covering(self, x_m: float, y_m: float, radius_m: float) -> tuple[tuple[int, int, int], ...]:
         """``cells_covering`` as runs: ``(cx, cy_lo, cy_hi)`` per column that holds a covered cell

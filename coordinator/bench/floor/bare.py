@@ -23,7 +23,7 @@ import time
 import zenoh
 
 from coordinator.bench.floor.plan import MARK, STOP, RobotPlan, payload, tick_of
-from coordinator.bench.floor.robot import FIRST_SENSE_WAIT_S, SENSE_WAIT_S, STOP_DRAIN_S
+from coordinator.bench.floor.robot import FIRST_SENSE_WAIT_S, SENSE_WAIT_S, STOP_DRAIN_S, run_to_the_end
 from coordinator.bench.floor.tally import Tally
 from wire.lifecycle import sigterm_as_keyboard_interrupt, watch_parent
 from wire.liveliness import LOCKSTEP_BEACON_WAIT_S
@@ -156,21 +156,7 @@ def main(argv=None) -> int:
     watch_parent()
     plan = RobotPlan.read(args.plan)
     session = zenoh.open(load_config(args.zenoh_config or CLIENT_CONFIG, {"connect/endpoints": [args.connect]}))
-    robot, error = None, None
-    try:
-        robot = BareRobot(session, plan)
-        robot.run()
-    except (TimeoutError, KeyboardInterrupt) as exc:
-        error = f"{type(exc).__name__}: {exc}"
-    finally:
-        if robot is not None:
-            robot.tally.write(args.stats, plan.robot, error)
-            robot.close()
-        session.close()
-    if error:
-        print(f"bare floor robot {plan.robot}: {error}", file=sys.stderr, flush=True)
-    return 0 if error is None else 1
-
+    return run_to_the_end(lambda: BareRobot(session, plan), session, plan, args.stats, "bare floor robot")
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -160,19 +160,27 @@ def main(argv=None) -> int:
     watch_parent()
     plan = RobotPlan.read(args.plan)
     bus = open_client_or_exit(args, f"floor-r{plan.robot}")
+    return run_to_the_end(lambda: FloorRobot(bus, plan), bus, plan, args.stats, "floor robot")
+
+
+def run_to_the_end(make_robot, transport, plan: RobotPlan, stats_path: str, name: str) -> int:
+    """Run the robot ``make_robot()`` builds (a ``FloorRobot`` or a bare one) until the world's
+    STOP, a wait that runs out or an interrupt; then write its tally to ``stats_path``, close it
+    and ``transport`` (its bus or session). 0 when it ended without an error, else 1 (the error on
+    standard error, after ``name`` and the robot id)."""
     robot, error = None, None
     try:
-        robot = FloorRobot(bus, plan)
+        robot = make_robot()
         robot.run()
     except (TimeoutError, KeyboardInterrupt) as exc:
         error = f"{type(exc).__name__}: {exc}"
     finally:
         if robot is not None:
-            robot.tally.write(args.stats, plan.robot, error)
+            robot.tally.write(stats_path, plan.robot, error)
             robot.close()
-        bus.close()
+        transport.close()
     if error:
-        print(f"floor robot {plan.robot}: {error}", file=sys.stderr, flush=True)
+        print(f"{name} {plan.robot}: {error}", file=sys.stderr, flush=True)
     return 0 if error is None else 1
 
 
