@@ -181,7 +181,8 @@ class RobotDriver:
                 if sense is None:
                     return "no_sense"
                 first = False
-                self.pace.tick_started(time.monotonic())
+                if self.node.clock == "lockstep":  # real time's ticks are the wall clock's: resends stay at 0.5 s
+                    self.pace.tick_started(time.monotonic())
                 t0 = clock()
                 self.begin(sense)
                 self._count("begin", clock() - t0)
