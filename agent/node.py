@@ -108,6 +108,7 @@ class RobotNode:
         self._used_tick = -1  # real time: the tick of my last decision
         self._gossip_backlog: list[Beacon] = []  # real time: superseded unused beacons with gossip
         self._in_range_at: dict[int, frozenset[int]] = {}  # real time: tick -> whom simworld had in my range
+        self._columns: tuple[tuple[int, int, int], ...] = ()  # CellGrid.columns_covering of my cells
         self._cells: frozenset[tuple[int, int]] = frozenset()
         self._previous_cells: frozenset[tuple[int, int]] = frozenset()
         self.pose_exprs: tuple[str, ...] = ()
@@ -283,7 +284,7 @@ class RobotNode:
         self._sense = sense
         self._want = frozenset(sense.in_range) - {self.robot_id}
         self._move_subscriptions(sense.x_m, sense.y_m)
-        beacon = dataclasses.replace(self.agent.beacon(sense), sent_ns=now_ns)
+        beacon = self.agent.beacon(sense, sent_ns=now_ns)
         self.counts["gossip_tx_bytes"] += len(beacon.gossip)
         cx, cy = self.grid.cell_of(sense.x_m, sense.y_m)
         return [self._out(self.keys.pose(cx, cy, self.robot_id), codec.encode(beacon))]
@@ -396,16 +397,21 @@ class RobotNode:
 
     def _move_subscriptions(self, x_m: float, y_m: float) -> None:
         """The cells covering my hearing disc; samples of a cell just dropped may still be in
-        flight, so the previous set still counts as mine for ``rx_pose_outside_cells``."""
-        cells = self.grid.cells_covering(x_m, y_m, self.hear_radius_m)
-        cellset = frozenset(cells)
-        if cellset != self._cells:
-            self._previous_cells = self._cells
-            self._cells = cellset
-            exprs = self._cell_exprs
-            if len(exprs) > CELL_EXPR_CACHE:
-                exprs.clear()
-            for cell in cells:
-                if cell not in exprs:
-                    exprs[cell] = self.keys.cell_subscription(*cell)
-            self.pose_exprs = tuple(exprs[cell] for cell in cells)  # a new tuple only when the cells change
+        flight, so the previous set still counts as mine for ``rx_pose_outside_cells``. Looked
+        at every tick as the grid's column runs (a few float tests a column); the cells, their
+        set and expressions are made only when the runs change (about one tick in three at
+        N = 100, cells of R/5)."""
+        columns = self.grid.columns_covering(x_m, y_m, self.hear_radius_m)
+        if columns == self._columns:
+            return
+        self._columns = columns
+        cells = self.grid.cells_of(columns)
+        self._previous_cells = self._cells
+        self._cells = frozenset(cells)
+        exprs = self._cell_exprs
+        if len(exprs) > CELL_EXPR_CACHE:
+            exprs.clear()
+        for cell in cells:
+            if cell not in exprs:
+                exprs[cell] = self.keys.cell_subscription(*cell)
+        self.pose_exprs = tuple(exprs[cell] for cell in cells)  # a new tuple only when the cells change

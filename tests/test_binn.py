@@ -268,3 +268,40 @@ def test_warm_field_keeps_the_reference_bits_across_shifts():
         moved[max(-dx, 0):41 + min(-dx, 0), max(-dy, 0):41 + min(-dy, 0)] = \
             ref[max(dx, 0):41 + min(dx, 0), max(dy, 0):41 + min(dy, 0)]
         ref = moved
+
+
+def test_fields_sharing_work_buffers_are_each_the_reference_update():
+    """Fields of one shape share their sub-steps' work buffers: interleaved, each holds the bits
+    of the plain 2-D update of its own input, obstacle fields (inhibitory sum on: [ζ - σ]^- > 0
+    near them) beside a quiet one, and the same in two threads at once (each its own buffers)."""
+    import threading
+
+    shape, steps = (21, 17), (7, 2, 2, 5)
+    obst = np.zeros(shape, bool)
+    obst[5:8, 3:12] = True
+    params = FieldParams(sigma=-0.2)
+    inputs = [external_input(shape, [(15, 4)], None, P.E), external_input(shape, [(2, 14)], obst, P.E),
+              external_input(shape, [(10, 8), (3, 3)], obst, P.E)]
+    want, refs = [], [np.zeros(shape) for _ in inputs]
+    for n in steps:
+        refs = [_reference_step(r, ext, params, n, params.step_h) for r, ext in zip(refs, inputs)]
+        want.append([_bits(r).tobytes() for r in refs])
+
+    def together():
+        fields = [ShuntingField(params, shape) for _ in inputs]
+        out = []
+        for n in steps:
+            for f, ext in zip(fields, inputs):
+                f.step(ext, n)
+            out.append([_bits(f.activity).tobytes() for f in fields])
+        return out
+
+    assert together() == want
+    got = {}
+    threads = [threading.Thread(target=lambda i=i: got.__setitem__(i, [together() for _ in range(20)]))
+               for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(got) == 2 and all(run == want for runs in got.values() for run in runs)

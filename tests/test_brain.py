@@ -269,3 +269,27 @@ def test_a_robot_back_in_range_before_its_first_beacon_is_where_it_was_sensed():
     assert (n.x_m, n.age_ticks) == (13.0, 2)  # revived, silent: its body, two ticks old
     (n,) = agent._neighbours(sense(tick=32, xy=(5.0, 10.0), in_range=[6]), [beacon(sender=6, tick=32, xy=(13.0, 10.5))])
     assert (n.y_m, n.age_ticks) == (10.5, 0)
+
+
+def test_a_foragers_mates_follow_each_new_assignment():
+    """Eq. 18's mates are the group's other members in the assignment in force: kept while it
+    stands, taken anew from the next one (same group id, other members) and on a group change."""
+    from agent.core.robot import Assignment, RobotAgent
+    from conftest import beacon, sense, targets_of
+
+    agent = RobotAgent(0, PARAMS, (60, 60), DT, run_seed=1, physics=PHYSICS)
+    seen = []
+    step = agent.brain.step
+    agent.brain.step = lambda obs: (seen.append(obs.role.mates if obs.role else None), step(obs))[1]
+    targets = targets_of([(50.0, 50.0), (10.0, 50.0)])
+    plans = [Assignment(0, {0: 0, 1: 0, 2: 1, 3: 0}, {0: 1, 1: 2}),
+             Assignment(0, {0: 0, 1: 0, 2: 1, 3: 0}, {0: 1, 1: 2}),  # the same again: (1, 3)
+             Assignment(1, {0: 0, 1: 1, 2: 0, 3: 1}, {0: 2, 1: 1}),  # same group, other mates
+             Assignment(2, {0: 1, 1: 1, 2: 0, 3: 0}, {0: 2, 1: 1})]  # another group
+    for t, plan in enumerate(plans):
+        agent.assign(plan)
+        s = sense(tick=t, xy=(20.0, 20.0), targets=targets, in_range=(1, 2, 3))
+        agent.decide(s, [beacon(sender=r, tick=t, xy=(22.0 + r, 20.0), epoch=plan.epoch,
+                                group=plan.group_of[r], is_pilot=plan.pilot_of[plan.group_of[r]] == r)
+                         for r in (1, 2, 3)])
+    assert seen == [(1, 3), (1, 3), (2,), (1,)]

@@ -111,3 +111,39 @@ def test_a_holding_robots_heading_survives_the_wire_bit_for_bit():
     agent = RobotAgent(0, BrainParams(), (70, 70), 0.1, run_seed=1, physics=Physics())
     d = agent.decide(sense(tick=0, xy=(5.0, 5.0), heading_rad=h, targets=targets_of([(60.0, 60.0)])), [])
     assert d.command.speed_mps == 0.0 and d.command.heading_rad == h  # no role yet: it holds
+
+
+def test_canonical_beacons_sorts_and_keeps_one_per_sender_and_tick_in_any_order():
+    """One beacon per (sender, tick), by (sender, tick), the smaller field tuple of two that
+    differ; input already in order (as the node hands it over) comes out as it went in."""
+    from agent.core.robot import canonical_beacons
+
+    b1, b2, b3 = (beacon(sender=s, tick=4, xy=(1.0, 1.0)) for s in (1, 2, 3))
+    forged = beacon(sender=2, tick=4, xy=(0.5, 1.0))  # smaller x_m: its field tuple is smaller
+    late = beacon(sender=2, tick=3, xy=(1.0, 1.0))
+    assert canonical_beacons([b1, b2, b3]) == (b1, b2, b3)
+    for order in ([b1, b2, forged, b3], [b1, forged, b2, b3], [b3, b2, b1, forged], [b1, b2, b2, b3]):
+        want = (b1, b2 if forged not in order else forged, b3)
+        assert canonical_beacons(order) == want
+    assert canonical_beacons(iter([b2, late, b1])) == (b1, late, b2)
+
+
+def test_a_forager_keeps_the_freshest_sighting_of_its_pilot_in_its_epoch():
+    """Its pilot's own beacon or a relay, whichever is freshest; relays of another pilot or an
+    older epoch are ignored; of two of the same tick the lower sender's (canonical order)."""
+    a = RobotAgent(0, BrainParams(), (70, 70), 0.1, run_seed=1)
+    a.assign(Assignment(5, {r: 0 for r in range(6)}, {0: 1}))
+    s = sense(tick=10, xy=(20.0, 20.0), targets=targets_of([(50.0, 50.0)]), in_range=(1, 2, 3, 4, 5))
+
+    def relay(sender, **kw):
+        return beacon(sender=sender, tick=10, xy=(21.0, 20.0), epoch=5, group=0, **kw)
+
+    a.decide(s, [beacon(sender=1, tick=10, xy=(30.0, 30.0), epoch=5, group=0, is_pilot=True)])
+    assert (a.sighting.tick, a.sighting.x_m) == (10, 30.0)
+    fresher = dict(pilot_id=1, pilot_epoch=5, pilot_tick=12, pilot_x_m=31.0, pilot_y_m=30.0)
+    a.decide(s, [relay(3, **{**fresher, "pilot_x_m": 32.0}), relay(2, **fresher),
+                 relay(4, **{**fresher, "pilot_id": 2, "pilot_tick": 20}),
+                 relay(5, **{**fresher, "pilot_epoch": 4, "pilot_tick": 30})][::-1])
+    assert (a.sighting.pilot_id, a.sighting.epoch, a.sighting.tick, a.sighting.x_m) == (1, 5, 12, 31.0)
+    a.decide(s, [relay(2, **{**fresher, "pilot_tick": 11})])  # older than what it holds: kept
+    assert (a.sighting.tick, a.sighting.x_m) == (12, 31.0)

@@ -115,3 +115,36 @@ def test_ranges(fx, fy, alpha, avr, neg):
     assert 0.0 <= v <= Physics().V_max_mps and -math.pi <= th <= math.pi
     a = fz.adapt_alpha(alpha, avr, neg, FP.R_d_m, FP.kappa_m, 0.05)
     assert 0.0 <= a <= 1.0
+
+
+def _numpy_neighbours(a, index):
+    idx = fz.NEIGHBOUR_OFFSETS + np.array(index, dtype=np.int64)
+    ok = (idx[:, 0] >= 0) & (idx[:, 0] < a.shape[0]) & (idx[:, 1] >= 0) & (idx[:, 1] < a.shape[1])
+    return idx[ok], a[idx[ok][:, 0], idx[ok][:, 1]]
+
+
+def test_command_neurons_and_negative_sum_are_numpys_bits():
+    """Plain floats over the 8 neighbours give what numpy's argmax / argmin / sum over the
+    8-vector gave, bit for bit: wide magnitudes (a reordered sum shows), ties, signed zeros,
+    patch edges and corners (fewer than 8)."""
+    rng = np.random.default_rng(3)
+    for t in range(400):
+        kind = t % 3
+        if kind == 0:
+            a = rng.normal(size=(4, 4)) * 10.0 ** rng.integers(-12, 4, size=(4, 4))
+        elif kind == 1:
+            a = rng.integers(-2, 3, size=(4, 4)).astype(float)
+        else:
+            a = np.where(rng.random((4, 4)) < 0.5, -0.0, 0.0)
+        for i in range(4):
+            for j in range(4):
+                idx, vals = _numpy_neighbours(a, (i, j))
+                k = int(np.argmax(vals))
+                want = tuple(int(v) for v in idx[k]) if vals[k] > a[i, j] else None
+                assert fz.attract_command(a, (i, j)) == want
+                ok = vals >= 0.0
+                k = int(np.argmin(np.where(ok, vals, np.inf)))
+                assert fz.repel_command(a, (i, j)) == (tuple(int(v) for v in idx[k]) if ok.any() else None)
+                s = float(np.maximum(-vals, 0.0).sum())
+                got = fz.negative_neighbour_sum(a, (i, j))
+                assert got == s and math.copysign(1.0, got) == math.copysign(1.0, s)

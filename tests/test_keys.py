@@ -222,6 +222,35 @@ def test_cells_covering_returns_only_intersecting_cells(x, y, r, c):
         assert math.hypot(nx - x, ny - y) <= r * (1 + 1e-9) + 1e-6 * c
 
 
+def _cells_one_by_one(g: CellGrid, x: float, y: float, r: float) -> list[tuple[int, int]]:
+    """The per-cell float test ``CellGrid.cells_covering`` makes, cell by cell (the reference)."""
+    c = g.cell_size_m
+    r = r * (1 + 1e-12) + 1e-9 * c
+    out = []
+    for i in range(math.floor((x - r) / c), math.floor((x + r) / c) + 1):
+        dx = i * c - x if x < i * c else (x - (i + 1) * c if x > (i + 1) * c else 0.0)
+        for j in range(math.floor((y - r) / c), math.floor((y + r) / c) + 1):
+            dy = j * c - y if y < j * c else (y - (j + 1) * c if y > (j + 1) * c else 0.0)
+            if dy * dy <= r * r - dx * dx:
+                out.append((i, j))
+    return out
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.integers(-40, 40), st.integers(-40, 40), st.sampled_from([0.0, 1e-12, -1e-12, 0.5, 0.25]),
+       st.floats(0.0, 1.0), st.integers(0, 8), st.floats(0.0, 1.0), st.sampled_from([5.0, 25 / 6, 0.37, 7.3]))
+def test_columns_covering_are_the_cells_tested_one_by_one(ix, iy, fy, fx, k, fr, c):
+    """The column runs are exactly the cells the per-cell test admits, on and off cell edges
+    and with radii of whole cells (where rows tie at the disc's rim)."""
+    g = CellGrid(c)
+    x, y = ix * c + fx * c * (k % 2), iy * c + fy * c
+    for r in (k * c, k * c * fr, c * math.sqrt(2) * k):
+        runs = g.columns_covering(x, y, r)
+        assert all(lo <= hi for _i, lo, hi in runs)
+        assert [(i, j) for i, lo, hi in runs for j in range(lo, hi + 1)] == _cells_one_by_one(g, x, y, r)
+        assert g.cells_covering(x, y, r) == _cells_one_by_one(g, x, y, r)
+
+
 def _fanout(radius_m, margin_m, grid, seed, layouts=30, n=50, side_m=200.0):
     rng = np.random.default_rng(seed)
     received = truly = 0

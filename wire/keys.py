@@ -65,10 +65,12 @@ dt = 0.1 s: 0.056 R at R = 10 m, 0.022 R at the scale bench's R = 25 m.
 
 from __future__ import annotations
 
+import bisect
 import functools
 import math
 import re
 from dataclasses import dataclass
+from typing import Iterable
 
 PROTOCOL_VERSION = "v1"
 ROOT = "shoal"
@@ -343,6 +345,18 @@ class CellGrid:
         Sorted by (cx, cy). Conservative at the boundary: a cell at distance within a few ulps
         of ``radius_m`` may be included, never a cell that holds a point of the disc left out.
         """
+        return self.cells_of(self.columns_covering(x_m, y_m, radius_m))
+
+    @staticmethod
+    def cells_of(columns: Iterable[tuple[int, int, int]]) -> list[tuple[int, int]]:
+        """The cells of ``columns_covering``'s runs, by (cx, cy)."""
+        return [(i, j) for i, lo, hi in columns for j in range(lo, hi + 1)]
+
+    def columns_covering(self, x_m: float, y_m: float, radius_m: float) -> tuple[tuple[int, int, int], ...]:
+        """``cells_covering`` as runs: ``(cx, cy_lo, cy_hi)`` per column that holds a covered cell
+        (rows ``cy_lo..cy_hi``), by cx; the very cells ``cells_covering`` lists, by the same float
+        test, made once per row and once per column rather than once per cell (two bisections a
+        column): cheap enough to look every tick, and the runs compare in a few steps."""
         if not (math.isfinite(x_m) and math.isfinite(y_m) and math.isfinite(radius_m)) or radius_m < 0:
             raise ValueError(f"need a finite position and radius >= 0, got ({x_m!r}, {y_m!r}, {radius_m!r})")
         c = self.cell_size_m
@@ -352,16 +366,23 @@ class CellGrid:
         r2 = r * r
         cx0, cx1 = math.floor((x_m - r) / c), math.floor((x_m + r) / c)
         cy0, cy1 = math.floor((y_m - r) / c), math.floor((y_m + r) / c)
-        out: list[tuple[int, int]] = []
+
+        # dy^2 of every row: it falls to 0 at the rows level with y_m and rises after, so the rows
+        # a column covers (dy^2 <= r^2 - dx^2) are one run, its ends found by bisection
+        dy2 = []
+        for j in range(cy0, cy1 + 1):
+            lo_y, hi_y = j * c, (j + 1) * c
+            dy = lo_y - y_m if y_m < lo_y else (y_m - hi_y if y_m > hi_y else 0.0)
+            dy2.append(dy * dy)
+        v = dy2.index(min(dy2))  # the valley's first row
+        falling = [-d for d in dy2[:v + 1]]  # ascending
+        rising = dy2[v:]
+        out: list[tuple[int, int, int]] = []
         for i in range(cx0, cx1 + 1):
             lo, hi = i * c, (i + 1) * c
             dx = lo - x_m if x_m < lo else (x_m - hi if x_m > hi else 0.0)
             rem = r2 - dx * dx
-            if rem < 0:
+            if rem < 0 or dy2[v] > rem:
                 continue
-            for j in range(cy0, cy1 + 1):
-                lo_y, hi_y = j * c, (j + 1) * c
-                dy = lo_y - y_m if y_m < lo_y else (y_m - hi_y if y_m > hi_y else 0.0)
-                if dy * dy <= rem:
-                    out.append((i, j))
-        return out
+            out.append((i, cy0 + bisect.bisect_left(falling, -rem), cy0 + v + bisect.bisect_right(rising, rem) - 1))
+        return tuple(out)

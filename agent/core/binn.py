@@ -24,8 +24,9 @@ is a convex combination of ζ and ζ*). ``euler_step`` is the explicit Euler upd
 h <~ 1/(A + E + Σw) (h <= 0.02 with the paper's A=15, E=40; h=0.03 leaves [-D, B] at step 1).
 
 Layout (cost only, never a bit of the result): ``ShuntingField`` keeps ζ in a zero-padded frame
-(``_Frame``) so that each shifted copy of the 3x3 sums is one contiguous slice, and skips the
-inhibitory sum while it is exactly +0.0; every neuron still sees the same float operations in
+(``_Frame``) so that each shifted copy of the 3x3 sums is one contiguous slice, skips the
+inhibitory sum while it is exactly +0.0, and shares its sub-steps' work buffers with every field
+of its shape in its thread (``_Scratch``); every neuron still sees the same float operations in
 the same order as the plain 2-D update (``tests/test_binn.py`` compares them bit for bit).
 
 All arrays are float64: the steady activity decays ≈ x0.18 per cell and underflows float32.
@@ -35,6 +36,7 @@ Pure: no clock, no randomness, no I/O.
 from __future__ import annotations
 
 import math
+import threading
 from typing import Iterable, Optional, Sequence, Tuple
 
 import numpy as np
@@ -175,14 +177,14 @@ def external_input(shape: Tuple[int, int], source_cells: Optional[Iterable] = No
     inp = np.zeros(shape, dtype=np.float64)
     if obstacle_mask is not None:
         inp[np.asarray(obstacle_mask, dtype=bool)] = -E
-    if source_cells is not None:
-        cells = np.asarray(list(source_cells) if not isinstance(source_cells, np.ndarray)
-                           else source_cells, dtype=np.int64).reshape(-1, 2)
-        if cells.size:
-            ok = ((cells[:, 0] >= 0) & (cells[:, 0] < shape[0])
-                  & (cells[:, 1] >= 0) & (cells[:, 1] < shape[1]))
-            cells = cells[ok]
-            inp[cells[:, 0], cells[:, 1]] = E
+    if source_cells is not None:  # a few cells: one by one (numpy's per-call cost is the work)
+        if isinstance(source_cells, np.ndarray):
+            source_cells = source_cells.astype(np.int64, copy=False).reshape(-1, 2).tolist()
+        nx, ny = shape
+        for cell in source_cells:
+            i, j = int(cell[0]), int(cell[1])  # as an int64 array would hold them
+            if 0 <= i < nx and 0 <= j < ny:
+                inp[i, j] = E
     return inp
 
 
@@ -196,6 +198,40 @@ def euler_step(activity: np.ndarray, external: np.ndarray, params: FieldParams,
     si = np.maximum(-external, 0.0) + inh
     dz = -params.A * a + (params.B - a) * se - (params.D + a) * si
     return a + h * dz
+
+
+class _Scratch:
+    """The work buffers of a frame's sub-steps (the hot path allocates nothing per sub-step but
+    D S^i when D != 1). Nothing in them outlives a ``ShuntingField.step`` call: each is written
+    before it is read, and the pad cells of ``lateral`` and ``inputs`` stay 0 (only spans and
+    interiors are written, and ``zero_gaps`` restores the gaps). So every field of one shape in
+    one thread shares one set (``_scratch``), and a field keeps only its state: a robot's fields
+    stream ~0.17 MB of buffers through the caches per tick instead of that per field (300 fields in
+    one in-process run of 100 robots: 50 MB)."""
+
+    def __init__(self, fr: "_Frame"):
+        self.lateral = np.zeros((2, fr.size))  # [ζ_l]^+ and [ζ_l - σ]^- in their frames
+        self.inputs = np.zeros((2, fr.size))  # [I]^+ and [I]^-, framed once per step call
+        self.sums = np.empty((2, fr.span))  # S^e, S^i over the span
+        self.tmp = np.empty((2, fr.span))
+        self.si0 = np.empty(fr.span)
+        self.lam = np.empty(fr.span)
+        self.star = np.empty(fr.span)
+        self.decay = np.empty(fr.span)
+        self.inh_rows = fr.rows(self.lateral[1])
+        self.ie, self.ii = fr.interior(self.inputs[0]), fr.interior(self.inputs[1])
+
+
+_SCRATCH = threading.local()  # .by_shape: (nx, ny) -> _Scratch of this thread
+
+
+def _scratch(fr: "_Frame") -> _Scratch:
+    """This thread's work buffers for frames of ``fr``'s shape."""
+    by_shape = _SCRATCH.__dict__.setdefault("by_shape", {})
+    w = by_shape.get((fr.nx, fr.ny))
+    if w is None:
+        w = by_shape[(fr.nx, fr.ny)] = _Scratch(fr)
+    return w
 
 
 class ShuntingField:
@@ -222,17 +258,7 @@ class ShuntingField:
         self._kernels = {1: _Kernel([w_orth], [w_diag]), 2: both}
         # [σ - ζ]^+ is +0.0 everywhere when min ζ >= σ, unless σ is -0.0 (then -0.0 - 0.0 is -0.0)
         self._inh_can_vanish = not (params.sigma == 0.0 and math.copysign(1.0, params.sigma) < 0)
-        # Preallocated work buffers (the hot path allocates nothing per sub-step but D S^i when D != 1).
-        self._lateral = np.zeros((2, fr.size))  # [ζ_l]^+ and [ζ_l - σ]^- in their frames
-        self._inputs = np.zeros((2, fr.size))  # [I]^+ and [I]^-, framed once per step call
-        self._sums = np.empty((2, fr.span))  # S^e, S^i over the span
-        self._tmp = np.empty((2, fr.span))
-        self._si0 = np.empty(fr.span)
-        self._lam = np.empty(fr.span)
-        self._star = np.empty(fr.span)
-        self._decay = np.empty(fr.span)
-        self._state_rows, self._inh_rows = fr.rows(self._state), fr.rows(self._lateral[1])
-        self._ie, self._ii = fr.interior(self._inputs[0]), fr.interior(self._inputs[1])
+        self._state_rows = fr.rows(self._state)
 
     @property
     def activity(self) -> np.ndarray:
@@ -259,13 +285,14 @@ class ShuntingField:
             raise ValueError(f"external input shape {ext.shape} != field shape {self.shape}")
         fr = self._fr
         lo, hi = fr.lo, fr.hi
-        np.maximum(ext, 0.0, out=self._ie)
-        np.maximum(-ext, 0.0, out=self._ii)
-        ie_ii = self._inputs[:, lo:hi]
-        si0 = np.add(ie_ii[1], 0.0, out=self._si0)  # S^i when the lateral sum is +0.0
+        w = _scratch(fr)
+        np.maximum(ext, 0.0, out=w.ie)
+        np.maximum(-ext, 0.0, out=w.ii)
+        ie_ii = w.inputs[:, lo:hi]
+        si0 = np.add(ie_ii[1], 0.0, out=w.si0)  # S^i when the lateral sum is +0.0
         a = self._state[lo:hi]  # ζ over the span (gaps 0)
-        lateral, sums, tmp = self._lateral, self._sums, self._tmp
-        lam, star, decay = self._lam, self._star, self._decay
+        lateral, sums, tmp = w.lateral, w.sums, w.tmp
+        lam, star, decay = w.lam, w.star, w.decay
         sigma = p.sigma
         for _ in range(int(n_substeps)):
             quiet = self._inh_can_vanish and a.min() >= sigma  # NaN: not quiet
@@ -277,7 +304,7 @@ class ShuntingField:
                 inh = lateral[1, lo:hi]
                 np.subtract(sigma, a, out=inh)
                 np.maximum(inh, 0.0, out=inh)
-                fr.zero_gaps(self._inh_rows)
+                fr.zero_gaps(w.inh_rows)
             self._kernels[k].correlate(lateral[:k], fr, sums[:k], tmp[:k])
             sums[:k] += ie_ii[:k]
             se = sums[0]

@@ -217,7 +217,8 @@ class ShoalBrain:
             att = self._advance("attraction", akey, patch,
                                 external_input(patch.shape, [src], obst, fp.E))
             nb = self._nb_xy
-            nb_idx = np.rint(nb).astype(np.int64) - np.array(patch.origin, dtype=np.int64)
+            ox, oy = patch.origin  # each neighbour's cell (round half to even, as np.rint), as an index
+            nb_idx = [(round(x) - ox, round(y) - oy) for x, y in nb.tolist()]
             rep = self._advance("repulsion", ("repulsion",), patch,
                                 external_input(patch.shape, nb_idx, obst, fp.E))
             dists = np.hypot(nb[:, 0] - pos[0], nb[:, 1] - pos[1])
@@ -330,8 +331,8 @@ class ShoalBrain:
             d_now = np.hypot(nb[:, 0] - pos[0], nb[:, 1] - pos[1])
             d_end = np.hypot(nb[:, 0] - ex, nb[:, 1] - ey)  # the neighbour stays
             d_end_moving = np.hypot(nxt[:, 0] - ex, nxt[:, 1] - ey)  # it keeps its heading at V_max
-            if np.any((d_end < self._clear_m) & (d_end < d_now)) or \
-                    np.any((d_end_moving < self._clear_m) & (d_end_moving < d_now)):
+            if ((d_end < self._clear_m) & (d_end < d_now)).any() or \
+                    ((d_end_moving < self._clear_m) & (d_end_moving < d_now)).any():
                 return False
         return True
 

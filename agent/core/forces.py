@@ -10,6 +10,7 @@ the fixed order ``NEIGHBOUR_OFFSETS`` (current cell first for eq. 12).
 from __future__ import annotations
 
 import math
+import operator
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
@@ -32,37 +33,49 @@ NEIGHBOUR_OFFSETS = np.array(
     [(1, 0), (0, 1), (-1, 0), (0, -1), (1, 1), (-1, 1), (-1, -1), (1, -1)], dtype=np.int64)
 
 
-def _neighbours(activity: np.ndarray, index: Tuple[int, int]) -> Tuple[np.ndarray, np.ndarray]:
-    """(indices (k, 2), values (k,)) of the in-array 8 neighbours of ``index`` in fixed order."""
+_OFFSETS = tuple((int(dx), int(dy)) for dx, dy in NEIGHBOUR_OFFSETS)
+_IN_BLOCK = operator.itemgetter(*[(dx + 1) * 3 + (dy + 1) for dx, dy in _OFFSETS])  # of a flat 3x3 block
+
+
+def _neighbours(activity: np.ndarray, index: Tuple[int, int]) -> Tuple[Sequence[Tuple[int, int]], Sequence[float]]:
+    """(offsets, values) of the in-array 8 neighbours of ``index`` in fixed order: offsets from
+    ``index`` and the activity's float64 values as Python floats (at most 8 of them, where numpy's
+    per-call cost is most of the work). Activity is finite (ζ in [-D, B])."""
     nx, ny = activity.shape
-    idx = NEIGHBOUR_OFFSETS + np.array(index, dtype=np.int64)
-    ok = (idx[:, 0] >= 0) & (idx[:, 0] < nx) & (idx[:, 1] >= 0) & (idx[:, 1] < ny)
-    idx = idx[ok]
-    return idx, activity[idx[:, 0], idx[:, 1]]
+    i0, j0 = int(index[0]), int(index[1])
+    if 0 < i0 < nx - 1 and 0 < j0 < ny - 1:  # all 8: one 3x3 block
+        return _OFFSETS, _IN_BLOCK(activity[i0 - 1:i0 + 2, j0 - 1:j0 + 2].ravel().tolist())
+    offsets = [(dx, dy) for dx, dy in _OFFSETS if 0 <= i0 + dx < nx and 0 <= j0 + dy < ny]
+    item = activity.item
+    return offsets, [item(i0 + dx, j0 + dy) for dx, dy in offsets]
 
 
 def attract_command(activity: np.ndarray, index: Tuple[int, int]) -> Optional[Tuple[int, int]]:
     """Eq. 12 (§5 item 15): the attractive command neuron P_att = argmax of ζ over the current
     cell ``index`` and its 8 neighbours. Returns None when the current cell wins (ties included:
     the current cell comes first), i.e. the robot is at the activity peak and f_A = 0."""
-    idx, vals = _neighbours(activity, index)
-    cur = activity[index[0], index[1]]
-    k = int(np.argmax(vals)) if vals.size else -1
-    if k < 0 or not vals[k] > cur:
+    offsets, vals = _neighbours(activity, index)
+    best = -1
+    for k, v in enumerate(vals):  # the first of equal maxima
+        if best < 0 or v > vals[best]:
+            best = k
+    i, j = int(index[0]), int(index[1])
+    if best < 0 or not vals[best] > activity.item(i, j):
         return None
-    return int(idx[k, 0]), int(idx[k, 1])
+    return i + offsets[best][0], j + offsets[best][1]
 
 
 def repel_command(activity: np.ndarray, index: Tuple[int, int]) -> Optional[Tuple[int, int]]:
     """Eq. 15: the repulsive command neuron P_rep = argmin of ζ over the 8 neighbours of
     ``index`` with ζ >= 0 (never an obstacle). None when no neighbour qualifies (f_R = 0)."""
-    idx, vals = _neighbours(activity, index)
-    ok = vals >= 0.0
-    if not ok.any():
+    offsets, vals = _neighbours(activity, index)
+    best = -1
+    for k, v in enumerate(vals):  # the first of equal minima
+        if v >= 0.0 and (best < 0 or v < vals[best]):
+            best = k
+    if best < 0:
         return None
-    vals = np.where(ok, vals, np.inf)
-    k = int(np.argmin(vals))
-    return int(idx[k, 0]), int(idx[k, 1])
+    return int(index[0]) + offsets[best][0], int(index[1]) + offsets[best][1]
 
 
 def _unit_times(gain: float, target_xy: Sequence[float], pos_xy: Sequence[float]) -> np.ndarray:
@@ -90,7 +103,7 @@ def repulsive_force(p_rep_xy_m: Optional[Sequence[float]], p_c_xy_m: Sequence[fl
     if p_rep_xy_m is None:
         return np.zeros(2)
     d = np.asarray(neighbour_distances_m, dtype=np.float64)
-    if not np.any((d > 0.0) & (d <= R_d_m)):
+    if not ((d > 0.0) & (d <= R_d_m)).any():
         return np.zeros(2)
     return _unit_times(C_R, p_rep_xy_m, p_c_xy_m)
 
@@ -102,9 +115,17 @@ def resultant_force(alpha_A: float, f_A: np.ndarray, f_R: np.ndarray) -> np.ndar
 
 
 def negative_neighbour_sum(activity: np.ndarray, index: Tuple[int, int]) -> float:
-    """Σ_{l in 8 neighbours of index} [ζ_l]^- (eq. 18), [a]^- = max(-a, 0)."""
+    """Σ_{l in 8 neighbours of index} [ζ_l]^- (eq. 18), [a]^- = max(-a, 0). Summed as numpy's
+    ``sum`` of the 8-vector did (so the same bits): 0.0 + its pairwise tree of all 8, else (a
+    patch edge: fewer) one after another from 0.0."""
     _, vals = _neighbours(activity, index)
-    return float(np.maximum(-vals, 0.0).sum())
+    r = [-v if v < 0.0 else 0.0 for v in vals]
+    if len(r) == 8:
+        return 0.0 + (((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7])))
+    total = 0.0
+    for x in r:
+        total += x
+    return total
 
 
 def mean_distance_m(pos_xy_m: Sequence[float], others_xy_m: np.ndarray) -> float:

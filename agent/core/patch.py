@@ -52,11 +52,11 @@ class ObstacleMemory:
             x_hi = min(int(math.ceil(x + R)), W - 1)
             y_lo = max(int(math.floor(y - R)), 0)
             y_hi = min(int(math.ceil(y + R)), H - 1)
-            if x_lo <= x_hi and y_lo <= y_hi:
+            view = self.grid[x_lo:x_hi + 1, y_lo:y_hi + 1]  # a view: writes go to the grid
+            if x_lo <= x_hi and y_lo <= y_hi and view.any():  # (all free: nothing to clear)
                 xs = np.arange(x_lo, x_hi + 1, dtype=np.float64) - x
                 ys = np.arange(y_lo, y_hi + 1, dtype=np.float64) - y
                 disc = (xs[:, None] ** 2 + ys[None, :] ** 2) <= R * R + 1e-9
-                view = self.grid[x_lo:x_hi + 1, y_lo:y_hi + 1]  # a view: writes go to the grid
                 view[disc] = False
         cells = np.asarray(obstacle_cells, dtype=np.int64).reshape(-1, 2)
         if cells.size:

@@ -60,6 +60,10 @@ def canonical_beacons(beacons: Sequence[Beacon]) -> tuple[Beacon, ...]:
     """``beacons`` sorted by (sender, tick), one per (sender, tick): the order every reduction
     over neighbours runs in. Of two different beacons for one (sender, tick) (only a forger
     sends those) the one with the smaller field tuple is kept, whatever order they came in."""
+    beacons = tuple(beacons)
+    keys = [(b.sender, b.tick) for b in beacons]
+    if all(k < k1 for k, k1 in zip(keys, keys[1:])):  # in order already (as the node hands them over)
+        return beacons
     unique: dict[tuple[int, int], Beacon] = {}
     for b in beacons:
         k = (b.sender, b.tick)
@@ -151,6 +155,7 @@ class RobotAgent:
         self._decided: list[int] = []  # real time: the ticks of my last decisions (HOLD_WINDOW + 1)
         # the epoch in which I last heard a neighbour claim a newer epoch: a pilot of it steps down
         self._superseded_epoch = -1
+        self._mates: tuple[Optional[Assignment], int, tuple[int, ...]] = (None, -1, ())  # (of, group, mates)
 
     # -- central path (tests, oracle) ----------------------------------------------------------
     def assign(self, assignment: Assignment) -> None:
@@ -158,8 +163,9 @@ class RobotAgent:
         self.assignment = assignment
 
     # -- per tick ------------------------------------------------------------------------------
-    def beacon(self, sense: Sense) -> Beacon:
-        """My beacon of tick ``sense.tick`` (``sent_ns`` 0: the node stamps it when it publishes)."""
+    def beacon(self, sense: Sense, sent_ns: int = 0) -> Beacon:
+        """My beacon of tick ``sense.tick``, stamped ``sent_ns`` (the node's publish time; 0 in
+        the pure core and in-process)."""
         a = self.current_assignment()
         epoch, group, is_pilot = self._claim(a)
         gossip = self.grouping.outgoing(sense) if self.grouping is not None else b""
@@ -171,7 +177,7 @@ class RobotAgent:
                       heading_rad=sense.heading_rad, epoch=epoch, group=group, is_pilot=is_pilot,
                       pilot_id=p.pilot_id if p else -1, pilot_epoch=p.epoch if p else -1,
                       pilot_tick=p.tick if p else -1, pilot_x_m=p.x_m if p else 0.0,
-                      pilot_y_m=p.y_m if p else 0.0, gossip=gossip, speed_mps=self._speed_mps)
+                      pilot_y_m=p.y_m if p else 0.0, gossip=gossip, sent_ns=sent_ns, speed_mps=self._speed_mps)
 
     def decide(self, sense: Sense, beacons: Sequence[Beacon],
                gossip_backlog: Sequence[Beacon] = (), gone: Collection[int] = ()) -> Decision:
@@ -199,7 +205,7 @@ class RobotAgent:
                 if self.sighting is not None and self.sighting.pilot_id == pilot_id:
                     pilot_xy = (self.sighting.x_m, self.sighting.y_m)
                     followed = self.sighting.epoch
-                mates = tuple(sorted(r for r, g in a.group_of.items() if g == group and r != self.robot_id))
+                mates = self._mates_of(a, group)
                 role = Role(a.epoch, group, pilot_id, group, (target.x_m, target.y_m),
                             holding=not target.open, pilot_xy_m=pilot_xy, mates=mates)
         lag, hold = self._lag_and_hold(sense.tick, beacons) if self.realtime else (0, 1)
@@ -257,6 +263,15 @@ class RobotAgent:
         hold = min(max(gaps, default=1), HOLD_MAX_TICKS)
         return lag, max(hold, 1)
 
+    def _mates_of(self, a: Assignment, group: int) -> tuple[int, ...]:
+        """The other members of ``group`` in ``a``, sorted; kept while the assignment object and
+        the group are the same (an assignment is made once per epoch, and never changed)."""
+        of, g, mates = self._mates
+        if of is not a or g != group:
+            mates = tuple(sorted(r for r, gr in a.group_of.items() if gr == group and r != self.robot_id))
+            self._mates = (a, group, mates)
+        return mates
+
     def current_assignment(self) -> Optional[Assignment]:
         if self.grouping is not None:
             return self.grouping.assignment()
@@ -286,13 +301,11 @@ class RobotAgent:
             best = None
         if pilot_id == self.robot_id:
             best = PilotSighting(pilot_id, epoch, sense.tick, sense.x_m, sense.y_m)
-        for b in beacons:
-            cand = None
-            relayed = sighting_of(b)
+        for b in beacons:  # (a sighting is made only when it beats the best so far)
             if b.sender == pilot_id and b.is_pilot and b.epoch == epoch:
-                cand = PilotSighting(pilot_id, b.epoch, b.tick, b.x_m, b.y_m)
-            elif relayed is not None and relayed.pilot_id == pilot_id and relayed.epoch == epoch:
-                cand = relayed
-            if cand is not None and (best is None or cand.tick > best.tick):
-                best = cand
+                if best is None or b.tick > best.tick:
+                    best = PilotSighting(pilot_id, b.epoch, b.tick, b.x_m, b.y_m)
+            elif b.pilot_id >= 0 and b.pilot_id == pilot_id and b.pilot_epoch == epoch:  # a relay
+                if best is None or b.pilot_tick > best.tick:
+                    best = sighting_of(b)
         self.sighting = best

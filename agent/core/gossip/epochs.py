@@ -114,6 +114,8 @@ class EpochTriggers:
         self.stay_radius_m = stay_radius_m
         self.foreign_counter = -1  # highest counter of an epoch offered to me that excluded me
         self._lone_since: int | None = None  # alone in my grouping, I have heard others since
+        self._members: tuple[int, ...] = ()  # the members last passed to ``cause``, and as a set
+        self._member_set: frozenset[int] = frozenset()
 
     def note_foreign(self, counter: int) -> None:
         self.foreign_counter = max(self.foreign_counter, counter)
@@ -154,15 +156,18 @@ class EpochTriggers:
             if e.base >= 0 and not base_held:
                 stall *= 3  # the base view floods in from the side that holds it, one hop a tick
             return "census_stall" if tick - census_moved >= stall else None
-        if any(gone_since.get(r, -1) >= e.snapshot_tick for r in members):
+        if gone_since and any(gone_since.get(r, -1) >= e.snapshot_tick for r in members):
             return "gone"  # my grouping's census may hold a robot that died since
         if rt:  # a stranger's beacon older than my census's snapshot is late news, not an arrival
             beacons = [b for b in beacons if b.tick > e.snapshot_tick]
-        if beacons and (self.me not in members or any(b.sender not in members for b in beacons)):
+        if members is not self._members:  # a new grouping: its members as a set (one per epoch)
+            self._members, self._member_set = members, frozenset(members)
+        in_group = self._member_set
+        if beacons and (self.me not in in_group or any(b.sender not in in_group for b in beacons)):
             # the epoch the others claim: both sides of a meeting then start the same counter, and
             # the key's base size decides which census the other joins
             for b in beacons:
-                if b.sender not in members and b.epoch >= 0:
+                if b.sender not in in_group and b.epoch >= 0:
                     self.note_foreign(epoch_counter(b.epoch))
             # alone, I let the others add me to their census over their (larger) view
             if members == (self.me,):
